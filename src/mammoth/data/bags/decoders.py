@@ -1,0 +1,261 @@
+"""Decode deserialised ROS messages into numpy arrays, vectorised and strict.
+
+Every decoder either returns finite data or raises :class:`DecodeError` with a short reason; the
+preprocessing adds the file and topic. Nothing here loops over points or pixels in Python.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+import cv2
+import numpy as np
+
+
+class DecodeError(ValueError):
+    """A message cannot be decoded (unsupported encoding, inconsistent sizes, non-finite values...)."""
+
+
+# ---------------------------------------------------------------------------------------------- stamps
+def stamp_ns(msg: Any) -> int:
+    """Header stamp of a message in nanoseconds."""
+    s = msg.header.stamp
+    return int(s.sec) * 1_000_000_000 + int(s.nanosec)
+
+
+def raw_header_stamp_ns(raw: bytes | memoryview, ros_version: int) -> int:
+    """Header stamp read straight from serialised bytes, without deserialising the message.
+
+    Every sensor message starts with ``std_msgs/Header``: ROS1 serialises ``seq`` (uint32) then
+    ``stamp`` (uint32 sec, uint32 nsec); CDR has a 4-byte encapsulation header (byte 1: 1 = little
+    endian) followed by ``stamp`` (int32 sec, uint32 nanosec). Used to pick which messages to decode.
+    """
+    if ros_version == 1:
+        if len(raw) < 12:
+            raise DecodeError(f"message of {len(raw)} bytes is too short for a header")
+        sec, nsec = struct.unpack_from("<II", raw, 4)
+    else:
+        if len(raw) < 12:
+            raise DecodeError(f"message of {len(raw)} bytes is too short for a header")
+        endian = "<" if raw[1] & 1 else ">"
+        sec, nsec = struct.unpack_from(endian + "iI", raw, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+# ---------------------------------------------------------------------------------------------- images
+#: encoding -> (dtype, channels); 8UC3 etc. follow cv_bridge (BGR order for 3/4 channel raw types)
+_IMAGE_ENCODINGS: dict[str, tuple[str, int]] = {
+    "rgb8": ("u1", 3), "bgr8": ("u1", 3), "rgba8": ("u1", 4), "bgra8": ("u1", 4),
+    "rgb16": ("u2", 3), "bgr16": ("u2", 3), "rgba16": ("u2", 4), "bgra16": ("u2", 4),
+    "mono8": ("u1", 1), "mono16": ("u2", 1),
+    "8UC1": ("u1", 1), "8UC3": ("u1", 3), "8UC4": ("u1", 4),
+    "16UC1": ("u2", 1), "32FC1": ("f4", 1), "64FC1": ("f8", 1),
+    "bayer_rggb8": ("u1", 1), "bayer_bggr8": ("u1", 1), "bayer_gbrg8": ("u1", 1), "bayer_grbg8": ("u1", 1),
+    "yuv422": ("u1", 2), "uyvy": ("u1", 2), "yuv422_yuy2": ("u1", 2), "yuyv": ("u1", 2),
+}
+
+_BAYER_TO_RGB = {
+    "bayer_rggb8": cv2.COLOR_BayerBG2RGB,  # OpenCV names Bayer patterns by the second row
+    "bayer_bggr8": cv2.COLOR_BayerRG2RGB,
+    "bayer_gbrg8": cv2.COLOR_BayerGR2RGB,
+    "bayer_grbg8": cv2.COLOR_BayerGB2RGB,
+}
+
+SUPPORTED_IMAGE_ENCODINGS: tuple[str, ...] = tuple(_IMAGE_ENCODINGS)
+
+
+def decode_image(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/Image``.
+
+    Returns RGB ``uint8 [H,W,3]`` for colour encodings (16-bit colour is scaled to 8 bits), or the
+    single channel ``[H,W]`` in its own dtype (uint8, uint16 or float32) for mono/depth encodings.
+    Respects ``step`` (row padding) and ``is_bigendian``.
+    """
+    enc = str(msg.encoding)
+    if enc not in _IMAGE_ENCODINGS:
+        raise DecodeError(f"unsupported image encoding {enc!r}")
+    kind, ch = _IMAGE_ENCODINGS[enc]
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    if h <= 0 or w <= 0:
+        raise DecodeError(f"empty image {w}x{h}")
+    native = np.dtype(kind)
+    dtype = native.newbyteorder(">" if msg.is_bigendian else "<") if native.itemsize > 1 else native
+    row_bytes = w * ch * dtype.itemsize
+    if step < row_bytes:
+        raise DecodeError(f"step {step} is smaller than width*channels*bytes = {row_bytes} ({enc}, {w}x{h})")
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    if data.size < step * (h - 1) + row_bytes:
+        raise DecodeError(f"image data has {data.size} bytes, {enc} {w}x{h} with step {step} needs {step * (h - 1) + row_bytes}")
+    rows = np.lib.stride_tricks.as_strided(data, shape=(h, row_bytes), strides=(step, 1))
+    shape = (h, w, ch) if ch > 1 else (h, w)
+    pixels = np.ascontiguousarray(rows).view(dtype).reshape(shape).astype(native, copy=False)
+    if enc in _BAYER_TO_RGB:
+        return cv2.cvtColor(pixels, _BAYER_TO_RGB[enc])
+    if ch == 2:
+        code = cv2.COLOR_YUV2RGB_UYVY if enc in ("yuv422", "uyvy") else cv2.COLOR_YUV2RGB_YUY2
+        return cv2.cvtColor(pixels, code)
+    if ch == 1:
+        if pixels.dtype.kind == "f":
+            return pixels.astype(np.float32, copy=False)
+        return pixels
+    if pixels.dtype.itemsize == 2:
+        pixels = (pixels >> 8).astype(np.uint8)
+    bgr_order = enc.startswith("bgr") or enc.startswith("8UC") or enc.startswith("bgra")
+    rgb = pixels[:, :, 2::-1] if bgr_order else pixels[:, :, :3]
+    return np.ascontiguousarray(rgb)
+
+
+def decode_compressed_image(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/CompressedImage`` (JPEG/PNG...) with OpenCV: RGB uint8 or mono [H,W]."""
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    if data.size == 0:
+        raise DecodeError("compressed image has no data")
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DecodeError(f"OpenCV cannot decode compressed image (format {str(msg.format)!r})")
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+        elif img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        else:
+            img = img[:, :, 0]
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+    return img
+
+
+# ---------------------------------------------------------------------------------------------- points
+_POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_INTENSITY_NAMES = ("intensity", "reflectivity", "i", "remission")
+
+
+def pointcloud2_dtype(msg: Any) -> tuple[np.dtype, bool]:
+    """Structured dtype of one point (x, y, z and, if present, intensity) and whether it has intensity."""
+    point_step = int(msg.point_step)
+    endian = ">" if msg.is_bigendian else "<"
+    by_name = {str(f.name): f for f in msg.fields}
+    missing = [c for c in ("x", "y", "z") if c not in by_name]
+    if missing:
+        raise DecodeError(f"PointCloud2 has no field(s) {missing} (fields: {sorted(by_name)})")
+    chosen = [("x", by_name["x"]), ("y", by_name["y"]), ("z", by_name["z"])]
+    inten = next((by_name[n] for n in _INTENSITY_NAMES if n in by_name), None)
+    if inten is not None:
+        chosen.append(("intensity", inten))
+    names, formats, offsets = [], [], []
+    for name, f in chosen:
+        code = _POINTFIELD_DTYPES.get(int(f.datatype))
+        if code is None:
+            raise DecodeError(f"PointCloud2 field {f.name!r} has unknown datatype {f.datatype}")
+        size = np.dtype(code).itemsize
+        if int(f.offset) < 0 or int(f.offset) + size > point_step:
+            raise DecodeError(
+                f"PointCloud2 field {f.name!r} (offset {f.offset}, {size} bytes) exceeds point_step {point_step}"
+            )
+        names.append(name)
+        formats.append(endian + code)
+        offsets.append(int(f.offset))
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}), inten is not None
+
+
+def decode_pointcloud2(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/PointCloud2`` of any field layout into float32 ``[N,4]`` x, y, z, intensity.
+
+    Handles any ``point_step`` (e.g. Livox PointXYZRTL's packed 18 bytes), row padding
+    (``row_step > width*point_step``), big-endian data and integer fields. Points at exactly (0,0,0)
+    (Livox marks lost returns that way) and points with any non-finite coordinate are dropped; a
+    missing intensity field reads as 0.
+    """
+    h, w = int(msg.height), int(msg.width)
+    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    if h * w == 0:
+        return np.zeros((0, 4), np.float32)
+    if point_step <= 0:
+        raise DecodeError(f"PointCloud2 point_step {point_step} must be positive")
+    dtype, has_intensity = pointcloud2_dtype(msg)
+    if row_step < w * point_step:
+        raise DecodeError(f"PointCloud2 row_step {row_step} < width*point_step = {w * point_step}")
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    needed = row_step * (h - 1) + w * point_step
+    if data.size < needed:
+        raise DecodeError(f"PointCloud2 data has {data.size} bytes, {w}x{h} points need {needed}")
+    if h > 1 and row_step != w * point_step:
+        rows = np.lib.stride_tricks.as_strided(data, shape=(h, w * point_step), strides=(row_step, 1))
+        data = np.ascontiguousarray(rows).reshape(-1)
+    rec = np.frombuffer(data, dtype=dtype, count=h * w)
+    out = np.empty((h * w, 4), np.float32)
+    out[:, 0] = rec["x"]
+    out[:, 1] = rec["y"]
+    out[:, 2] = rec["z"]
+    out[:, 3] = rec["intensity"] if has_intensity else 0.0
+    return filter_points(out)
+
+
+def filter_points(points: np.ndarray) -> np.ndarray:
+    """Drop non-finite points and the all-zero points that stand for lost returns."""
+    finite = np.isfinite(points).all(axis=1)
+    xyz = points[:, :3]
+    nonzero = (xyz != 0).any(axis=1)
+    keep = finite & nonzero
+    return points if keep.all() else points[keep]
+
+
+def decode_livox_custom(msg: Any) -> np.ndarray:
+    """Decode a ``livox_ros_driver/CustomMsg`` into float32 ``[N,4]`` (intensity = reflectivity)."""
+    pts = msg.points
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 4), np.float32)
+    out = np.fromiter(
+        (v for p in pts for v in (p.x, p.y, p.z, p.reflectivity)), dtype=np.float32, count=4 * n
+    ).reshape(n, 4)
+    return filter_points(out)
+
+
+def crop_points(points: np.ndarray, x_range: tuple[float, float], y_range: tuple[float, float],
+                z_range: tuple[float, float] | None = None) -> np.ndarray:
+    """Keep points inside the (PointPillars) range; bounds are inclusive at the lower, exclusive at the upper end."""
+    x, y = points[:, 0], points[:, 1]
+    keep = (x >= x_range[0]) & (x < x_range[1]) & (y >= y_range[0]) & (y < y_range[1])
+    if z_range is not None:
+        z = points[:, 2]
+        keep &= (z >= z_range[0]) & (z < z_range[1])
+    return points[keep]
+
+
+# ---------------------------------------------------------------------------------------------- imu/odom
+def _vec(v: Any) -> tuple[float, float, float]:
+    return float(v.x), float(v.y), float(v.z)
+
+
+def decode_imu(msg: Any) -> np.ndarray:
+    """``sensor_msgs/Imu`` -> float64 ``[6]``: linear acceleration (m/s^2) then angular velocity (rad/s)."""
+    out = np.array(_vec(msg.linear_acceleration) + _vec(msg.angular_velocity), dtype=np.float64)
+    if not np.isfinite(out).all():
+        raise DecodeError("Imu has non-finite acceleration or angular velocity")
+    return out
+
+
+def decode_odometry(msg: Any) -> np.ndarray:
+    """``nav_msgs/Odometry`` -> float64 ``[13]``: position xyz, orientation xyzw (normalised), linear
+    velocity xyz, angular velocity xyz (twist in the child frame)."""
+    p = msg.pose.pose.position
+    q = msg.pose.pose.orientation
+    t = msg.twist.twist
+    out = np.array(
+        (p.x, p.y, p.z, q.x, q.y, q.z, q.w) + _vec(t.linear) + _vec(t.angular), dtype=np.float64
+    )
+    if not np.isfinite(out).all():
+        raise DecodeError("Odometry has non-finite pose or twist")
+    norm = float(np.linalg.norm(out[3:7]))
+    if norm < 1e-6:
+        raise DecodeError("Odometry orientation quaternion has zero norm")
+    out[3:7] /= norm
+    return out
+
+
+def quaternion_yaw(q_xyzw: np.ndarray) -> np.ndarray:
+    """Yaw (rotation about +z) of quaternions ``[..., 4]`` in x, y, z, w order."""
+    x, y, z, w = q_xyzw[..., 0], q_xyzw[..., 1], q_xyzw[..., 2], q_xyzw[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

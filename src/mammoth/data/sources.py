@@ -1,0 +1,132 @@
+"""Per-platform topic maps (``conf/data/source/*.yaml``): which topic feeds which modality and sensor quirks."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+#: modalities a topic map may name; ``imu`` feeds the cost label, ``odom`` waypoints and velocity
+TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth")
+_VERTICAL_AXES = ("x", "y", "z", "-x", "-y", "-z")
+
+#: where the bundled topic maps live (repository ``conf/data/source``)
+SOURCE_DIR = Path(__file__).resolve().parents[3] / "conf" / "data" / "source"
+
+
+class SourceConfigError(ValueError):
+    """A topic map is malformed; the message names the file and the key."""
+
+
+@dataclass(frozen=True)
+class ThermalNormalisation:
+    """How 16-bit LWIR counts become 0..255.
+
+    Radiometric LWIR cameras (e.g. FLIR Boson/Tau in TLinear mode) report temperature in units of
+    ``1 / counts_per_kelvin`` K. A pixel maps to ``255 * clip((counts / counts_per_kelvin - min_kelvin)
+    / (max_kelvin - min_kelvin), 0, 1)``: a fixed window, so that the same temperature gives the same
+    grey level across frames and runs (per-frame min/max stretching would make night and day frames
+    incomparable). 8-bit thermal images are passed through unchanged.
+    """
+
+    min_kelvin: float = 253.15
+    max_kelvin: float = 323.15
+    counts_per_kelvin: float = 100.0
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """A platform's topic map and sensor settings."""
+
+    name: str
+    topics: dict[str, str | None]
+    yaw_offset: float = 0.0
+    imu_vertical_axis: str = "z"
+    thermal: ThermalNormalisation = field(default_factory=ThermalNormalisation)
+    depth_max_m: float = 20.0
+    path: str | None = None
+
+    def topic(self, modality: str) -> str | None:
+        """Topic for a modality, or None when the platform lacks it."""
+        return self.topics.get(modality)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (stored in the dataset manifest)."""
+        return asdict(self)
+
+
+def _fail(where: str, key: str, problem: str) -> SourceConfigError:
+    return SourceConfigError(f"{where}: key '{key}': {problem}")
+
+
+def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> SourceConfig:
+    """Validate a topic-map mapping; errors name ``where`` (the file) and the key."""
+    if not isinstance(data, Mapping):
+        raise SourceConfigError(f"{where}: expected a mapping at the top level, got {type(data).__name__}")
+    known = {"name", "topics", "yaw_offset", "imu_vertical_axis", "thermal", "depth_max_m"}
+    for key in data:
+        if key not in known:
+            raise _fail(where, str(key), f"unknown key (expected one of {sorted(known)})")
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise _fail(where, "name", "must be a non-empty string")
+    topics_raw = data.get("topics")
+    if not isinstance(topics_raw, Mapping):
+        raise _fail(where, "topics", "must be a mapping modality -> topic (or null)")
+    topics: dict[str, str | None] = {}
+    for key in TOPIC_KEYS:
+        value = topics_raw.get(key)
+        if value is not None and (not isinstance(value, str) or not value.startswith("/")):
+            raise _fail(where, f"topics.{key}", f"must be an absolute topic name or null, got {value!r}")
+        topics[key] = value
+    for key in topics_raw:
+        if key not in TOPIC_KEYS:
+            raise _fail(where, f"topics.{key}", f"unknown modality (expected one of {list(TOPIC_KEYS)})")
+    if topics["odom"] is None:
+        raise _fail(where, "topics.odom", "odometry is required (waypoint labels and velocity come from it)")
+    yaw_offset = data.get("yaw_offset", 0.0)
+    if not isinstance(yaw_offset, (int, float)) or not math.isfinite(yaw_offset):
+        raise _fail(where, "yaw_offset", f"must be a finite number (radians), got {yaw_offset!r}")
+    axis = data.get("imu_vertical_axis", "z")
+    if axis not in _VERTICAL_AXES:
+        raise _fail(where, "imu_vertical_axis", f"must be one of {list(_VERTICAL_AXES)}, got {axis!r}")
+    thermal_raw = data.get("thermal") or {}
+    if not isinstance(thermal_raw, Mapping):
+        raise _fail(where, "thermal", "must be a mapping with min_kelvin/max_kelvin")
+    for key in thermal_raw:
+        if key not in ("min_kelvin", "max_kelvin", "counts_per_kelvin"):
+            raise _fail(where, f"thermal.{key}", "unknown key (min_kelvin, max_kelvin, counts_per_kelvin)")
+    try:
+        thermal = ThermalNormalisation(**{k: float(v) for k, v in thermal_raw.items()})
+    except (TypeError, ValueError) as err:
+        raise _fail(where, "thermal", f"values must be numbers ({err})") from None
+    if not thermal.max_kelvin > thermal.min_kelvin:
+        raise _fail(where, "thermal.max_kelvin", "must be larger than thermal.min_kelvin")
+    if thermal.counts_per_kelvin <= 0:
+        raise _fail(where, "thermal.counts_per_kelvin", "must be positive")
+    depth_max = data.get("depth_max_m", 20.0)
+    if not isinstance(depth_max, (int, float)) or depth_max <= 0:
+        raise _fail(where, "depth_max_m", f"must be a positive number, got {depth_max!r}")
+    return SourceConfig(name=name, topics=topics, yaw_offset=float(yaw_offset), imu_vertical_axis=axis,
+                        thermal=thermal, depth_max_m=float(depth_max), path=where)
+
+
+def load_source(name_or_path: str | Path | SourceConfig) -> SourceConfig:
+    """Load a topic map by bundled name (``tartandrive2``, ``thermal_robot``, ``sim``) or YAML path."""
+    if isinstance(name_or_path, SourceConfig):
+        return name_or_path
+    candidate = Path(name_or_path)
+    if candidate.suffix not in (".yaml", ".yml"):
+        candidate = SOURCE_DIR / f"{name_or_path}.yaml"
+    if not candidate.is_file():
+        bundled = sorted(p.stem for p in SOURCE_DIR.glob("*.yaml")) if SOURCE_DIR.is_dir() else []
+        raise SourceConfigError(f"source config {name_or_path!r} not found (looked at {candidate}; "
+                                f"bundled: {bundled})")
+    try:
+        data = yaml.safe_load(candidate.read_text())
+    except yaml.YAMLError as err:
+        raise SourceConfigError(f"{candidate}: invalid YAML: {err}") from None
+    return parse_source(data, where=str(candidate))
