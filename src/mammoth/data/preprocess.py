@@ -1,0 +1,670 @@
+"""Bags in, a memory-mapped training dataset out (one folder per source/platform).
+
+Per bag (in parallel processes): one streaming pass over the mapped topics. Odometry and IMU are kept
+whole (they are small); for image and LiDAR topics only the message nearest to each sample time
+(within a tolerance) is kept and decoded, picked from the header stamp read straight from the
+serialised bytes, so most of a bag is never deserialised. Frames are resized/cropped on the fly and
+LiDAR points spooled to disk, so memory stays bounded for hour-long bags. Labels follow from the
+resampled odometry and IMU (:mod:`mammoth.data.labels`).
+
+Every bag becomes a shard written to a temporary folder and renamed when complete; the manifest is
+written last. A rerun skips shards whose source file (size, mtime) and settings are unchanged and
+whose arrays verify against their checksums, redoes the rest and deletes leftovers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import shutil
+import time
+from collections import Counter, defaultdict
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import cv2
+import numpy as np
+from tqdm.auto import tqdm
+
+from mammoth.data.bags import decoders as dec
+from mammoth.data.bags.reader import BagReadError, iter_raw, open_bag, ros_version
+from mammoth.data.labels import (
+    LabelConfig,
+    band_power,
+    cost_statistics,
+    local_waypoints,
+    resample_odometry,
+    segment_runs,
+    vertical_axis,
+    waypoint_band_power,
+)
+from mammoth.data.sources import SourceConfig, load_source
+from mammoth.data.storage import (
+    MANIFEST,
+    SCHEMA_VERSION,
+    DatasetIntegrityError,
+    atomic_write_json,
+    compute_split,
+    finish_shard,
+    read_shard_meta,
+    sha256_file,
+    verify_shard_dir,
+    write_array,
+)
+
+log = logging.getLogger("mammoth.data")
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "livox_ros_driver/msg/CustomMsg", "livox_ros_driver2/msg/CustomMsg")
+EXPECTED_TYPES: dict[str, tuple[str, ...]] = {
+    "rgb": IMAGE_TYPES, "thermal": IMAGE_TYPES, "depth": IMAGE_TYPES, "lidar": LIDAR_TYPES,
+    "imu": ("sensor_msgs/msg/Imu",), "odom": ("nav_msgs/msg/Odometry",),
+}
+FRAME_MODALITIES = ("rgb", "thermal", "depth", "lidar")
+
+
+class PreprocessError(RuntimeError):
+    """Preprocessing could not produce a dataset (every bag failed, bad settings...)."""
+
+
+class BagProblem(RuntimeError):
+    """A bag cannot be turned into a shard; the message names file, topic and problem."""
+
+
+@dataclass
+class PreprocessConfig:
+    """Preprocessing settings (mirrored by the ``preprocess`` block of the data configs)."""
+
+    #: sample rate of the dataset in Hz (paper/NoMaD: 4 Hz)
+    rate_hz: float = 4.0
+    #: a camera frame further than this from the sample time (s) leaves the modality unavailable
+    image_tolerance_s: float = 0.1
+    #: same for LiDAR scans
+    lidar_tolerance_s: float = 0.1
+    #: same for the odometry message that gives the ego velocity
+    odom_tolerance_s: float = 0.1
+    #: square image size stored (paper: 96x96)
+    image_size: int = 96
+    #: PointPillars crop (paper): x in [0, 25.6) m, y in [-17.92, 17.92) m; z unbounded by default
+    point_range_x: tuple[float, float] = (0.0, 25.6)
+    point_range_y: tuple[float, float] = (-17.92, 17.92)
+    point_range_z: tuple[float, float] | None = None
+    #: use header stamps (falls back to the bag's log time when a stamp is zero)
+    use_header_stamps: bool = True
+    #: how late (s) an out-of-order message may arrive and still compete for its sample
+    reorder_slack_s: float = 0.5
+    #: optional TorchScript depth model (RGB [B,3,S,S] in 0..1 -> metric depth [B,1,S,S]) for FlowNav
+    depth_model: str | None = None
+    #: waypoint and cost label settings
+    labels: LabelConfig = field(default_factory=LabelConfig)
+    #: default train/val split stored in the manifest
+    split_seed: int = 0
+    val_fraction: float = 0.2
+    split_block_s: float = 10.0
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> "PreprocessConfig":
+        """Build from a (Hydra/YAML) mapping."""
+        data = dict(data or {})
+        if "labels" in data:
+            data["labels"] = LabelConfig.from_dict(data["labels"])
+        for key in ("point_range_x", "point_range_y", "point_range_z"):
+            if data.get(key) is not None:
+                data[key] = tuple(float(v) for v in data[key])
+        return cls(**data)
+
+    def validate(self) -> None:
+        """Reject settings that would silently produce wrong labels."""
+        if self.rate_hz <= 0:
+            raise PreprocessError(f"rate_hz must be positive, got {self.rate_hz}")
+        half = 0.5 / self.rate_hz
+        for key in ("image_tolerance_s", "lidar_tolerance_s", "odom_tolerance_s"):
+            v = getattr(self, key)
+            if not 0 < v <= half:
+                raise PreprocessError(f"{key}={v} must lie in (0, {half}] (half the sample period at {self.rate_hz} Hz)")
+        if self.depth_model is not None and not Path(self.depth_model).is_file():
+            raise PreprocessError(f"depth_model {self.depth_model}: file not found")
+
+    def fingerprint(self) -> dict[str, Any]:
+        """Settings that change shard contents (the split does not)."""
+        d = asdict(self)
+        for key in ("split_seed", "val_fraction", "split_block_s"):
+            d.pop(key)
+        return d
+
+
+# ------------------------------------------------------------------------------------------ frame picking
+class _NearestPicker:
+    """Keep, per sample slot ``k`` (time ``k * period``), the message closest to it within ``tol``.
+
+    A slot is released (decoded) once the stream has moved ``tol + slack`` past it, so only a few raw
+    messages are held at a time.
+    """
+
+    def __init__(self, period_ns: int, tol_ns: int, slack_ns: int) -> None:
+        self.period, self.tol, self.slack = period_ns, tol_ns, slack_ns
+        self.best: dict[int, tuple[int, int, str, bytes]] = {}
+        self.released_upto = -(1 << 62)
+        self.late = 0
+
+    def offer(self, stamp: int, msgtype: str, raw: bytes) -> list[tuple[int, int, str, bytes]]:
+        k = (stamp + self.period // 2) // self.period
+        d = abs(stamp - k * self.period)
+        if d <= self.tol:
+            if k <= self.released_upto:
+                self.late += 1
+            else:
+                cur = self.best.get(k)
+                if cur is None or d < cur[0]:
+                    self.best[k] = (d, stamp, msgtype, raw)
+        limit = stamp - self.slack - self.tol
+        ready = [k for k in self.best if k * self.period < limit]
+        return self._release(sorted(ready))
+
+    def flush(self) -> list[tuple[int, int, str, bytes]]:
+        return self._release(sorted(self.best))
+
+    def _release(self, ks: list[int]) -> list[tuple[int, int, str, bytes]]:
+        out = []
+        for k in ks:
+            _, stamp, msgtype, raw = self.best.pop(k)
+            out.append((k, stamp, msgtype, raw))
+            self.released_upto = max(self.released_upto, k)
+        return out
+
+
+class _PointSpool:
+    """Append-only float32 [*,4] file so hour-long bags do not hold every scan in memory."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.fh = open(path, "wb")
+        self.rows = 0
+        self.index: dict[int, tuple[int, int]] = {}
+
+    def add(self, k: int, pts: np.ndarray) -> None:
+        self.fh.write(np.ascontiguousarray(pts, np.float32).tobytes())
+        self.index[k] = (self.rows, len(pts))
+        self.rows += len(pts)
+
+    def gather(self, ks: np.ndarray, out_path: Path) -> np.ndarray:
+        """Write ``points.npy`` in sample order and return the ``[n+1]`` offsets."""
+        self.fh.close()
+        counts = np.array([self.index.get(int(k), (0, 0))[1] for k in ks], np.int64)
+        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        mm = np.lib.format.open_memmap(out_path, mode="w+", dtype=np.float32, shape=(int(offsets[-1]), 4))
+        if self.rows:
+            src = np.memmap(self.path, dtype=np.float32, mode="r", shape=(self.rows, 4))
+            for i, k in enumerate(ks):
+                entry = self.index.get(int(k))
+                if entry is not None and entry[1]:
+                    mm[offsets[i]:offsets[i + 1]] = src[entry[0]:entry[0] + entry[1]]
+            del src
+        mm.flush()
+        del mm
+        self.path.unlink(missing_ok=True)
+        return offsets
+
+
+# ------------------------------------------------------------------------------------------ frame decoding
+def _to_rgb(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        if img.dtype != np.uint8:
+            img = _scale_to_u8(img)
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    return img
+
+
+def _scale_to_u8(img: np.ndarray) -> np.ndarray:
+    if img.dtype == np.uint16:
+        return (img >> 8).astype(np.uint8)
+    f = np.nan_to_num(img.astype(np.float32))
+    lo, hi = float(f.min()), float(f.max())
+    return ((f - lo) / max(hi - lo, 1e-6) * 255).astype(np.uint8)
+
+
+def thermal_to_u8(img: np.ndarray, source: SourceConfig) -> np.ndarray:
+    """Normalise a thermal frame to uint8 with the source's fixed Kelvin window (see ThermalNormalisation)."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if img.dtype == np.uint8:
+        return img
+    th = source.thermal
+    kelvin = img.astype(np.float32) / th.counts_per_kelvin if img.dtype == np.uint16 else img.astype(np.float32)
+    scaled = (kelvin - th.min_kelvin) / (th.max_kelvin - th.min_kelvin)
+    return (np.clip(np.nan_to_num(scaled), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def depth_to_u8(img: np.ndarray, msg_encoding: str, max_m: float) -> np.ndarray:
+    """Depth image (32FC1 metres or 16UC1 millimetres) -> uint8 over [0, max_m]; invalid -> 0."""
+    if img.ndim == 3:
+        raise dec.DecodeError(f"depth image must have one channel, got encoding {msg_encoding!r}")
+    metres = img.astype(np.float32) / 1000.0 if img.dtype == np.uint16 else img.astype(np.float32)
+    metres = np.nan_to_num(metres, nan=0.0, posinf=0.0, neginf=0.0)
+    return (np.clip(metres / max_m, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _decode_image_msg(msg: Any, msgtype: str) -> np.ndarray:
+    if msgtype.endswith("CompressedImage"):
+        return dec.decode_compressed_image(msg)
+    return dec.decode_image(msg)
+
+
+def _resize(img: np.ndarray, size: int) -> np.ndarray:
+    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+
+
+# ------------------------------------------------------------------------------------------ per bag
+def shard_name(bag: Path) -> str:
+    """Stable shard folder name: bag stem plus a hash of its absolute path (same stems do not clash)."""
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", bag.name)
+    digest = hashlib.sha1(str(bag.resolve()).encode()).hexdigest()[:8]
+    return f"{stem}-{digest}"
+
+
+def _source_identity(bag: Path) -> dict[str, Any]:
+    files = sorted(p for p in bag.rglob("*") if p.is_file()) if bag.is_dir() else [bag]
+    size = sum(p.stat().st_size for p in files)
+    mtime = max(p.stat().st_mtime_ns for p in files)
+    h = hashlib.sha256()
+    for p in files:
+        h.update(sha256_file(p).encode())
+    return {"path": str(bag.resolve()), "size": size, "mtime_ns": mtime, "sha256": h.hexdigest()}
+
+
+def _settings_fingerprint(source: SourceConfig, cfg: PreprocessConfig) -> str:
+    src = source.to_dict()
+    src.pop("path", None)
+    blob = json.dumps({"source": src, "cfg": cfg.fingerprint(), "schema": SCHEMA_VERSION}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass
+class _BagResult:
+    bag: str
+    status: str                      # "ok", "skipped" or "error"
+    warnings: list[str] = field(default_factory=list)
+    error: str | None = None
+    meta: dict[str, Any] | None = None
+    seconds: float = 0.0
+
+
+def process_bag(bag: Path, source: SourceConfig, cfg: PreprocessConfig, shards_dir: Path) -> _BagResult:
+    """Turn one bag into one shard under ``shards_dir``; never raises (errors are in the result)."""
+    t0 = time.perf_counter()
+    bag = Path(bag)
+    name = shard_name(bag)
+    tmp = shards_dir / f".tmp-{name}-{os.getpid()}"
+    warns: list[str] = []
+    try:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        tmp.mkdir(parents=True)
+        meta = _build_shard(bag, source, cfg, tmp, warns)
+        meta = finish_shard(tmp, shards_dir / name, meta)
+        return _BagResult(str(bag), "ok", warns, meta=meta, seconds=time.perf_counter() - t0)
+    except Exception as err:  # noqa: BLE001 - one bad bag must not stop the others
+        shutil.rmtree(tmp, ignore_errors=True)
+        msg = str(err) if isinstance(err, (BagProblem, BagReadError)) else f"{bag}: {type(err).__name__}: {err}"
+        return _BagResult(str(bag), "error", warns, error=msg, seconds=time.perf_counter() - t0)
+
+
+def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Path, warns: list[str]) -> dict[str, Any]:
+    version = ros_version(bag)
+    period = int(round(1e9 / cfg.rate_hz))
+    slack = int(cfg.reorder_slack_s * 1e9)
+    size = cfg.image_size
+    identity = _source_identity(bag)
+
+    with open_bag(bag) as reader:
+        present = {c.topic: c.msgtype for c in reader.connections}
+        modality_of: dict[str, str] = {}
+        for modality, topic in source.topics.items():
+            if topic is None:
+                continue
+            if topic not in present:
+                if modality == "odom":
+                    raise BagProblem(f"{bag}: topic {topic} (odom) not found in bag; odometry is required "
+                                     f"for labels (topics present: {sorted(present)})")
+                warns.append(f"{bag}: topic {topic} ({modality}) not found in bag; {modality} marked unavailable")
+                continue
+            if present[topic] not in EXPECTED_TYPES[modality]:
+                warns.append(f"{bag}: topic {topic} ({modality}) has type {present[topic]}, expected one of "
+                             f"{list(EXPECTED_TYPES[modality])}; {modality} marked unavailable")
+                continue
+            modality_of[topic] = modality
+
+        pickers = {t: _NearestPicker(period, int(getattr(cfg, "lidar_tolerance_s" if m == "lidar"
+                                                            else "image_tolerance_s") * 1e9), slack)
+                   for t, m in modality_of.items() if m in FRAME_MODALITIES}
+        frames: dict[str, dict[int, np.ndarray]] = defaultdict(dict)
+        spool = _PointSpool(tmp / "points.spool")
+        odom_t: list[int] = []
+        odom_v: list[np.ndarray] = []
+        imu_t: list[int] = []
+        imu_v: list[np.ndarray] = []
+        problems: dict[str, Counter[str]] = defaultdict(Counter)
+        empty_scans: Counter[str] = Counter()
+        last_stamp: dict[str, int] = {}
+        disorder: Counter[str] = Counter()
+
+        def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> None:
+            modality = modality_of[topic]
+            try:
+                msg = reader.deserialize(raw, msgtype)
+                if modality == "lidar":
+                    if msgtype.endswith("PointCloud2"):
+                        pts = dec.decode_pointcloud2(msg)
+                    else:
+                        pts = dec.decode_livox_custom(msg)
+                    if len(pts) == 0:
+                        empty_scans[topic] += 1
+                        return
+                    pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
+                    if len(pts):
+                        spool.add(k, pts)
+                    return
+                img = _decode_image_msg(msg, msgtype)
+                if modality == "rgb":
+                    frames["rgb"][k] = _resize(_to_rgb(img), size)
+                elif modality == "thermal":
+                    frames["thermal"][k] = _resize(thermal_to_u8(img, source), size)[:, :, None]
+                else:
+                    enc = getattr(msg, "encoding", getattr(msg, "format", ""))
+                    frames["depth"][k] = _resize(depth_to_u8(img, str(enc), source.depth_max_m), size)[:, :, None]
+            except dec.DecodeError as err:
+                problems[topic][str(err)] += 1
+            except Exception as err:  # noqa: BLE001 - a malformed message must not kill the bag
+                problems[topic][f"{type(err).__name__}: {err}"] += 1
+
+        for topic, msgtype, log_t, raw in iter_raw(reader, bag, list(modality_of)):
+            modality = modality_of[topic]
+            if modality in FRAME_MODALITIES:
+                stamp = log_t
+                if cfg.use_header_stamps:
+                    try:
+                        stamp = dec.raw_header_stamp_ns(raw, version) or log_t
+                    except dec.DecodeError as err:
+                        problems[topic][str(err)] += 1
+                        continue
+                if stamp < last_stamp.get(topic, stamp):
+                    disorder[topic] += 1
+                last_stamp[topic] = max(stamp, last_stamp.get(topic, stamp))
+                for k, _s, mt, r in pickers[topic].offer(stamp, msgtype, raw):
+                    decode_frame(topic, k, mt, r)
+                continue
+            try:
+                msg = reader.deserialize(raw, msgtype)
+                stamp = (dec.stamp_ns(msg) or log_t) if cfg.use_header_stamps else log_t
+                if modality == "odom":
+                    odom_v.append(dec.decode_odometry(msg))
+                    odom_t.append(stamp)
+                else:
+                    imu_v.append(dec.decode_imu(msg))
+                    imu_t.append(stamp)
+            except dec.DecodeError as err:
+                problems[topic][str(err)] += 1
+                continue
+            except Exception as err:  # noqa: BLE001
+                problems[topic][f"{type(err).__name__}: {err}"] += 1
+                continue
+            if stamp < last_stamp.get(topic, stamp):
+                disorder[topic] += 1
+            last_stamp[topic] = max(stamp, last_stamp.get(topic, stamp))
+        for topic, picker in pickers.items():
+            for k, _s, mt, r in picker.flush():
+                decode_frame(topic, k, mt, r)
+
+    for topic, counts in problems.items():
+        for reason, n in counts.items():
+            warns.append(f"{bag}: topic {topic}: {n} message(s) skipped: {reason}")
+    for topic, n in disorder.items():
+        if n:
+            warns.append(f"{bag}: topic {topic}: {n} message(s) with timestamps out of order (re-sorted)")
+    for topic, n in empty_scans.items():
+        warns.append(f"{bag}: topic {topic}: {n} empty scan(s) (no valid points); lidar unavailable there")
+
+    if not odom_t:
+        raise BagProblem(f"{bag}: topic {source.topics['odom']} (odom): no usable odometry messages")
+    ot = np.asarray(odom_t, np.int64)
+    order = np.argsort(ot, kind="stable")
+    ot, ov = ot[order], np.stack(odom_v)[order]
+    keep = np.r_[True, np.diff(ot) > 0]
+    ot, ov = ot[keep], ov[keep]
+    k0 = -(-int(ot[0]) // period)
+    k1 = int(ot[-1]) // period
+    if k1 < k0:
+        raise BagProblem(f"{bag}: topic {source.topics['odom']} (odom): spans less than one sample period")
+    ks = np.arange(k0, k1 + 1, dtype=np.int64)
+    sample_t = ks * period
+    n = len(ks)
+    lab = cfg.labels
+    odo = resample_odometry(ot, ov, sample_t, cfg.odom_tolerance_s, lab.max_odom_gap_s, source.yaw_offset,
+                            dec.quaternion_yaw)
+    run = segment_runs(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, lab)
+    wps, wp_valid = local_waypoints(odo.xy, odo.yaw, run, lab)
+    if imu_t:
+        it = np.asarray(imu_t, np.int64)
+        io = np.argsort(it, kind="stable")
+        it, iv = it[io], np.stack(imu_v)[io]
+        ik = np.r_[True, np.diff(it) > 0]
+        bp = band_power(it[ik], vertical_axis(iv[ik, :3], source.imu_vertical_axis), sample_t, lab)
+    else:
+        if source.topics.get("imu"):
+            warns.append(f"{bag}: topic {source.topics['imu']} (imu): no IMU data; cost unknown (0)")
+        bp = np.full(n, np.nan)
+    cost_raw = waypoint_band_power(bp, wp_valid, lab)
+
+    available = np.zeros((n, 4), bool)
+    index_of = {int(k): i for i, k in enumerate(ks)}
+    stored: list[str] = []
+    for modality, channels in (("rgb", 3), ("thermal", 1), ("depth", 1)):
+        if source.topics.get(modality) not in modality_of:
+            continue
+        arr = np.zeros((n, size, size, channels), np.uint8)
+        have = np.zeros(n, bool)
+        for k, img in frames[modality].items():
+            i = index_of.get(k)
+            if i is not None:
+                arr[i] = img.reshape(size, size, channels)
+                have[i] = True
+        write_array(tmp / f"{modality}.npy", arr)
+        stored.append(modality)
+        if modality == "depth":
+            write_array(tmp / "depth_available.npy", have)
+        else:
+            available[:, 0 if modality == "rgb" else 1] = have
+    offsets = spool.gather(ks, tmp / "points.npy")
+    lidar_have = np.diff(offsets) > 0
+    available[:, 2] = lidar_have
+    available[:, 3] = odo.speed_valid
+    if cfg.depth_model is not None and "depth" not in stored and "rgb" in stored:
+        _run_depth_model(Path(cfg.depth_model), tmp, available[:, 0], source.depth_max_m)
+        stored.append("depth")
+    write_array(tmp / "point_offsets.npy", offsets)
+    write_array(tmp / "t_ns.npy", sample_t)
+    write_array(tmp / "run_id.npy", run)
+    write_array(tmp / "velocity.npy", np.where(odo.speed_valid, odo.speed, 0.0).astype(np.float32))
+    write_array(tmp / "available.npy", available)
+    write_array(tmp / "waypoints.npy", wps)
+    write_array(tmp / "waypoint_valid.npy", wp_valid)
+    write_array(tmp / "cost_raw.npy", cost_raw)
+    return {
+        "source_file": identity,
+        "settings": _settings_fingerprint(source, cfg),
+        "num_frames": n,
+        "num_points": int(offsets[-1]),
+        "num_runs": int(run.max() + 1) if n and run.max() >= 0 else 0,
+        "num_anchors": int(wp_valid.sum()),
+        "modalities": stored + (["lidar"] if "lidar" in modality_of.values() else []),
+        "availability": {m: float(available[:, i].mean()) if n else 0.0
+                         for i, m in enumerate(("rgb", "thermal", "lidar", "velocity"))},
+        "warnings": warns,
+    }
+
+
+def _run_depth_model(model_path: Path, tmp: Path, rgb_ok: np.ndarray, max_m: float) -> None:
+    """FlowNav depth prior from a local TorchScript model (``[B,3,S,S]`` 0..1 -> metres ``[B,1,S,S]``)."""
+    import torch  # only needed for this optional path
+
+    if not model_path.is_file():
+        raise PreprocessError(f"depth_model {model_path}: file not found")
+    model = torch.jit.load(str(model_path), map_location="cpu").eval()
+    rgb = np.load(tmp / "rgb.npy", mmap_mode="r")
+    out = np.zeros(rgb.shape[:3] + (1,), np.uint8)
+    with torch.no_grad():
+        for s in range(0, len(rgb), 64):
+            x = torch.from_numpy(np.ascontiguousarray(rgb[s:s + 64])).permute(0, 3, 1, 2).float() / 255.0
+            d = model(x).reshape(len(x), 1, rgb.shape[1], rgb.shape[2]).permute(0, 2, 3, 1).numpy()
+            out[s:s + 64] = (np.clip(np.nan_to_num(d) / max_m, 0, 1) * 255 + 0.5).astype(np.uint8)
+    write_array(tmp / "depth.npy", out)
+    write_array(tmp / "depth_available.npy", rgb_ok.copy())
+
+
+# ------------------------------------------------------------------------------------------ all bags
+def _is_complete(shard_dir: Path, bag: Path, fingerprint: str) -> dict[str, Any] | None:
+    """The shard's metadata if it is finished, from this bag unchanged, with these settings, and verifies."""
+    meta = read_shard_meta(shard_dir)
+    if meta is None or meta.get("settings") != fingerprint:
+        return None
+    src = meta.get("source_file", {})
+    try:
+        files = sorted(p for p in bag.rglob("*") if p.is_file()) if bag.is_dir() else [bag]
+        size = sum(p.stat().st_size for p in files)
+        mtime = max(p.stat().st_mtime_ns for p in files)
+    except OSError:
+        return None
+    if src.get("size") != size or src.get("mtime_ns") != mtime:
+        return None
+    try:
+        return verify_shard_dir(shard_dir)
+    except DatasetIntegrityError as err:
+        log.warning("redoing shard: %s", err)
+        return None
+
+
+def preprocess_bags(
+    bags: Sequence[Path],
+    source: SourceConfig | str,
+    out_dir: Path,
+    *,
+    cfg: PreprocessConfig | None = None,
+    workers: int = 2,
+    progress: bool = True,
+    on_result: Callable[[_BagResult], None] | None = None,
+) -> Path:
+    """Preprocess ``bags`` of one platform into the dataset folder ``out_dir`` and return it.
+
+    Bags run in parallel processes (``workers``). Bad bags are reported (logged and listed under
+    ``errors`` in the manifest) while the others still process; :class:`PreprocessError` is raised
+    only when no bag at all produced data. Rerunning resumes: finished, verified shards are kept.
+    """
+    cfg = cfg or PreprocessConfig()
+    cfg.validate()
+    src = load_source(source)
+    out_dir = Path(out_dir)
+    shards_dir = out_dir / "shards"
+    shards_dir.mkdir(parents=True, exist_ok=True)
+    for leftover in shards_dir.glob(".tmp-*"):
+        shutil.rmtree(leftover, ignore_errors=True)
+    for leftover in out_dir.glob(f".{MANIFEST}.*.tmp"):
+        leftover.unlink(missing_ok=True)
+    bags = [Path(b) for b in bags]
+    if not bags:
+        raise PreprocessError("no bags given")
+    names = [shard_name(b) for b in bags]
+    if len(set(names)) != len(names):
+        raise PreprocessError("the same bag is listed twice")
+    fingerprint = _settings_fingerprint(src, cfg)
+
+    results: dict[str, _BagResult] = {}
+    todo: list[Path] = []
+    for bag, name in zip(bags, names):
+        meta = _is_complete(shards_dir / name, bag, fingerprint)
+        if meta is not None:
+            results[str(bag)] = _BagResult(str(bag), "skipped", list(meta.get("warnings", [])), meta=meta)
+        else:
+            todo.append(bag)
+
+    bar = tqdm(total=len(bags), initial=len(bags) - len(todo), desc=f"preprocess {src.name}", unit="bag",
+               disable=not progress)
+
+    def record(res: _BagResult) -> None:
+        results[res.bag] = res
+        for w in res.warnings:
+            log.warning(w)
+        if res.error:
+            log.error(res.error)
+        if on_result is not None:
+            on_result(res)
+        bar.update(1)
+
+    if workers <= 1 or len(todo) <= 1:
+        for bag in todo:
+            record(process_bag(bag, src, cfg, shards_dir))
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(process_bag, bag, src, cfg, shards_dir): bag for bag in todo}
+            for fut in as_completed(futures):
+                try:
+                    record(fut.result())
+                except Exception as err:  # noqa: BLE001 - a crashed worker is one bag's error
+                    bag = futures[fut]
+                    record(_BagResult(str(bag), "error", error=f"{bag}: worker died ({type(err).__name__}: {err})"))
+    bar.close()
+    for leftover in shards_dir.glob(".tmp-*"):
+        shutil.rmtree(leftover, ignore_errors=True)
+
+    keep_names = {names[i] for i, b in enumerate(bags) if results[str(b)].meta is not None}
+    for d in shards_dir.iterdir():
+        if d.is_dir() and d.name not in keep_names:
+            shutil.rmtree(d, ignore_errors=True)  # stale shards of bags no longer listed or now failing
+    ordered = [results[str(b)] for b in bags]
+    good = [r for r in ordered if r.meta is not None]
+    errors = [r.error for r in ordered if r.error]
+    if not good:
+        raise PreprocessError("no bag could be preprocessed:\n  " + "\n  ".join(errors))
+    write_manifest(out_dir, src, cfg, [r.meta for r in good if r.meta], errors)  # type: ignore[misc]
+    return out_dir
+
+
+def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, shard_metas: list[dict[str, Any]],
+                   errors: list[str], kind: str = "bags", extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Compute label statistics and the default split over all shards and write ``manifest.json``."""
+    raws = [np.load(out_dir / "shards" / m["name"] / "cost_raw.npy", mmap_mode="r") for m in shard_metas]
+    raw = np.concatenate([np.asarray(r).reshape(-1) for r in raws]) if raws else np.zeros(0)
+    stats = cost_statistics(raw, cfg.labels)
+    block = max(1, int(round(cfg.split_block_s * cfg.rate_hz)))
+    val_blocks = compute_split([m["num_frames"] for m in shard_metas], cfg.split_seed, cfg.val_fraction, block)
+    manifest = {
+        "schema_version": SCHEMA_VERSION,
+        "kind": kind,
+        "created_unix": time.time(),
+        "source": {k: v for k, v in source.to_dict().items()},
+        "preprocess": json.loads(json.dumps(asdict(cfg), default=str)),
+        "image_size": cfg.image_size,
+        "rate_hz": cfg.rate_hz,
+        "num_waypoints": cfg.labels.num_waypoints,
+        "waypoint_spacing": cfg.labels.waypoint_spacing,
+        "source_files": [dict(m["source_file"], shard=m["name"]) for m in shard_metas],
+        "shards": shard_metas,
+        "num_frames": int(sum(m["num_frames"] for m in shard_metas)),
+        "label_stats": {"cost": stats},
+        "cost_available": stats is not None,
+        "cost_unknown_value": 0.0,
+        "split": {"seed": cfg.split_seed, "val_fraction": cfg.val_fraction, "block_frames": block,
+                  "val_blocks": val_blocks},
+        "errors": errors,
+        "warnings": [w for m in shard_metas for w in m.get("warnings", [])],
+    }
+    manifest.update(extra or {})
+    atomic_write_json(out_dir / MANIFEST, manifest)
+    stamp = out_dir / ".verified.json"
+    stamp.unlink(missing_ok=True)
+    return manifest

@@ -1,0 +1,277 @@
+"""On-disk dataset format: shards of memory-mapped ``.npy`` arrays plus a checksummed manifest.
+
+Layout of one dataset folder (one per source/platform)::
+
+    <dataset>/manifest.json            schema version, sources, shards, label statistics, split
+    <dataset>/shards/<name>/shard.json per-shard metadata (source file identity, file checksums)
+    <dataset>/shards/<name>/*.npy      per-frame arrays (see SHARD_ARRAYS)
+    <dataset>/.verified.json           size+mtime of files whose sha256 was verified (fast re-open)
+    <dataset>/splits/*.json            train/val splits for seeds other than the manifest's
+
+Everything is written into a temporary name first and renamed into place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+SHARD_META = "shard.json"
+VERIFIED_STAMP = ".verified.json"
+
+#: array name -> (dtype, trailing shape description); ``n`` = frames, ``P`` = points in the shard
+SHARD_ARRAYS: dict[str, str] = {
+    "t_ns": "int64 [n] sample time",
+    "run_id": "int32 [n] continuous run id, -1 = not usable (reversing, pose unknown)",
+    "rgb": "uint8 [n,S,S,3] (only when the source has RGB)",
+    "thermal": "uint8 [n,S,S,1] (only when the source has thermal)",
+    "depth": "uint8 [n,S,S,1] (only with a depth topic or depth model)",
+    "points": "float32 [P,4] x,y,z,intensity, cropped, all frames back to back",
+    "point_offsets": "int64 [n+1] frame i owns points[offsets[i]:offsets[i+1]]",
+    "velocity": "float32 [n] norm of the odometry twist, m/s",
+    "available": "bool [n,4] rgb, thermal, lidar, velocity present and valid",
+    "depth_available": "bool [n]",
+    "waypoints": "float32 [n,N,2] future positions in the robot frame, m",
+    "waypoint_valid": "bool [n]",
+    "cost_raw": "float32 [n,N] band power per waypoint (NaN = unknown), normalised at load time",
+}
+
+
+class DatasetIntegrityError(RuntimeError):
+    """A dataset file is missing, truncated or does not match its checksum; the message names it."""
+
+
+def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
+    """Hex sha256 of a file (streamed; large files never sit in memory)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    """Write JSON to a temporary file in the same folder, fsync, then rename over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=1, sort_keys=True)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_array(path: Path, array: np.ndarray) -> None:
+    """Write an array as ``.npy`` through ``open_memmap`` (no second in-memory copy for big arrays)."""
+    mm = np.lib.format.open_memmap(path, mode="w+", dtype=array.dtype, shape=array.shape)
+    if array.size:
+        mm[...] = array
+    mm.flush()
+    del mm
+
+
+def file_entry(path: Path) -> dict[str, Any]:
+    """Checksum record of one file."""
+    return {"sha256": sha256_file(path), "size": path.stat().st_size}
+
+
+def finish_shard(tmp_dir: Path, final_dir: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """Checksum every array in ``tmp_dir``, write ``shard.json`` and rename the folder to ``final_dir``."""
+    files = {p.name: file_entry(p) for p in sorted(tmp_dir.glob("*.npy"))}
+    meta = dict(meta, files=files, schema_version=SCHEMA_VERSION, name=final_dir.name)
+    atomic_write_json(tmp_dir / SHARD_META, meta)
+    if final_dir.exists():
+        shutil.rmtree(final_dir)
+    os.replace(tmp_dir, final_dir)
+    return meta
+
+
+def read_shard_meta(shard_dir: Path) -> dict[str, Any] | None:
+    """``shard.json`` of a finished shard, or None if missing/unreadable."""
+    try:
+        return json.loads((shard_dir / SHARD_META).read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def verify_files(root: Path, files: Mapping[str, Mapping[str, Any]], stamp: dict[str, Any] | None = None) -> list[str]:
+    """Check sizes and sha256 of ``files`` (relative to ``root``); raise naming the first bad file.
+
+    ``stamp`` maps relative paths to ``[size, mtime_ns, sha256]`` of earlier successful checks; a file
+    whose size, mtime and expected checksum are unchanged is not hashed again (fast path). Returns the
+    relative paths that were hashed now.
+    """
+    hashed = []
+    for rel, entry in files.items():
+        p = root / rel
+        if not p.is_file():
+            raise DatasetIntegrityError(f"{p}: file listed in the manifest is missing")
+        st = p.stat()
+        if st.st_size != entry["size"]:
+            raise DatasetIntegrityError(
+                f"{p}: size {st.st_size} bytes, manifest says {entry['size']} (truncated or modified)"
+            )
+        if stamp is not None and stamp.get(rel) == [st.st_size, st.st_mtime_ns, entry["sha256"]]:
+            continue
+        if sha256_file(p) != entry["sha256"]:
+            raise DatasetIntegrityError(f"{p}: sha256 does not match the manifest (file changed or corrupt)")
+        hashed.append(rel)
+    return hashed
+
+
+def verify_shard_dir(shard_dir: Path) -> dict[str, Any]:
+    """Full checksum verification of one shard against its ``shard.json``; returns the metadata."""
+    meta = read_shard_meta(shard_dir)
+    if meta is None:
+        raise DatasetIntegrityError(f"{shard_dir}: {SHARD_META} is missing or unreadable")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetIntegrityError(f"{shard_dir}: schema version {meta.get('schema_version')} != {SCHEMA_VERSION}")
+    verify_files(shard_dir, meta["files"])
+    return meta
+
+
+# ----------------------------------------------------------------------------------------- reading
+@dataclass
+class Shard:
+    """One shard's arrays, memory-mapped lazily (per process, so DataLoader workers share pages)."""
+
+    root: Path
+    meta: dict[str, Any]
+    _arrays: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.meta["num_frames"])
+
+    def has(self, name: str) -> bool:
+        return f"{name}.npy" in self.meta["files"]
+
+    def array(self, name: str) -> np.ndarray:
+        """Read-only memmap of ``name`` (opened on first use)."""
+        arr = self._arrays.get(name)
+        if arr is None:
+            arr = np.load(self.root / f"{name}.npy", mmap_mode="r")
+            self._arrays[name] = arr
+        return arr
+
+    def __getstate__(self) -> dict[str, Any]:
+        # never pickle memmaps (spawned workers would receive full copies); reopen in the child
+        return {"root": self.root, "meta": self.meta, "_arrays": {}}
+
+
+@dataclass
+class StoredDataset:
+    """An opened, verified dataset folder."""
+
+    root: Path
+    manifest: dict[str, Any]
+    shards: list[Shard]
+
+    @property
+    def name(self) -> str:
+        return str(self.manifest.get("source", {}).get("name", self.root.name))
+
+    @property
+    def num_frames(self) -> int:
+        return sum(s.num_frames for s in self.shards)
+
+
+def _load_stamp(root: Path) -> dict[str, Any]:
+    try:
+        return json.loads((root / VERIFIED_STAMP).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def open_dataset(root: Path | str, verify: bool = True) -> StoredDataset:
+    """Open a dataset folder, checking every listed file (sha256, with a size+mtime fast path)."""
+    root = Path(root)
+    mpath = root / MANIFEST
+    if not mpath.is_file():
+        raise DatasetIntegrityError(f"{root}: no {MANIFEST}; preprocess bags into this folder first")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except ValueError as err:
+        raise DatasetIntegrityError(f"{mpath}: invalid JSON ({err})") from None
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetIntegrityError(
+            f"{mpath}: schema version {manifest.get('schema_version')}, this code reads {SCHEMA_VERSION}"
+        )
+    shards = []
+    all_files: dict[str, Any] = {}
+    for sm in manifest["shards"]:
+        shard_root = root / "shards" / sm["name"]
+        shards.append(Shard(shard_root, sm))
+        for fname, entry in sm["files"].items():
+            all_files[f"shards/{sm['name']}/{fname}"] = entry
+    if verify:
+        stamp = _load_stamp(root)
+        hashed = verify_files(root, all_files, stamp)
+        if hashed:
+            new_stamp = {}
+            for rel, entry in all_files.items():
+                st = (root / rel).stat()
+                new_stamp[rel] = [st.st_size, st.st_mtime_ns, entry["sha256"]]
+            try:
+                atomic_write_json(root / VERIFIED_STAMP, new_stamp)
+            except OSError:
+                pass  # read-only datasets are still usable; they are just hashed on every open
+    return StoredDataset(root, manifest, shards)
+
+
+# ----------------------------------------------------------------------------------------- split
+def compute_split(frames_per_shard: Iterable[int], seed: int, val_fraction: float, block_frames: int) -> list[list[int]]:
+    """Validation blocks ``[[shard, block], ...]``: contiguous ``block_frames`` chunks drawn by ``seed``.
+
+    Splitting by blocks (not single frames) keeps neighbouring, nearly identical frames on one side.
+    At least one block goes to validation whenever there are two or more blocks.
+    """
+    blocks = [(s, b) for s, n in enumerate(frames_per_shard) for b in range(int(np.ceil(n / block_frames)))]
+    if len(blocks) < 2 or val_fraction <= 0:
+        return []
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(blocks))
+    n_val = min(len(blocks) - 1, max(1, int(round(val_fraction * len(blocks)))))
+    return sorted([list(blocks[i]) for i in order[:n_val]])
+
+
+def split_masks(ds: StoredDataset, val_blocks: list[list[int]], block_frames: int) -> list[np.ndarray]:
+    """Per shard, a bool array that is True for validation frames."""
+    masks = [np.zeros(s.num_frames, bool) for s in ds.shards]
+    for s, b in val_blocks:
+        if s < len(masks):
+            masks[s][b * block_frames:(b + 1) * block_frames] = True
+    return masks
+
+
+def load_or_make_split(ds: StoredDataset, seed: int, val_fraction: float) -> list[list[int]]:
+    """The stored split for (seed, val_fraction): the manifest's, a file in ``splits/``, or a new one
+    (written atomically to ``splits/`` so every later run uses the same frames)."""
+    sp = ds.manifest.get("split") or {}
+    block = int(sp.get("block_frames", 40))
+    if sp.get("seed") == seed and abs(float(sp.get("val_fraction", -1)) - val_fraction) < 1e-9:
+        return sp["val_blocks"]
+    path = ds.root / "splits" / f"seed{seed}_val{val_fraction:g}.json"
+    if path.is_file():
+        return json.loads(path.read_text())["val_blocks"]
+    val = compute_split([s.num_frames for s in ds.shards], seed, val_fraction, block)
+    try:
+        atomic_write_json(path, {"seed": seed, "val_fraction": val_fraction, "block_frames": block,
+                                 "val_blocks": val})
+    except OSError:
+        pass
+    return val
