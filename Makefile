@@ -1,0 +1,33 @@
+# mammoth: every paper table is one make target. `make install && make test` on a fresh clone.
+PY      ?= .venv/bin/python
+PIP     ?= .venv/bin/pip
+SCALE   ?= smoke
+export MUJOCO_GL ?= egl
+export PYTHONHASHSEED ?= 0
+
+.PHONY: install test test-fast bench demo lint clean
+
+install: .venv/.installed
+
+.venv/.installed: pyproject.toml
+	python3 -m venv .venv
+	$(PIP) install -q --upgrade pip
+	# The CPU-usable torch/torchvision pair that installs from this machine's disk (see README).
+	$(PIP) install -q torch==2.14.1 torchvision==0.29.1
+	$(PIP) install -q -e '.[dev]'
+	touch $@
+
+test: install
+	$(PY) -m pytest -n 2 --dist loadgroup tests
+
+test-fast: install
+	$(PY) -m pytest -n 2 -m "not slow" tests
+
+bench: install
+	$(PY) -m benchmarks.run
+
+lint: install
+	$(PY) -m ruff check src tests
+
+clean:
+	rm -rf outputs multirun .pytest_cache

@@ -1,0 +1,65 @@
+# Root config of `python train.py`. Every paper row is an `experiment=` file that overrides these defaults.
+defaults:
+  - _self_
+  - paths: default
+  - encoder/rgb: efficientnet_b0
+  - encoder/thermal: efficientnet_b0
+  - encoder/lidar: pointpillars
+  - encoder/velocity: fourier
+  - encoder/depth: efficientnet_b0
+  - encoder/goal: nomad
+  - fusion: moe
+  - router: per_modality
+  - gating: laplace
+  - heuristic: "on"
+  - masking: paper
+  - head: diffusion
+  - data: sim
+  - trainer: cpu
+  - logger: csv
+  - callbacks: default
+  - experiment: null
+  - scale: paper             # after experiment: smoke shrinks every row's schedule alike
+  - optional local: default   # conf/local/default.yaml (git-ignored) for machine-specific overrides
+
+experiment_name: mammoth     # names the run; W&B tags/groups are derived from it
+table: null                  # which paper table a run belongs to (W&B group); set by make targets / sweeps
+seed: 0
+deterministic: false
+ckpt_path: null              # resume a run: ckpt_path=.../checkpoints/last.ckpt
+init_from: null              # fine-tune from a checkpoint's (EMA) policy weights (the *_ft rows)
+validate_only: false
+
+model:
+  modalities: [rgb, thermal, lidar, velocity]
+  context: 4                 # 3 past + current observation per modality (Implementation Details)
+  horizon: 8                 # waypoints per trajectory
+  embed_dim: 256             # token size of every encoder
+  num_samples: 8             # trajectories sampled per step, ranked by predicted cost
+  action:
+    max_step_m: 0.5          # displacement per waypoint that maps to +-1 (0.8 m/s at 4 Hz is 0.2 m)
+
+loss:
+  alpha: 1.0e-4              # distance-loss weight (NoMaD's)
+  beta: 0.99                 # diffusion vs MoE-balance split
+  lambda_aux: 1.0            # scale of CV^2(importance) + CV^2(load)
+
+optim:
+  lr: 1.0e-4                 # paper
+  weight_decay: 0.01
+  betas: [0.9, 0.999]
+  warmup_fraction: 0.05      # linear warm-up over this share of all steps, then cosine decay
+  min_lr_ratio: 0.0
+
+ema:
+  enabled: true
+  decay: 0.999
+
+hydra:
+  run:
+    dir: ${paths.root_dir}/outputs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.root_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:job.num}_${experiment_name}
+  job:
+    chdir: false

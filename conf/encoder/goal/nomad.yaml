@@ -1,0 +1,7 @@
+# @package model.goal
+# NoMaD's goal encoder: the current RGB frame stacked with the goal image (6 channels).
+_target_: mammoth.models.encoders.image.EfficientNetEncoder
+in_channels: 6
+embed_dim: ${model.embed_dim}
+image_size: 96
+pretrained_path: null

@@ -1,0 +1,3 @@
+# @package model
+# No goal token: exploration only.
+goal: null

@@ -1,0 +1,10 @@
+# @package model.encoders.lidar
+# PointPillars on 4-channel points (Implementation Details): 0.32 x 0.32 x 4.0 m voxels, 80 x 112 grid.
+_target_: mammoth.models.encoders.pointpillars.PointPillarsEncoder
+embed_dim: ${model.embed_dim}
+voxel_size: [0.32, 0.32, 4.0]
+x_range: [0.0, 25.6]
+y_range: [-17.92, 17.92]
+z_range: [-2.0, 2.0]
+pillar_channels: 64
+backbone_channels: [64, 128, 256]

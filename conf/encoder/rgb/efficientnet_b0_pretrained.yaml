@@ -1,0 +1,7 @@
+# @package model.encoders.rgb
+# The "Pretrained" ablation (Table IV): torchvision ImageNet weights read from a LOCAL file (no download).
+_target_: mammoth.models.encoders.image.EfficientNetEncoder
+in_channels: 3
+embed_dim: ${model.embed_dim}
+image_size: 96
+pretrained_path: ${oc.env:MAMMOTH_EFFICIENTNET_WEIGHTS,${paths.root_dir}/weights/efficientnet_b0.pth}

@@ -1,0 +1,7 @@
+# @package model.encoders.thermal
+# Thermal LWIR: one channel, EfficientNet-B0 from scratch.
+_target_: mammoth.models.encoders.image.EfficientNetEncoder
+in_channels: 1
+embed_dim: ${model.embed_dim}
+image_size: 96
+pretrained_path: null

@@ -1,0 +1,14 @@
+# @package model.fusion
+# MAMMOTH: 4 layers of self-attention (4 heads) + sparse MoE, 16 experts, top-4 (Implementation Details).
+type: moe
+depth: 4
+heads: 4
+hidden: 1024                # expert hidden width (4x the token size, as a transformer FFN)
+dropout: 0.1
+num_experts: 16
+top_k: 4
+noisy_gating: true          # Shazeer's noisy top-k, training only
+noise_eps: 0.01
+router_init_std: 1.0        # random, never zero, so experts start untied
+router: per_modality        # overwritten by the router group
+gating: laplace             # overwritten by the gating group

@@ -1,0 +1,3 @@
+# @package model.fusion
+# Logits are minus the Euclidean distance between a token and each expert centre.
+gating: laplace

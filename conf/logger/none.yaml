@@ -1,0 +1,2 @@
+# No logger: trainer.logger=false
+_target_: null

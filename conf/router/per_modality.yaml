@@ -1,0 +1,3 @@
+# @package model.fusion
+# One router per modality over a shared expert pool (FuseMoE).
+router: per_modality

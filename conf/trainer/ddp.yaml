@@ -1,0 +1,8 @@
+defaults:
+  - cpu
+  - _self_
+accelerator: gpu
+devices: -1
+strategy: ddp
+precision: bf16-mixed
+sync_batchnorm: true

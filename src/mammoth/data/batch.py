@@ -1,0 +1,119 @@
+"""The batch contract between every data source and the policy.
+
+Every datamodule (bag-derived datasets, the GNM/NoMaD importer, the simulator's embedded data and the
+synthetic test data) yields dictionaries with these keys. ``B`` is the batch size, ``K`` the context
+length (4 in the paper: 3 past + current observation), ``N`` the number of future waypoints (8).
+
+Images are uint8 so that loaders move a quarter of the bytes; the encoders convert and normalise.
+
+========================  ===================  ==================================================
+key                       dtype / shape        meaning
+========================  ===================  ==================================================
+``rgb``                   uint8 [B,K,3,H,W]    RGB context frames (H=W=96), oldest first
+``thermal``               uint8 [B,K,1,H,W]    thermal LWIR frames normalised per source to 0..255
+``depth``                 uint8 [B,K,1,H,W]    optional depth prior (FlowNav), 0..255 over range
+``lidar_points``          float32 [P,4]        x, y, z, intensity of every kept point, flattened
+``lidar_frame``           int64 [P]            which context frame a point belongs to: b*K + k
+``velocity``              float32 [B,K,1]      ego speed (norm of the twist), m/s
+``available``             bool [B,M,K]         data-side availability per modality and frame
+``goal_rgb``              uint8 [B,3,H,W]      goal image
+``goal_available``        bool [B]             a goal image exists for this sample
+``waypoints``             float32 [B,N,2]      future positions in the current robot frame, m
+``cost``                  float32 [B,N]        traversability heuristic per waypoint in [0, 1]
+``distance``              float32 [B]          temporal distance to the goal, in samples
+``action_valid``          bool [B]             the waypoints are a valid action label
+                                               (False for negatives drawn from other runs)
+========================  ===================  ==================================================
+
+``M`` indexes :data:`MODALITIES` in that order. A modality with ``available`` False for a frame is
+masked by the policy exactly as if modality dropout had removed it.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import torch
+
+#: Perception/proprioception modalities, in the order used by every mask tensor.
+MODALITIES: tuple[str, ...] = ("rgb", "thermal", "lidar", "velocity")
+
+IMAGE_KEYS: dict[str, int] = {"rgb": 3, "thermal": 1, "depth": 1}
+
+REQUIRED_KEYS: tuple[str, ...] = (
+    "rgb",
+    "thermal",
+    "lidar_points",
+    "lidar_frame",
+    "velocity",
+    "available",
+    "goal_rgb",
+    "goal_available",
+    "waypoints",
+    "cost",
+    "distance",
+    "action_valid",
+)
+
+
+class BatchError(ValueError):
+    """A batch does not follow the contract above."""
+
+
+def validate_batch(batch: Mapping[str, torch.Tensor], context: int, horizon: int) -> None:
+    """Check keys, dtypes and shapes of a batch; raise :class:`BatchError` naming the first problem."""
+    missing = [k for k in REQUIRED_KEYS if k not in batch]
+    if missing:
+        raise BatchError(f"batch is missing keys {missing}; see mammoth.data.batch for the contract")
+    b = batch["waypoints"].shape[0]
+
+    def expect(key: str, dtype: torch.dtype, shape: tuple[int | None, ...]) -> None:
+        t = batch[key]
+        if t.dtype != dtype:
+            raise BatchError(f"batch['{key}'] has dtype {t.dtype}, expected {dtype}")
+        if t.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, t.shape)):
+            raise BatchError(f"batch['{key}'] has shape {tuple(t.shape)}, expected {shape} (None = any)")
+
+    for key, ch in IMAGE_KEYS.items():
+        if key in batch:
+            expect(key, torch.uint8, (b, context, ch, None, None))
+    expect("goal_rgb", torch.uint8, (b, 3, None, None))
+    expect("lidar_points", torch.float32, (None, 4))
+    expect("lidar_frame", torch.int64, (batch["lidar_points"].shape[0],))
+    expect("velocity", torch.float32, (b, context, 1))
+    expect("available", torch.bool, (b, len(MODALITIES), context))
+    expect("goal_available", torch.bool, (b,))
+    expect("waypoints", torch.float32, (b, horizon, 2))
+    expect("cost", torch.float32, (b, horizon))
+    expect("distance", torch.float32, (b,))
+    expect("action_valid", torch.bool, (b,))
+    frames = batch["lidar_frame"]
+    if frames.numel() and (int(frames.min()) < 0 or int(frames.max()) >= b * context):
+        raise BatchError(f"batch['lidar_frame'] must lie in [0, {b * context}), got {int(frames.max())}")
+
+
+def collate(samples: list[Mapping[str, object]]) -> dict[str, torch.Tensor]:
+    """Stack per-sample dictionaries into a contract batch.
+
+    Each sample holds the batch keys without the leading ``B`` dimension, except that LiDAR comes as
+    ``lidar``: a list of ``K`` float32 ``[P_k, 4]`` tensors (one per context frame), which is flattened into
+    ``lidar_points`` with ``lidar_frame = b * K + k``.
+    """
+    if not samples:
+        raise BatchError("cannot collate an empty list of samples")
+    out: dict[str, torch.Tensor] = {}
+    skip = {"lidar"}
+    for key in samples[0]:
+        if key in skip:
+            continue
+        out[key] = torch.stack([torch.as_tensor(s[key]) for s in samples])
+    points, frames = [], []
+    k = len(samples[0]["lidar"])  # type: ignore[arg-type]
+    for b, s in enumerate(samples):
+        for j, p in enumerate(s["lidar"]):  # type: ignore[union-attr]
+            p = torch.as_tensor(p, dtype=torch.float32)
+            points.append(p)
+            frames.append(torch.full((p.shape[0],), b * k + j, dtype=torch.int64))
+    out["lidar_points"] = torch.cat(points) if points else torch.zeros(0, 4)
+    out["lidar_frame"] = torch.cat(frames) if frames else torch.zeros(0, dtype=torch.int64)
+    return out

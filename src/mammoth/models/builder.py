@@ -1,0 +1,98 @@
+"""Build a :class:`MammothPolicy` from the ``model`` section of the Hydra config."""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from mammoth.models.actions import ActionCodec
+from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer
+from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy
+
+FUSION_TYPES = ("moe", "transformer", "concat")
+ROUTER_TYPES = ("per_modality", "joint")
+MOE_KEYS = ("num_experts", "top_k", "gating", "noisy_gating", "noise_eps", "router_init_std")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot work; the message names the key and the allowed values."""
+
+
+def _as_dict(cfg: Mapping[str, Any] | DictConfig) -> dict:
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+
+
+def validate_model_config(cfg: Mapping[str, Any]) -> None:
+    """Fail fast, before any work, on model settings that cannot work."""
+    mods = list(cfg["modalities"])
+    if not mods:
+        raise ConfigError("model.modalities is empty; pick from " + str(list(POLICY_MODALITIES)))
+    for m in mods:
+        if m not in POLICY_MODALITIES:
+            raise ConfigError(f"model.modalities: unknown modality {m!r}; allowed {list(POLICY_MODALITIES)}")
+        if m not in cfg["encoders"] or cfg["encoders"][m] is None:
+            raise ConfigError(f"model.encoders.{m} is missing for modality {m!r} (pick an encoder/{m}=... config)")
+    f = cfg["fusion"]
+    if f["type"] not in FUSION_TYPES:
+        raise ConfigError(f"model.fusion.type={f['type']!r}; allowed {list(FUSION_TYPES)}")
+    if f["type"] == "moe":
+        if f["router"] not in ROUTER_TYPES:
+            raise ConfigError(f"model.fusion.router={f['router']!r}; allowed {list(ROUTER_TYPES)}")
+        if f["gating"] not in ("laplace", "softmax"):
+            raise ConfigError(f"model.fusion.gating={f['gating']!r}; allowed ['laplace', 'softmax']")
+        if not 1 <= int(f["top_k"]) <= int(f["num_experts"]):
+            raise ConfigError(f"model.fusion.top_k={f['top_k']} must be in [1, model.fusion.num_experts={f['num_experts']}]")
+    if f["type"] != "concat" and cfg["embed_dim"] % f["heads"]:
+        raise ConfigError(f"model.embed_dim={cfg['embed_dim']} must be divisible by model.fusion.heads={f['heads']}")
+    if cfg["ranking"] not in ("cost", "first"):
+        raise ConfigError(f"model.ranking={cfg['ranking']!r}; allowed ['cost', 'first']")
+    if cfg["ranking"] == "cost" and not cfg["heuristic"]:
+        raise ConfigError("model.ranking=cost needs model.heuristic=true (heuristic=on); use model.ranking=first with heuristic=off")
+    levels = len(cfg["head"].get("down_dims", (64, 128, 256))) - 1
+    if cfg["horizon"] % (2**levels):
+        raise ConfigError(f"model.horizon={cfg['horizon']} must be divisible by {2**levels} (the U-Net downsamples it {levels}x)")
+    for key in ("context", "horizon", "num_samples"):
+        if int(cfg[key]) < 1:
+            raise ConfigError(f"model.{key}={cfg[key]} must be >= 1")
+
+
+def router_layout(modalities: list[str], context: int, router: str) -> tuple[torch.Tensor, int]:
+    """Router id of every token position and the number of routers.
+
+    ``per_modality``: one router per modality (the paper's four) plus one for the goal and readout tokens,
+    which the paper does not assign; ``joint``: a single router for every token.
+    """
+    if router == "joint":
+        return torch.zeros(len(modalities) * context + 2, dtype=torch.long), 1
+    ids = [i for i in range(len(modalities)) for _ in range(context)] + [len(modalities)] * 2
+    return torch.tensor(ids, dtype=torch.long), len(modalities) + 1
+
+
+def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
+    """Instantiate encoders, fusion, head and codec for the configured modalities."""
+    cfg = _as_dict(model_cfg)
+    validate_model_config(cfg)
+    mods, dim, k = list(cfg["modalities"]), int(cfg["embed_dim"]), int(cfg["context"])
+    encoders = {m: instantiate(cfg["encoders"][m]) for m in mods}
+    goal = instantiate(cfg["goal"]) if cfg.get("goal") else None
+    f = cfg["fusion"]
+    router_ids, num_routers = router_layout(mods, k, f.get("router", "joint"))
+    if f["type"] == "concat":
+        fusion = ConcatFusion(dim, len(mods) * k + 2, int(f["hidden"]), float(f["dropout"]))
+    else:
+        moe = {key: f[key] for key in MOE_KEYS} if f["type"] == "moe" else {}
+        fusion = FusionTransformer(
+            dim, int(f["depth"]), int(f["heads"]), "moe" if f["type"] == "moe" else "dense",
+            int(f["hidden"]), float(f["dropout"]), num_routers, **moe,
+        )
+    codec = ActionCodec(float(cfg["action"]["max_step_m"]), bool(cfg["heuristic"]))
+    head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
+    return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids)
+
+
+def count_parameters(module: torch.nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)

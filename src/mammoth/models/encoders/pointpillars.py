@@ -1,0 +1,113 @@
+"""PointPillars LiDAR encoder in pure PyTorch (no compiled ops), distilled into one token per scan.
+
+Points are grouped into vertical pillars on a bird's-eye-view grid, each point is decorated with its offsets
+from the pillar's mean and centre (Lang et al., 2019), a shared linear layer + max over the pillar gives a
+pillar feature, the pillars are scattered onto a BEV canvas and a small 2-D CNN pools it into one vector.
+Everything is vectorised with scatter operations: there is no per-point or per-pillar Python loop and no
+cap on points per pillar.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class PointPillarsEncoder(nn.Module):
+    """Encode flattened point clouds ``[P, 4]`` (x, y, z, intensity) of ``num_frames`` scans.
+
+    Defaults are the paper's: voxel (0.32, 0.32, 4.0) m, x in [0, 25.6] m, y in [-17.92, 17.92] m, i.e. an
+    80 x 112 grid with a single vertical bin.
+    """
+
+    def __init__(
+        self,
+        embed_dim: int = 256,
+        voxel_size: Sequence[float] = (0.32, 0.32, 4.0),
+        x_range: Sequence[float] = (0.0, 25.6),
+        y_range: Sequence[float] = (-17.92, 17.92),
+        z_range: Sequence[float] = (-2.0, 2.0),
+        pillar_channels: int = 64,
+        backbone_channels: Sequence[int] = (64, 128, 256),
+    ) -> None:
+        super().__init__()
+        self.vx, self.vy = float(voxel_size[0]), float(voxel_size[1])
+        self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
+        self.nx = int(round((x_range[1] - x_range[0]) / self.vx))
+        self.ny = int(round((y_range[1] - y_range[0]) / self.vy))
+        self.pillar_channels = pillar_channels
+        self.pfn = nn.Linear(9, pillar_channels, bias=False)
+        self.pfn_norm = nn.BatchNorm1d(pillar_channels)
+        layers: list[nn.Module] = []
+        c_in = pillar_channels
+        for c_out in backbone_channels:
+            layers += [
+                nn.Conv2d(c_in, c_out, 3, stride=2, padding=1, bias=False),
+                nn.BatchNorm2d(c_out),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(c_out, c_out, 3, padding=1, bias=False),
+                nn.BatchNorm2d(c_out),
+                nn.ReLU(inplace=True),
+            ]
+            c_in = c_out
+        self.backbone = nn.Sequential(*layers)
+        self.proj = nn.Linear(2 * c_in, embed_dim)
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(ny, nx) cells of the BEV grid."""
+        return self.ny, self.nx
+
+    def crop(self, points: torch.Tensor, frame: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keep finite points inside the configured range."""
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        keep = (
+            torch.isfinite(points).all(dim=1)
+            & (x >= self.x_range[0]) & (x < self.x_range[1])
+            & (y >= self.y_range[0]) & (y < self.y_range[1])
+            & (z >= self.z_range[0]) & (z < self.z_range[1])
+        )
+        return points[keep], frame[keep]
+
+    def bev(self, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
+        """Pillarise points into a ``[num_frames, C, ny, nx]`` BEV canvas."""
+        points, frame = self.crop(points.float(), frame)
+        dev = points.device
+        canvas = torch.zeros(num_frames * self.ny * self.nx, self.pillar_channels, device=dev, dtype=self.pfn.weight.dtype)
+        if points.shape[0] == 0:
+            return canvas.view(num_frames, self.ny, self.nx, -1).permute(0, 3, 1, 2)
+        ix = ((points[:, 0] - self.x_range[0]) / self.vx).long().clamp_(0, self.nx - 1)
+        iy = ((points[:, 1] - self.y_range[0]) / self.vy).long().clamp_(0, self.ny - 1)
+        cell = (frame * self.ny + iy) * self.nx + ix
+        pillars, inverse = torch.unique(cell, return_inverse=True)
+        n_pillars = pillars.shape[0]
+        counts = torch.zeros(n_pillars, device=dev).index_add_(0, inverse, torch.ones_like(points[:, 0]))
+        sums = torch.zeros(n_pillars, 3, device=dev).index_add_(0, inverse, points[:, :3])
+        mean = sums / counts.unsqueeze(1)
+        centre_x = (ix.float() + 0.5) * self.vx + self.x_range[0]
+        centre_y = (iy.float() + 0.5) * self.vy + self.y_range[0]
+        decorated = torch.cat(
+            [
+                points,
+                points[:, :3] - mean[inverse],
+                (points[:, 0] - centre_x).unsqueeze(1),
+                (points[:, 1] - centre_y).unsqueeze(1),
+            ],
+            dim=1,
+        )
+        feat = torch.relu(self.pfn_norm(self.pfn(decorated)))
+        pillar_feat = torch.zeros(n_pillars, self.pillar_channels, device=dev, dtype=feat.dtype)
+        pillar_feat.scatter_reduce_(0, inverse.unsqueeze(1).expand_as(feat), feat, reduce="amax", include_self=False)
+        canvas = canvas.to(feat.dtype)
+        canvas[pillars] = pillar_feat
+        return canvas.view(num_frames, self.ny, self.nx, -1).permute(0, 3, 1, 2)
+
+    def forward(self, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
+        """``points [P,4]``, ``frame [P]`` in ``[0, num_frames)`` -> ``[num_frames, embed_dim]``."""
+        if num_frames == 0:
+            return points.new_zeros((0, self.proj.out_features))
+        x = self.backbone(self.bev(points, frame, num_frames))
+        pooled = torch.cat([x.amax(dim=(2, 3)), x.mean(dim=(2, 3))], dim=1)
+        return self.proj(pooled)

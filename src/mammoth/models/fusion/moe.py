@@ -1,0 +1,180 @@
+"""Sparse Mixture-of-Experts with per-modality routers, Laplace or softmax gating and noisy top-k.
+
+Follows FuseMoE (Han et al., 2024) as used by MAMMOTH (Methodology, "Synergistic Multi-Modal Fusion"):
+several routers share one pool of experts; each token is routed by the router of its modality.
+
+Known traps of public copies that this module avoids, each covered by a test:
+* the balance loss is returned (and added to the total loss by the LightningModule), never dropped;
+* the noise scale is only used in training, so eval mode never divides by a zero noise std;
+* routers start from random (not zero) weights, so experts are not tied at initialisation;
+* only the chosen experts compute for a token (sort-and-pad + one batched matmul), never compute-all-then-mask.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.distributions.normal import Normal
+
+
+@dataclass
+class RoutingStats:
+    """What one MoE call did: used for the auxiliary loss and for logging expert load per router."""
+
+    aux_loss: torch.Tensor  # CV^2(importance) + CV^2(load), unscaled by lambda_aux
+    counts: torch.Tensor  # [num_routers, num_experts] tokens dispatched (no gradient)
+
+
+def cv_squared(values: torch.Tensor, eps: float = 1e-10) -> torch.Tensor:
+    """Squared coefficient of variation ``var / mean^2`` (0 for a single expert)."""
+    if values.numel() <= 1:
+        return values.new_zeros(())
+    values = values.float()
+    return values.var(unbiased=False) / (values.mean() ** 2 + eps)
+
+
+class Router(nn.Module):
+    """A bank of routers (one per modality, or a single joint one) producing gating logits."""
+
+    def __init__(self, dim: int, num_experts: int, num_routers: int, gating: str, init_std: float) -> None:
+        super().__init__()
+        if gating not in ("laplace", "softmax"):
+            raise ValueError(f"model.fusion.gating must be 'laplace' or 'softmax', got {gating!r}")
+        self.gating = gating
+        # Laplace: weights are expert centres in token space; softmax: weights are linear logit projections.
+        self.weight = nn.Parameter(torch.randn(num_routers, num_experts, dim) * init_std)
+        # Shazeer's learned noise scale; zero init means softplus(0) = 0.69 at start, which does not tie experts.
+        self.noise_weight = nn.Parameter(torch.zeros(num_routers, num_experts, dim))
+
+    def logits(self, x: torch.Tensor, router_ids: torch.Tensor) -> torch.Tensor:
+        """``x [T, D]``, ``router_ids [T]`` -> clean logits ``[T, E]``."""
+        w = self.weight[router_ids]  # [T, E, D]
+        if self.gating == "laplace":
+            # -||x - c_e||_2, computed via the expansion for memory; clamp guards sqrt at zero.
+            sq = (x * x).sum(-1, keepdim=True) - 2 * torch.einsum("td,ted->te", x, w) + (w * w).sum(-1)
+            return -sq.clamp_min(1e-12).sqrt()
+        return torch.einsum("td,ted->te", x, w)
+
+    def noise_std(self, x: torch.Tensor, router_ids: torch.Tensor, eps: float) -> torch.Tensor:
+        return nn.functional.softplus(torch.einsum("td,ted->te", x, self.noise_weight[router_ids])) + eps
+
+
+class SparseMoE(nn.Module):
+    """Top-k sparse MoE feed-forward layer over a shared pool of GELU MLP experts.
+
+    Args:
+        dim: token size.
+        num_experts: size of the shared expert pool (16 in the paper).
+        top_k: experts per token (4 in the paper).
+        hidden: expert hidden width.
+        num_routers: routers sharing the pool (one per modality; 1 for the joint-router ablation).
+        gating: ``"laplace"`` (paper) or ``"softmax"``.
+        noisy_gating: add Shazeer's learned Gaussian noise to the logits in training.
+        noise_eps: floor of the noise std.
+        router_init_std: std of the random router initialisation.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_experts: int = 16,
+        top_k: int = 4,
+        hidden: int = 1024,
+        num_routers: int = 1,
+        gating: str = "laplace",
+        noisy_gating: bool = True,
+        noise_eps: float = 1e-2,
+        router_init_std: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if not 1 <= top_k <= num_experts:
+            raise ValueError(f"model.fusion.top_k={top_k} must be in [1, num_experts={num_experts}]")
+        self.num_experts, self.top_k, self.noisy_gating, self.noise_eps = num_experts, top_k, noisy_gating, noise_eps
+        self.num_routers = num_routers
+        self.router = Router(dim, num_experts, num_routers, gating, router_init_std)
+        self.w1 = nn.Parameter(torch.empty(num_experts, dim, hidden))
+        self.b1 = nn.Parameter(torch.zeros(num_experts, hidden))
+        self.w2 = nn.Parameter(torch.empty(num_experts, hidden, dim))
+        self.b2 = nn.Parameter(torch.zeros(num_experts, dim))
+        nn.init.normal_(self.w1, std=dim**-0.5)
+        nn.init.normal_(self.w2, std=hidden**-0.5)
+
+    # ----------------------------------------------------------------------------------------- routing
+    def route(self, x: torch.Tensor, router_ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Return ``(topk_idx [T,k], topk_gates [T,k], importance [E], load [E])``."""
+        clean = self.router.logits(x, router_ids)
+        noisy_training = self.training and self.noisy_gating
+        if noisy_training:
+            std = self.router.noise_std(x, router_ids, self.noise_eps)
+            logits = clean + torch.randn_like(clean) * std
+        else:
+            logits = clean
+        k = self.top_k
+        take = min(k + 1, self.num_experts)
+        top_vals, top_idx = logits.topk(take, dim=-1)
+        topk_idx, topk_vals = top_idx[:, :k], top_vals[:, :k]
+        gates = torch.softmax(topk_vals, dim=-1)
+        importance = torch.zeros(x.shape[0], self.num_experts, device=x.device, dtype=gates.dtype)
+        importance = importance.scatter(1, topk_idx, gates).sum(0)
+        if noisy_training and k < self.num_experts:
+            load = self._smooth_load(clean, logits, std, top_vals)
+        else:
+            load = torch.zeros(self.num_experts, device=x.device).index_add_(
+                0, topk_idx.reshape(-1), torch.ones(topk_idx.numel(), device=x.device)
+            )
+        return topk_idx, gates, importance, load
+
+    def _smooth_load(self, clean: torch.Tensor, noisy: torch.Tensor, std: torch.Tensor, top_vals: torch.Tensor) -> torch.Tensor:
+        """Shazeer et al. (2017) differentiable load: P(expert stays in the top-k under fresh noise)."""
+        k = self.top_k
+        threshold_if_in = top_vals[:, k : k + 1]  # the (k+1)-th value: what an in-expert must beat
+        threshold_if_out = top_vals[:, k - 1 : k]  # the k-th value: what an out-expert must beat
+        normal = Normal(torch.zeros((), device=clean.device), torch.ones((), device=clean.device))
+        is_in = noisy > threshold_if_in
+        prob_if_in = normal.cdf((clean - threshold_if_in) / std)
+        prob_if_out = normal.cdf((clean - threshold_if_out) / std)
+        return torch.where(is_in, prob_if_in, prob_if_out).sum(0)
+
+    # ----------------------------------------------------------------------------------------- experts
+    def _experts_sparse(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
+        """Sort tokens by expert, pad each expert's group to the largest one and run one batched matmul."""
+        t, k = topk_idx.shape
+        flat_expert = topk_idx.reshape(-1)
+        order = torch.argsort(flat_expert, stable=True)
+        expert_sorted = flat_expert[order]
+        token_sorted = torch.div(order, k, rounding_mode="floor")
+        counts = torch.bincount(expert_sorted, minlength=self.num_experts)
+        starts = torch.cumsum(counts, 0) - counts
+        pos = torch.arange(t * k, device=x.device) - starts[expert_sorted]
+        capacity = int(counts.max())
+        buf = x.new_zeros(self.num_experts, capacity, x.shape[1])
+        buf[expert_sorted, pos] = x[token_sorted]
+        h = nn.functional.gelu(torch.baddbmm(self.b1.unsqueeze(1), buf, self.w1))
+        y = torch.baddbmm(self.b2.unsqueeze(1), h, self.w2)
+        contrib = y[expert_sorted, pos] * gates.reshape(-1)[order].unsqueeze(1).to(y.dtype)
+        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib)
+
+    def experts_dense_reference(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
+        """Every expert on every token, combined with the sparse gates: a slow reference for tests only."""
+        h = nn.functional.gelu(torch.einsum("td,edh->teh", x, self.w1) + self.b1)
+        y = torch.einsum("teh,ehd->ted", h, self.w2) + self.b2
+        dense_gates = torch.zeros(x.shape[0], self.num_experts, device=x.device, dtype=y.dtype)
+        dense_gates.scatter_(1, topk_idx, gates.to(y.dtype))
+        return (y * dense_gates.unsqueeze(-1)).sum(1)
+
+    def forward(self, x: torch.Tensor, router_ids: torch.Tensor) -> tuple[torch.Tensor, RoutingStats]:
+        """``x [T, D]`` (only tokens that take part), ``router_ids [T]`` -> ``(y [T, D], stats)``."""
+        if self.num_routers == 1:
+            router_ids = torch.zeros_like(router_ids)
+        if x.shape[0] == 0:
+            zero = x.new_zeros(())
+            return x, RoutingStats(zero, torch.zeros(self.num_routers, self.num_experts, device=x.device))
+        topk_idx, gates, importance, load = self.route(x, router_ids)
+        y = self._experts_sparse(x, topk_idx, gates)
+        with torch.no_grad():
+            counts = torch.zeros(self.num_routers, self.num_experts, device=x.device)
+            flat = router_ids.unsqueeze(1).expand_as(topk_idx) * self.num_experts + topk_idx
+            counts.view(-1).index_add_(0, flat.reshape(-1), torch.ones(flat.numel(), device=x.device))
+        return y, RoutingStats(cv_squared(importance) + cv_squared(load), counts)

@@ -1,0 +1,152 @@
+"""Trajectory generators conditioned on the fused context: DDPM (MAMMOTH, NoMaD) and flow matching (FlowNav).
+
+Both generate ``num_samples`` normalised action sequences ``[B, S, T, C]`` per observation, batching every
+sample of every observation through the U-Net in a single call per denoising step. All randomness can be
+passed in as a ``noise`` tensor so that exported models can be compared bit-for-bit with this one.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from mammoth.models.heads.unet1d import ConditionalUnet1D
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the samples where ``weight`` is 1 (per-sample mean first, then masked mean)."""
+    per_sample = ((pred - target) ** 2).flatten(1).mean(1)
+    w = weight.to(per_sample.dtype)
+    return (per_sample * w).sum() / w.sum().clamp_min(1.0)
+
+
+class DDPMHead(nn.Module):
+    """Conditional DDPM over action sequences with epsilon prediction.
+
+    The noise schedule comes from diffusers' ``DDPMScheduler`` (``squaredcos_cap_v2``, i.e. the cosine schedule
+    of the paper, T = 10, sample clipping to [-1, 1]); the reverse step is re-implemented on tensors so that it
+    batches, exports and accepts explicit noise. A test checks it equals ``DDPMScheduler.step``.
+    """
+
+    def __init__(
+        self,
+        action_dim: int,
+        horizon: int,
+        cond_dim: int,
+        num_train_timesteps: int = 10,
+        beta_schedule: str = "squaredcos_cap_v2",
+        clip_sample: bool = True,
+        down_dims: tuple[int, ...] = (64, 128, 256),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 256,
+    ) -> None:
+        super().__init__()
+        from diffusers import DDPMScheduler
+
+        self.scheduler_config = dict(
+            num_train_timesteps=num_train_timesteps,
+            beta_schedule=beta_schedule,
+            clip_sample=clip_sample,
+            prediction_type="epsilon",
+        )
+        sched = DDPMScheduler(**self.scheduler_config)
+        self.action_dim, self.horizon, self.steps, self.clip_sample = action_dim, horizon, num_train_timesteps, clip_sample
+        ac = sched.alphas_cumprod.float()
+        self.register_buffer("alphas_cumprod", ac, persistent=False)
+        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups)
+
+    @property
+    def noise_shape_steps(self) -> int:
+        """Number of noise tensors one sampling run consumes (initial sample + one per stochastic step)."""
+        return self.steps + 1
+
+    def loss(self, cond: torch.Tensor, x0: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """Epsilon-prediction loss (paper Eq. 1) over samples with ``weight`` 1."""
+        t = torch.randint(0, self.steps, (x0.shape[0],), device=x0.device)
+        eps = torch.randn_like(x0)
+        a = self.alphas_cumprod[t].view(-1, 1, 1)
+        xt = a.sqrt() * x0 + (1 - a).sqrt() * eps
+        return masked_mse(self.net(xt, t, cond), eps, weight)
+
+    def step(self, eps: torch.Tensor, t: int, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """One DDPM reverse step ``x_t -> x_{t-1}`` (fixed-small variance, as diffusers' default)."""
+        a_t = self.alphas_cumprod[t]
+        a_prev = self.alphas_cumprod[t - 1] if t > 0 else torch.ones((), device=x.device)
+        beta_t = 1 - a_t
+        alpha_step = a_t / a_prev
+        x0 = (x - beta_t.sqrt() * eps) / a_t.sqrt()
+        if self.clip_sample:
+            x0 = x0.clamp(-1.0, 1.0)
+        mean = (a_prev.sqrt() * (1 - alpha_step) / beta_t) * x0 + (alpha_step.sqrt() * (1 - a_prev) / beta_t) * x
+        if t == 0:
+            return mean
+        var = ((1 - a_prev) / (1 - a_t) * (1 - alpha_step)).clamp_min(1e-20)
+        return mean + var.sqrt() * noise
+
+    def sample(
+        self,
+        cond: torch.Tensor,
+        num_samples: int,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Draw ``num_samples`` action sequences per condition row -> ``[B, S, T, C]`` (normalised)."""
+        b = cond.shape[0]
+        shape = (self.noise_shape_steps, b * num_samples, self.horizon, self.action_dim)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=cond.device if generator is None else "cpu").to(cond.device)
+        cond = cond.repeat_interleave(num_samples, dim=0)
+        x = noise[0]
+        for i, t in enumerate(range(self.steps - 1, -1, -1)):
+            eps = self.net(x, torch.full((1,), t, device=cond.device, dtype=torch.long), cond)
+            x = self.step(eps, t, x, noise[i + 1])
+        return x.view(b, num_samples, self.horizon, self.action_dim)
+
+
+class FlowMatchingHead(nn.Module):
+    """Conditional flow matching (FlowNav): learn the velocity from noise to data, integrate with Euler steps."""
+
+    def __init__(
+        self,
+        action_dim: int,
+        horizon: int,
+        cond_dim: int,
+        num_integration_steps: int = 10,
+        time_scale: float = 100.0,
+        down_dims: tuple[int, ...] = (64, 128, 256),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 256,
+    ) -> None:
+        super().__init__()
+        self.action_dim, self.horizon, self.steps, self.time_scale = action_dim, horizon, num_integration_steps, time_scale
+        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups)
+
+    @property
+    def noise_shape_steps(self) -> int:
+        return 1
+
+    def loss(self, cond: torch.Tensor, x1: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        x0 = torch.randn_like(x1)
+        t = torch.rand(x1.shape[0], device=x1.device)
+        xt = (1 - t.view(-1, 1, 1)) * x0 + t.view(-1, 1, 1) * x1
+        return masked_mse(self.net(xt, t * self.time_scale, cond), x1 - x0, weight)
+
+    def sample(
+        self,
+        cond: torch.Tensor,
+        num_samples: int,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        b = cond.shape[0]
+        shape = (1, b * num_samples, self.horizon, self.action_dim)
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=cond.device if generator is None else "cpu").to(cond.device)
+        cond = cond.repeat_interleave(num_samples, dim=0)
+        x, dt = noise[0], 1.0 / self.steps
+        for i in range(self.steps):
+            t = torch.full((1,), i * dt * self.time_scale, device=cond.device)
+            x = x + dt * self.net(x, t, cond)
+        return x.clamp(-1.0, 1.0).view(b, num_samples, self.horizon, self.action_dim)

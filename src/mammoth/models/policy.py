@@ -1,0 +1,184 @@
+"""The MAMMOTH policy: per-modality encoders -> tokens -> fusion -> diffusion head + distance head.
+
+Token layout (``S = len(modalities) * K + goal + 1``): ``K`` context tokens for every modality in order,
+the goal token (NoMaD-style: current RGB frame stacked with the goal image), and a learned readout token
+that is never masked, so attention always has a key and pooling a token even when every input is gone.
+Every token gets a modality embedding and context tokens a time embedding.
+
+Only frames that take part are encoded: a masked or unavailable frame is never fed to its encoder and its
+token is excluded from attention, routing, load statistics and pooling. Changing its input therefore changes
+nothing (tested with a max abs difference of exactly 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import torch
+from torch import nn
+
+from mammoth.data.batch import MODALITIES
+from mammoth.models.actions import ActionCodec
+from mammoth.models.fusion.transformer import FusionOutput
+
+#: Modalities a policy may use: the dataset's four plus FlowNav's depth prior (present iff ``depth`` is in the batch).
+POLICY_MODALITIES: tuple[str, ...] = (*MODALITIES, "depth")
+IMAGE_MODALITIES = ("rgb", "thermal", "depth")
+
+
+@dataclass
+class Prediction:
+    """What the policy proposes for each observation in a batch."""
+
+    trajectories: torch.Tensor  # [B, S, T, 2] metres, robot frame
+    costs: torch.Tensor | None  # [B, S, T] predicted traversability, None without the heuristic
+    chosen_index: torch.Tensor  # [B]
+    chosen: torch.Tensor  # [B, T, 2]
+    distance: torch.Tensor  # [B] predicted temporal distance to the goal (meaningful in goal mode)
+    expert_counts: torch.Tensor | None  # [layers, routers, experts]
+
+
+class MammothPolicy(nn.Module):
+    """Multi-modal goal-masked generative navigation policy (also NoMaD/FlowNav/baselines by config)."""
+
+    def __init__(
+        self,
+        modalities: list[str],
+        encoders: Mapping[str, nn.Module],
+        goal_encoder: nn.Module | None,
+        fusion: nn.Module,
+        head: nn.Module,
+        codec: ActionCodec,
+        embed_dim: int,
+        context: int,
+        horizon: int,
+        ranking: str,
+        router_ids: torch.Tensor,
+    ) -> None:
+        super().__init__()
+        unknown = [m for m in modalities if m not in POLICY_MODALITIES]
+        if unknown:
+            raise ValueError(f"model.modalities has unknown modality {unknown}; allowed: {list(POLICY_MODALITIES)}")
+        if ranking not in ("cost", "first"):
+            raise ValueError(f"model.ranking must be 'cost' or 'first', got {ranking!r}")
+        if ranking == "cost" and not codec.heuristic:
+            raise ValueError("model.ranking=cost needs the traversability heuristic: set heuristic=on or model.ranking=first")
+        self.modalities = list(modalities)
+        self.encoders = nn.ModuleDict({m: encoders[m] for m in modalities})
+        self.goal_encoder = goal_encoder
+        self.fusion, self.head, self.codec = fusion, head, codec
+        self.embed_dim, self.context, self.horizon, self.ranking = embed_dim, context, horizon, ranking
+        n_types = len(modalities) + 2  # + goal + readout
+        self.type_embed = nn.Parameter(torch.randn(n_types, embed_dim) * 0.02)
+        self.time_embed = nn.Parameter(torch.randn(context, embed_dim) * 0.02)
+        self.readout = nn.Parameter(torch.randn(embed_dim) * 0.02)
+        self.distance_head = nn.Sequential(
+            nn.Linear(embed_dim, embed_dim // 4), nn.ReLU(), nn.Linear(embed_dim // 4, embed_dim // 16), nn.ReLU(),
+            nn.Linear(embed_dim // 16, 1),
+        )
+        self.register_buffer("router_ids", router_ids, persistent=False)
+
+    # ---------------------------------------------------------------------------------------- masks
+    @property
+    def num_tokens(self) -> int:
+        return len(self.modalities) * self.context + 2
+
+    def availability(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Data-side availability ``[B, M_policy, K]`` for this policy's modalities."""
+        avail = batch["available"]
+        cols = []
+        for m in self.modalities:
+            if m == "depth":
+                if "depth" not in batch:
+                    raise KeyError("this policy uses the 'depth' modality (FlowNav) but the batch has no 'depth' key")
+                cols.append(torch.ones_like(avail[:, 0]))
+            else:
+                cols.append(avail[:, MODALITIES.index(m)])
+        return torch.stack(cols, dim=1)
+
+    # ---------------------------------------------------------------------------------------- encode
+    def _encode_frames(self, m: str, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> torch.Tensor:
+        """Encode the kept frames of modality ``m``; ``keep [B, K]`` -> tokens ``[B, K, D]`` (zeros elsewhere)."""
+        b, k = keep.shape
+        flat_keep = keep.reshape(-1)
+        idx = flat_keep.nonzero(as_tuple=True)[0]
+        out = self.readout.new_zeros(b * k, self.embed_dim)
+        enc = self.encoders[m]
+        if m in IMAGE_MODALITIES:
+            imgs = batch[m].flatten(0, 1)
+            enc_out = enc(imgs[idx])
+        elif m == "velocity":
+            enc_out = enc(batch["velocity"].reshape(b * k, -1)[idx])
+        elif m == "lidar":
+            remap = torch.full((b * k,), -1, dtype=torch.long, device=keep.device)
+            remap[idx] = torch.arange(idx.numel(), device=keep.device)
+            point_frame = remap[batch["lidar_frame"]]
+            sel = point_frame >= 0
+            enc_out = enc(batch["lidar_points"][sel], point_frame[sel], idx.numel())
+        else:  # pragma: no cover - guarded in __init__
+            raise KeyError(m)
+        out[idx] = enc_out.to(out.dtype)
+        return out.view(b, k, self.embed_dim)
+
+    def tokens(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor):
+        """Build ``(tokens [B, S, D], valid [B, S])`` from a batch and the final keep masks."""
+        b = keep.shape[0]
+        parts, valid = [], []
+        for i, m in enumerate(self.modalities):
+            tok = self._encode_frames(m, batch, keep[:, i]) + self.type_embed[i] + self.time_embed
+            parts.append(tok)
+            valid.append(keep[:, i])
+        goal_tok = self.readout.new_zeros(b, self.embed_dim)
+        if self.goal_encoder is not None:
+            goal_keep = goal_keep & batch["goal_available"]
+            idx = goal_keep.nonzero(as_tuple=True)[0]
+            if idx.numel():
+                current = batch["rgb"][:, -1]
+                if "rgb" in self.modalities:  # a masked current frame must not leak through the goal encoder
+                    current = current * keep[:, self.modalities.index("rgb"), -1].view(-1, 1, 1, 1).to(current.dtype)
+                stacked = torch.cat([current, batch["goal_rgb"]], dim=1)[idx]
+                goal_tok[idx] = self.goal_encoder(stacked).to(goal_tok.dtype)
+        else:
+            goal_keep = torch.zeros_like(goal_keep)
+        n = len(self.modalities)
+        parts.append((goal_tok + self.type_embed[n]).unsqueeze(1))
+        parts.append((self.readout + self.type_embed[n + 1]).expand(b, 1, -1))
+        valid.append(goal_keep.unsqueeze(1))
+        valid.append(torch.ones(b, 1, dtype=torch.bool, device=keep.device))
+        return torch.cat(parts, dim=1), torch.cat(valid, dim=1)
+
+    def condition(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor) -> FusionOutput:
+        """Fused context ``[B, D]`` (and MoE statistics) for the given keep masks."""
+        tokens, valid = self.tokens(batch, keep, goal_keep)
+        return self.fusion(tokens, valid, self.router_ids)
+
+    # ---------------------------------------------------------------------------------------- heads
+    def rank(self, costs: torch.Tensor | None, num_samples: int, batch_size: int, device) -> torch.Tensor:
+        """Index of the chosen sample: lowest mean predicted cost; sample 0 (a random draw) without heuristic."""
+        if self.ranking == "cost" and costs is not None:
+            return costs.mean(-1).argmin(-1)
+        return torch.zeros(batch_size, dtype=torch.long, device=device)
+
+    @torch.no_grad()
+    def predict(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        keep: torch.Tensor,
+        goal_keep: torch.Tensor,
+        num_samples: int = 8,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Prediction:
+        """Sample ``num_samples`` trajectories per observation, rank them and predict the goal distance."""
+        fused = self.condition(batch, keep, goal_keep)
+        return self.predict_from_context(fused, num_samples, noise, generator)
+
+    def predict_from_context(self, fused: FusionOutput, num_samples: int, noise=None, generator=None) -> Prediction:
+        z = self.head.sample(fused.context, num_samples, noise=noise, generator=generator)
+        waypoints, costs = self.codec.decode(z)
+        b = z.shape[0]
+        chosen_index = self.rank(costs, num_samples, b, z.device)
+        chosen = waypoints[torch.arange(b, device=z.device), chosen_index]
+        distance = self.distance_head(fused.context).squeeze(-1)
+        return Prediction(waypoints, costs, chosen_index, chosen, distance, fused.expert_counts)

@@ -1,0 +1,209 @@
+"""The one LightningModule that trains every MAMMOTH variant and baseline.
+
+Loss (paper, Sec. "Loss function"):
+    L = alpha * L_dist + (1 - alpha) * beta * L_diff + (1 - beta) * L_MoE,
+    L_MoE = lambda_aux * (CV^2(importance) + CV^2(load))      (averaged over MoE layers)
+Defaults (``conf/config.yaml``): alpha = 1e-4 (NoMaD's value: the distance target is in samples, up to 20, so
+its squared error is two orders larger than the noise loss), beta = 0.99 and lambda_aux = 1.0, which put
+an effective weight of 0.01 on each CV^2 term, in Shazeer et al.'s 0.01-0.1 range.
+
+L_dist is averaged over goal-conditioned samples only (NoMaD averages before masking, which scales the
+loss by the share of goal samples instead of ignoring the others). L_diff counts samples whose waypoints are
+a valid action (not negatives mined from other runs).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Mapping
+
+import lightning as L
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from mammoth.data.batch import validate_batch
+from mammoth.models.builder import build_policy
+from mammoth.models.masking import ModalityDropout
+from mammoth.models.policy import MammothPolicy
+from mammoth.training.ema import EMA
+from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors
+
+log = logging.getLogger(__name__)
+
+
+def _plain(cfg: Any) -> Any:
+    return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
+
+
+class NonFiniteLossError(FloatingPointError):
+    """Raised when too many consecutive steps had a NaN/inf loss."""
+
+
+class MammothModule(L.LightningModule):
+    """Trains a :class:`~mammoth.models.policy.MammothPolicy` built from ``model`` (a Hydra ``model`` config).
+
+    Args:
+        model: the ``model`` config section (modalities, encoders, fusion, head, masking, ...).
+        loss: ``alpha``, ``beta``, ``lambda_aux``.
+        optim: ``lr``, ``weight_decay``, ``betas``, ``warmup_fraction``, ``min_lr_ratio``.
+        ema: ``enabled``, ``decay``.
+        max_nonfinite_steps: consecutive non-finite losses tolerated (each skipped) before training stops.
+    """
+
+    def __init__(
+        self,
+        model: Mapping[str, Any],
+        loss: Mapping[str, float],
+        optim: Mapping[str, Any],
+        ema: Mapping[str, Any],
+        max_nonfinite_steps: int = 5,
+    ) -> None:
+        super().__init__()
+        model, loss, optim, ema = (_plain(x) for x in (model, loss, optim, ema))
+        self.save_hyperparameters({"model": model, "loss": loss, "optim": optim, "ema": ema,
+                                   "max_nonfinite_steps": max_nonfinite_steps})
+        for key in ("alpha", "beta"):
+            if not 0.0 <= float(loss[key]) <= 1.0:
+                raise ValueError(f"loss.{key}={loss[key]} must be in [0, 1]")
+        self.policy: MammothPolicy = build_policy(model)
+        m = model["masking"]
+        self.dropout = ModalityDropout(
+            self.policy.modalities, m["joint_modalities"], m["joint_p"], m["allow_all"], m["independent"], m["goal_p"]
+        )
+        self.ema = EMA(self.policy, float(ema["decay"])) if ema["enabled"] else None
+        self.num_samples = int(model["num_samples"])
+        self.val_metrics = make_metrics("val/")
+        self._nonfinite = 0
+        self._val_counts: torch.Tensor | None = None
+        self.last_expert_load: dict[str, list[float]] | None = None
+
+    @property
+    def eval_policy(self) -> MammothPolicy:
+        """The EMA weights when enabled (used for validation, evaluation and export), else the live policy."""
+        return self.ema.shadow if self.ema is not None else self.policy
+
+    # -------------------------------------------------------------------------------------- training
+    def losses(self, batch: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """All loss terms for one batch with freshly sampled modality and goal masks."""
+        p = self.policy
+        b = batch["waypoints"].shape[0]
+        drop, goal_drop = self.dropout.sample(b, device=self.device)
+        keep = p.availability(batch) & ~drop.unsqueeze(-1)
+        goal_keep = ~goal_drop & batch["goal_available"]
+        if p.goal_encoder is None:
+            goal_keep = torch.zeros_like(goal_keep)
+        fused = p.condition(batch, keep, goal_keep)
+        x0 = p.codec.encode(batch["waypoints"], batch["cost"])
+        l_diff = p.head.loss(fused.context, x0, batch["action_valid"])
+        dist_pred = p.distance_head(fused.context).squeeze(-1)
+        w = goal_keep.to(dist_pred.dtype)
+        l_dist = (((dist_pred - batch["distance"]) ** 2) * w).sum() / w.sum().clamp_min(1.0)
+        cfg = self.hparams.loss
+        l_moe = float(cfg["lambda_aux"]) * fused.aux_loss
+        alpha, beta = float(cfg["alpha"]), float(cfg["beta"])
+        total = alpha * l_dist + (1 - alpha) * beta * l_diff + (1 - beta) * l_moe
+        return {"loss": total, "dist": l_dist, "diff": l_diff, "moe": l_moe,
+                "masked_fraction": (~keep).float().mean()}
+
+    def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int):
+        if batch_idx == 0 and self.current_epoch == 0:
+            validate_batch(batch, self.policy.context, self.policy.horizon)
+        terms = self.losses(batch)
+        if not torch.isfinite(terms["loss"]):
+            self._nonfinite += 1
+            log.warning("non-finite loss at step %d (dist=%s diff=%s moe=%s): step skipped, weights untouched",
+                        self.global_step, terms["dist"].item(), terms["diff"].item(), terms["moe"].item())
+            if self._nonfinite > int(self.hparams.max_nonfinite_steps):
+                raise NonFiniteLossError(f"{self._nonfinite} consecutive non-finite losses; stopping training")
+            return None  # Lightning skips backward and the optimizer step
+        self._nonfinite = 0
+        b = batch["waypoints"].shape[0]
+        self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, on_step=True, on_epoch=True, batch_size=b,
+                      prog_bar=False)
+        self.log("train/loss_step", terms["loss"].detach(), prog_bar=True, on_step=True, on_epoch=False, batch_size=b)
+        return terms["loss"]
+
+    def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
+        if self.ema is not None and outputs is not None:
+            self.ema.update(self.policy)
+
+    # -------------------------------------------------------------------------------------- validation
+    def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
+        p = self.eval_policy
+        keep = p.availability(batch)
+        goal_keep = batch["goal_available"] if p.goal_encoder is not None else torch.zeros_like(batch["goal_available"])
+        gen = torch.Generator().manual_seed(batch_idx)
+        pred = p.predict(batch, keep, goal_keep, num_samples=self.num_samples, generator=gen)
+        valid = batch["action_valid"]
+        b = valid.shape[0]
+        if valid.any():
+            target = batch["waypoints"][valid]
+            ade, fde = trajectory_errors(pred.chosen[valid], target)
+            all_ade = (pred.trajectories[valid] - target.unsqueeze(1)).norm(dim=-1).mean(-1)
+            self.val_metrics["ade"].update(ade)
+            self.val_metrics["fde"].update(fde)
+            self.val_metrics["best_of_n_ade"].update(all_ade.min(dim=1).values)
+            self.val_metrics["cos_sim"].update(cosine_similarity(pred.chosen[valid], target))
+            if pred.costs is not None:
+                chosen_cost = pred.costs[torch.arange(b, device=valid.device), pred.chosen_index][valid]
+                self.val_metrics["cost_mae"].update((chosen_cost - batch["cost"][valid]).abs().mean(-1))
+        if goal_keep.any():
+            self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
+        if pred.expert_counts is not None:
+            counts = pred.expert_counts.sum(0)  # [routers, experts]
+            self._val_counts = counts if self._val_counts is None else self._val_counts + counts
+
+    def on_validation_epoch_end(self) -> None:
+        values = {}
+        for name, metric in self.val_metrics.items():
+            if metric.update_count:  # metrics never updated (e.g. cost without heuristic) are not logged
+                values[name] = metric.compute()
+            metric.reset()
+        if values:
+            self.log_dict(values, prog_bar=True)
+        if self._val_counts is not None:
+            counts = self._val_counts
+            load = counts / counts.sum(-1, keepdim=True).clamp_min(1.0)
+            names = [*self.policy.modalities, "context"] if load.shape[0] > 1 else ["joint"]
+            self.last_expert_load = {n: load[i].tolist() for i, n in enumerate(names)}
+            for i, n in enumerate(names):
+                if counts[i].sum() > 0:
+                    self.log(f"val/expert_load_cv/{n}", load[i].std() / load[i].mean().clamp_min(1e-8))
+            self._val_counts = None
+
+    # -------------------------------------------------------------------------------------- optimiser
+    def configure_optimizers(self):
+        cfg = self.hparams.optim
+        opt = torch.optim.AdamW(self.policy.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg["weight_decay"]),
+                                betas=tuple(cfg["betas"]))
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        warmup = int(float(cfg["warmup_fraction"]) * total)
+        floor = float(cfg["min_lr_ratio"])
+
+        def lr_lambda(step: int) -> float:
+            if step < warmup:
+                return (step + 1) / warmup
+            progress = min(1.0, (step - warmup) / max(1, total - warmup))
+            return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    # -------------------------------------------------------------------------------------- weights
+    def load_policy_weights(self, path: str) -> None:
+        """Initialise policy (and EMA) weights from a mammoth checkpoint for fine-tuning (``init_from=``)."""
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        state = ckpt.get("state_dict", ckpt)
+        src = {k[len("ema.shadow."):]: v for k, v in state.items() if k.startswith("ema.shadow.")}
+        if not src:
+            src = {k[len("policy."):]: v for k, v in state.items() if k.startswith("policy.")}
+        if not src:
+            raise ValueError(f"init_from={path}: no 'policy.*' or 'ema.shadow.*' weights in this checkpoint")
+        missing, unexpected = self.policy.load_state_dict(src, strict=False)
+        if missing:
+            raise ValueError(f"init_from={path} does not match this architecture: missing {missing[:5]} ...")
+        if unexpected:
+            log.warning("init_from=%s: ignoring %d unexpected keys, e.g. %s", path, len(unexpected), unexpected[:3])
+        if self.ema is not None:
+            self.ema.shadow.load_state_dict(self.policy.state_dict())

@@ -1,0 +1,82 @@
+"""Hydra entry point: ``python train.py experiment=mammoth`` (or the ``mammoth-train`` console script)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+import lightning as L
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import LearningRateMonitor
+from omegaconf import DictConfig, OmegaConf
+
+from mammoth.training.callbacks import atomic_write_text
+from mammoth.training.config_checks import validate_config
+from mammoth.training.module import MammothModule
+
+log = logging.getLogger(__name__)
+
+CONF_DIR = str(Path(__file__).resolve().parents[3] / "conf")
+
+
+def run_tags(cfg: DictConfig) -> list[str]:
+    """W&B tags for every ablation axis, derived from the composed config (never typed by hand)."""
+    f = cfg.model.fusion
+    tags = [
+        f"experiment={cfg.experiment_name}",
+        f"fusion={f.type}",
+        f"heuristic={'on' if cfg.model.heuristic else 'off'}",
+        f"head={cfg.model.head._target_.rsplit('.', 1)[-1]}",
+        "modalities=" + "+".join(cfg.model.modalities),
+        f"masking_joint_p={cfg.model.masking.joint_p}",
+    ]
+    if f.type == "moe":
+        tags += [f"router={f.router}", f"gating={f.gating}", f"experts={f.num_experts}", f"top_k={f.top_k}"]
+    if cfg.get("table"):
+        tags.append(f"table={cfg.table}")
+    return tags
+
+
+def build_logger(cfg: DictConfig):
+    """Instantiate the configured logger (or none), adding W&B group/tags/config."""
+    if cfg.logger is None or cfg.logger.get("_target_") is None:
+        return False
+    if cfg.logger._target_.endswith("WandbLogger"):
+        return instantiate(cfg.logger, tags=run_tags(cfg), config=OmegaConf.to_container(cfg, resolve=True))
+    return instantiate(cfg.logger)
+
+
+def run(cfg: DictConfig) -> dict:
+    """Train (or validate) one configuration; returns the final metrics."""
+    validate_config(cfg)
+    L.seed_everything(int(cfg.seed), workers=True)
+    output_dir = Path(cfg.paths.output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    datamodule = instantiate(cfg.data)
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
+    if cfg.get("init_from"):
+        module.load_policy_weights(cfg.init_from)
+        log.info("initialised policy weights from %s", cfg.init_from)
+    logger = build_logger(cfg)
+    callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    if logger is False:  # Lightning refuses a learning-rate monitor without a logger
+        callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger)
+    if cfg.get("validate_only"):
+        results = trainer.validate(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    else:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        results = [{k: float(v) for k, v in trainer.callback_metrics.items()}]
+    metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
+    atomic_write_text(output_dir / "metrics.json", json.dumps(metrics, indent=1, sort_keys=True))
+    return metrics
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    """Hydra main; returns ``val/ade`` so Hydra sweepers can optimise it."""
+    metrics = run(cfg)
+    return metrics.get("val/ade")
