@@ -1,0 +1,168 @@
+# Simulator defaults (mammoth.sim). Every tunable of the simulator lives here; biome files in
+# conf/sim/biome/ override the `world` section. Units: metres, seconds, radians unless noted.
+
+physics:
+  timestep: 0.005            # 200 Hz physics; IMU samples are taken on physics steps
+  integrator: implicitfast
+  gravity: -9.81
+  solver_iterations: 30
+  friction: [1.0, 0.02, 0.002]    # sliding, torsional, rolling for the ground
+
+world:
+  biome: cluttered_forest
+  half_extent: 18.0          # world spans [-L, L]^2
+  resolution: 0.15           # heightfield cell size
+  base_height: 1.0           # hfield base thickness (collision body below z=0)
+  relief:
+    amplitude: 0.35          # gentle relief (m, peak-ish)
+    wavelengths: [12.0, 6.0, 3.0]
+    weights: [1.0, 0.45, 0.2]
+  micro_relief: 0.006        # std of fine ground noise everywhere (m)
+  trail:
+    enabled: false
+    width: 1.8
+    control_points: 6
+    lateral_wander: 4.0      # std of the trail's lateral wander (m)
+    margin: 2.5              # distance of the trail's ends from the world border
+    smooth_sigma: 0.6        # metres: the trail surface is a smoothed copy of the ground
+    departure_margin: 0.35   # centre beyond half width + this = left the trail
+  rough:
+    count: 4
+    radius: [1.4, 2.4]
+    amplitude: 0.05          # std of the bumps (m)
+    correlation: 0.18        # bump size (m)
+    near_trail_offset: 1.6   # in trail worlds, rough patches hug the trail edge
+    threshold: 0.5           # roughness map value above which the ground counts as rough
+  ditch:
+    count: 1
+    length: [4.0, 8.0]
+    width: 0.9
+    depth: 0.3
+    threshold: 0.12          # depth below the local ground that counts as ditch
+  obstacles:
+    trunks: {density: 0.035, radius: [0.1, 0.26], height: [4.0, 8.0], canopy: true}
+    rocks: {density: 0.006, radius: [0.18, 0.45]}
+    logs: {density: 0.003, radius: [0.1, 0.18], length: [1.5, 3.0]}
+    bushes: {density: 0.006, radius: [0.35, 0.6]}
+    min_gap: 1.1             # free space between obstacle footprints (robot must fit)
+    keepout_start: 2.5       # no obstacles this close to the start pose
+    trail_clearance: 0.6     # obstacles keep this far from the trail edge
+    border: 1.0
+  ground_texture: 512        # texture pixels per side
+  leaf_litter: 0.15          # share of ground covered by leaf litter (visual + thermal)
+
+splits:
+  train: {seed_start: 0, seed_end: 99999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
+  test: {seed_start: 1000000, seed_end: 1099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
+
+materials:   # rgb (0..1), temperature in kelvin (thermal), lidar reflectivity (0..1)
+  grass: {rgb: [0.30, 0.42, 0.18], temperature: 291.0, reflectivity: 0.35}
+  trail: {rgb: [0.50, 0.40, 0.28], temperature: 295.5, reflectivity: 0.25}
+  leaves: {rgb: [0.45, 0.30, 0.14], temperature: 289.5, reflectivity: 0.3}
+  gravel: {rgb: [0.48, 0.46, 0.42], temperature: 297.0, reflectivity: 0.45}
+  mud: {rgb: [0.25, 0.20, 0.15], temperature: 286.0, reflectivity: 0.1}
+  trunk: {rgb: [0.33, 0.24, 0.16], temperature: 289.0, reflectivity: 0.5}
+  canopy: {rgb: [0.20, 0.36, 0.14], temperature: 287.0, reflectivity: 0.4}
+  rock: {rgb: [0.52, 0.52, 0.50], temperature: 299.0, reflectivity: 0.6}
+  log: {rgb: [0.38, 0.28, 0.18], temperature: 290.0, reflectivity: 0.45}
+  bush: {rgb: [0.18, 0.38, 0.12], temperature: 288.0, reflectivity: 0.4}
+  vehicle: {rgb: [0.8, 0.5, 0.1], temperature: 305.0, reflectivity: 0.8}
+  sky: {rgb: [0.62, 0.74, 0.88], temperature: 255.0, reflectivity: 0.0}
+  texture_noise: 0.08        # per-pixel colour jitter of the ground texture
+  thermal_noise: 0.8         # K, spatial temperature variation of the ground
+
+vehicle:
+  chassis: {length: 0.62, width: 0.42, height: 0.16, mass: 25.0, clearance: 0.1}
+  wheel: {radius: 0.13, width: 0.09, mass: 1.2, friction: [1.0, 0.01, 0.001]}
+  wheel_solref: [0.015, 1.0]   # tyre compliance (time constant, damping ratio)
+  wheelbase: 0.42
+  track: 0.52
+  actuator: {kv: 6.0, max_torque: 12.0, max_wheel_speed: 20.0}
+  start_height: 0.25         # drop height above the terrain at reset
+controller:
+  speed: 0.8                 # cruise speed (paper: robot averages 0.8 m/s)
+  max_yaw_rate: 1.2
+  lookahead: 0.9
+  slow_heading_error: 0.8    # slow down above this heading error to the lookahead point
+  yaw_rate_kp: 0.8           # feedback on measured yaw rate (skid steer slips)
+  yaw_rate_ki: 1.5
+  speed_kp: 0.5
+  slip_gain: 2.0             # skid-steer turning needs more differential speed than kinematics
+
+sensors:
+  rgb: {enabled: true, rate: 10.0, width: 160, height: 120, fovy: 60.0, pos: [0.28, 0.0, 0.32]}
+  thermal: {enabled: true, rate: 10.0, width: 160, height: 120, fovy: 50.0, pos: [0.28, 0.0, 0.36],
+            noise_k: 0.05, blur_sigma: 0.7, scale: 100.0}  # mono16 = kelvin * scale (centikelvin)
+  depth: {enabled: false, rate: 10.0, max_range: 30.0}     # rendered from the RGB camera
+  lidar: {enabled: true, rate: 10.0, points_per_scan: 24000, max_points: 48000,
+          fov_h: 70.4, fov_v: 77.2, max_range: 40.0, min_range: 0.1, pos: [0.22, 0.0, 0.42],
+          range_noise: 0.02, rosette_freq: 97.0, prism_ratio: -1.113, scan_period: 0.1,
+          march_step: 0.12, intensity_scale: 255.0}
+  imu: {enabled: true, rate: 200.0, accel_noise: 0.02, gyro_noise: 0.002, pos: [0.0, 0.0, 0.05]}
+  odom: {enabled: true, rate: 50.0}
+  contact_debounce: 1.0      # a new collision event needs this long without obstacle contact
+
+lighting:
+  day: {sun_dir: [0.35, 0.25, -1.0], diffuse: 0.75, ambient: 0.35, specular: 0.05, castshadow: false,
+        headlight: 0.15}
+  night: {sun_dir: [0.35, 0.25, -1.0], diffuse: 0.01, ambient: 0.02, specular: 0.0, castshadow: false,
+          headlight: 0.0, vehicle_headlight: true, headlight_diffuse: 0.55, headlight_cutoff: 35.0,
+          headlight_attenuation: [1.0, 0.05, 0.06],
+          read_noise: 3.0, shot_noise: 0.6, gain: 2.0}
+  shadowsize: 1024
+
+expert:
+  grid_res: 0.2
+  inflation: 0.45            # obstacle inflation (robot half width + margin)
+  clearance_cost: 3.0
+  clearance_scale: 0.6
+  rough_cost: 12.0
+  ditch_cost: 40.0
+  offtrail_cost: 6.0
+  slope_cost: 4.0
+  noise_cost: 0.6            # smooth random cost field for variety between runs
+  noise_scale: 2.0
+  goal_distance: [10.0, 26.0]
+  goal_radius: 1.0
+  replan_period: 2.0
+  speed_jitter: 0.1          # relative speed noise
+  waypoint_spacing: 0.4
+
+metrics:
+  rate: 20.0                 # terrain / intervention checks per second
+  recovery_settle: 0.5       # settle time after a reset, excluded from autonomous time
+  stuck_time: 4.0            # commanded to move but slower than stuck_speed for this long
+  stuck_speed: 0.05
+  flip_cos: 0.35             # chassis up-vector z below this = flipped (about 70 deg tilt)
+  rough_exit_distance: 1.0   # must leave rough ground this far before a new entry counts
+  alt_radius: 3.0            # a safer alternative counts as available if smooth free ground lies within this
+  safe_pose_clearance: 0.7   # poses kept for resets must be this far from obstacles
+  safe_pose_backoff: 1.5     # reset this many seconds back along the driven path
+  goal_radius: 1.0
+
+env:
+  control_period: 0.5        # policy rate (paper: 2 Hz)
+  action: waypoint           # waypoint | velocity
+  n_waypoints: 8
+  waypoint_spacing_max: 1.0
+  max_speed: 1.2
+  max_yaw_rate: 1.5
+  episode_seconds: 120.0
+  reset_on_collision: true
+  imu_window: 100            # IMU samples per observation (0.5 s at 200 Hz)
+  route_spacing: 2.0         # goal image spacing along expert routes (topological maps)
+  lidar_points: 6000         # fixed observation size; rays without a return are zeros
+
+recorder:
+  jpeg: false                # raw images by default (mono16 thermal always raw)
+  chunk_seconds: 30.0
+
+embedded:
+  minutes: 2.0
+  worlds: 3
+  biomes: [cluttered_forest, leafy_no_trail, clear_trail]
+  night_share: 0.34
+  format: ros1
+  lidar_points: 4000
+  rgb: {width: 128, height: 96}
+  thermal: {width: 128, height: 96}

@@ -1,0 +1,184 @@
+"""Map-aware expert driver: Dijkstra on a traversability cost grid built from privileged maps.
+
+It avoids obstacles (inflated by the robot's half width), prefers smooth ground, avoids ditches,
+follows the trail when there is one, and adds a smooth random cost field and speed jitter so that
+runs differ."""
+
+from __future__ import annotations
+
+import numpy as np
+from omegaconf import DictConfig
+from scipy import ndimage, sparse
+from scipy.sparse.csgraph import dijkstra
+
+from mammoth.sim.vehicle import pure_pursuit
+from mammoth.sim.world import World, _smooth_noise
+
+
+class Planner:
+    """Shortest paths on an 8-connected grid whose edge weights are length x mean cell cost."""
+
+    def __init__(self, world: World, cfg: DictConfig | None = None, seed: int = 0) -> None:
+        self.world = w = world
+        self.cfg = cfg = cfg if cfg is not None else world.cfg
+        ec = cfg.expert
+        rng = np.random.default_rng(seed + 505)
+        step = max(1, int(round(ec.grid_res / w.res)))
+        self.step = step
+        self.res = w.res * step
+        sl = (slice(None, None, step), slice(None, None, step))
+        clear = w.clearance[sl]
+        rough = ndimage.maximum_filter(w.roughness, size=3)[sl]
+        ditch = ndimage.maximum_filter(w.ditch.astype(float), size=3)[sl]
+        gy, gx = np.gradient(w.height, w.res)
+        slope = np.hypot(gx, gy)[sl]
+        n = clear.shape[0]
+        self.n = n
+        cost = 1.0 + ec.clearance_cost * np.exp(-np.maximum(clear - ec.inflation, 0) / ec.clearance_scale)
+        cost += ec.rough_cost * rough + ec.ditch_cost * ditch + ec.slope_cost * slope
+        if w.has_trail:
+            off = w.trail_dist[sl] > w.cfg.world.trail.width / 2 - 0.3
+            cost += ec.offtrail_cost * off
+        cost += ec.noise_cost * np.abs(_smooth_noise(rng, n, ec.noise_scale / self.res))
+        coords = -w.L + np.arange(n) * self.res
+        xx, yy = np.meshgrid(coords, coords)
+        blocked = (clear < ec.inflation) | (np.abs(xx) > w.L - 1.0) | (np.abs(yy) > w.L - 1.0)
+        self.cost = np.where(blocked, np.inf, cost)
+        self.blocked = blocked
+        self.graph = self._graph()
+        self._goal_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _graph(self) -> sparse.csr_matrix:
+        n = self.n
+        idx = np.arange(n * n).reshape(n, n)
+        rows, cols, wts = [], [], []
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            a = idx[0:n - dy, max(0, -dx):n - max(0, dx)]
+            b = idx[dy:n, max(0, dx):n + min(0, dx)]
+            ca, cb = self.cost.ravel()[a.ravel()], self.cost.ravel()[b.ravel()]
+            ok = np.isfinite(ca) & np.isfinite(cb)
+            length = self.res * np.hypot(dx, dy)
+            wt = length * 0.5 * (ca + cb)
+            rows += [a.ravel()[ok], b.ravel()[ok]]
+            cols += [b.ravel()[ok], a.ravel()[ok]]
+            wts += [wt[ok], wt[ok]]
+        return sparse.csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
+                                 shape=(n * n, n * n))
+
+    def cell(self, xy: np.ndarray) -> int:
+        ix = int(np.clip(np.rint((xy[0] + self.world.L) / self.res), 0, self.n - 1))
+        iy = int(np.clip(np.rint((xy[1] + self.world.L) / self.res), 0, self.n - 1))
+        return iy * self.n + ix
+
+    def nearest_free(self, xy: np.ndarray) -> int:
+        c = self.cell(xy)
+        if np.isfinite(self.cost.ravel()[c]):
+            return c
+        free = np.argwhere(np.isfinite(self.cost))
+        iy, ix = divmod(c, self.n)
+        j = np.argmin((free[:, 0] - iy) ** 2 + (free[:, 1] - ix) ** 2)
+        return int(free[j, 0] * self.n + free[j, 1])
+
+    def cost_to_go(self, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = self.nearest_free(goal_xy)
+        if g not in self._goal_cache:
+            dist, pred = dijkstra(self.graph, directed=True, indices=g, return_predecessors=True)
+            self._goal_cache = {g: (dist, pred)}
+        return self._goal_cache[g]
+
+    def plan(self, start_xy: np.ndarray, goal_xy: np.ndarray) -> np.ndarray | None:
+        """World-frame path (K, 2) from start to goal, or None if the goal is unreachable."""
+        dist, pred = self.cost_to_go(goal_xy)
+        s = self.nearest_free(start_xy)
+        if not np.isfinite(dist[s]):
+            return None
+        out = [s]
+        while pred[out[-1]] >= 0:
+            out.append(int(pred[out[-1]]))
+        iy, ix = np.divmod(np.array(out), self.n)
+        pts = np.stack([-self.world.L + ix * self.res, -self.world.L + iy * self.res], axis=1)
+        pts[0] = start_xy
+        return smooth_path(pts, float(self.cfg.expert.waypoint_spacing))
+
+    def path_cost(self, start_xy: np.ndarray, goal_xy: np.ndarray) -> float:
+        return float(self.cost_to_go(goal_xy)[0][self.nearest_free(start_xy)])
+
+
+def smooth_path(pts: np.ndarray, spacing: float) -> np.ndarray:
+    """Resample a polyline at ``spacing`` and smooth it lightly (keeps the end points)."""
+    if len(pts) < 3:
+        return pts
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    s = np.concatenate([[0], np.cumsum(seg)])
+    if s[-1] < spacing:
+        return pts[[0, -1]]
+    u = np.arange(0, s[-1], spacing)
+    u = np.append(u, s[-1])
+    res = np.stack([np.interp(u, s, pts[:, 0]), np.interp(u, s, pts[:, 1])], axis=1)
+    if len(res) > 4:
+        sm = ndimage.uniform_filter1d(res, size=3, axis=0, mode="nearest")
+        sm[0], sm[-1] = res[0], res[-1]
+        res = sm
+    return res
+
+
+class Expert:
+    """Drives a :class:`~mammoth.sim.sim.Simulator` towards a sequence of goals with the planner and the
+    pure-pursuit controller. Call :meth:`act` at the control rate; it returns the twist command."""
+
+    def __init__(self, sim, seed: int = 0, goals: list[np.ndarray] | None = None) -> None:
+        self.sim = sim
+        self.world = sim.world
+        self.cfg = sim.cfg
+        self.rng = np.random.default_rng(seed + 606)
+        self.planner = Planner(self.world, self.cfg, seed=seed)
+        self.goals = list(goals) if goals is not None else []
+        self.goal: np.ndarray | None = None
+        self.path: np.ndarray | None = None
+        self._t_plan = -np.inf
+        self._trail_dir = 1
+        self._speed_f = 1.0
+        self.goals_reached = 0
+
+    def next_goal(self) -> np.ndarray:
+        """Pick the next goal: the given list first, then the trail's far end (trail worlds) or a random
+        reachable free point at ``expert.goal_distance`` (no-trail worlds)."""
+        if self.goals:
+            return np.asarray(self.goals.pop(0), float)
+        w, ec = self.world, self.cfg.expert
+        here = self.sim.pose()[:2]
+        if w.has_trail:
+            ends = w.trail_path[[0, -1]]
+            far = ends[np.argmax(np.hypot(*(ends - here).T))]
+            back = 2.0 * (w.trail_path[-2] - w.trail_path[-1]) if np.allclose(far, ends[-1]) else \
+                2.0 * (w.trail_path[1] - w.trail_path[0])
+            return far + back / max(np.linalg.norm(back), 1e-6) * 1.0
+        free = np.argwhere(~self.planner.blocked)
+        for _ in range(50):
+            iy, ix = free[self.rng.integers(len(free))]
+            g = np.array([-w.L + ix * self.planner.res, -w.L + iy * self.planner.res])
+            dd = np.hypot(*(g - here))
+            if ec.goal_distance[0] <= dd <= ec.goal_distance[1] and np.isfinite(self.planner.path_cost(here, g)):
+                return g
+        return w.start[:2].copy()
+
+    def replan(self) -> None:
+        self._t_plan = -np.inf
+
+    def act(self) -> tuple[float, float]:
+        ec = self.cfg.expert
+        pose = self.sim.pose()
+        if self.goal is None or np.hypot(*(pose[:2] - self.goal)) < ec.goal_radius:
+            if self.goal is not None:
+                self.goals_reached += 1
+            self.goal = self.next_goal()
+            self._t_plan = -np.inf
+        if self.sim.t - self._t_plan >= ec.replan_period or self.path is None:
+            self.path = self.planner.plan(pose[:2], self.goal)
+            self._t_plan = self.sim.t
+            self._speed_f = float(np.clip(1.0 + ec.speed_jitter * self.rng.standard_normal(), 0.7, 1.3))
+            if self.path is None:  # unreachable from here: choose another goal
+                self.goal = None
+                return 0.0, 0.0
+        v, w, _ = pure_pursuit(self.cfg, pose, self.path, speed=self.cfg.controller.speed * self._speed_f)
+        return v, w

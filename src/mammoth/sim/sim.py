@@ -1,0 +1,261 @@
+"""The simulator core: one world + vehicle + sensors + lighting + metric bookkeeping."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from mammoth.sim.lighting import Lighting  # noqa: E402
+from mammoth.sim.metrics import INTERVENTIONS, Event, MetricTracker  # noqa: E402
+from mammoth.sim.scene import build_model  # noqa: E402
+from mammoth.sim.sensors import Cameras, Imu, Lidar, odometry  # noqa: E402
+from mammoth.sim.vehicle import TwistController  # noqa: E402
+from mammoth.sim.world import World, generate_world  # noqa: E402
+
+MODALITIES = ("rgb", "thermal", "lidar", "imu", "odom", "depth")
+SampleCallback = Callable[[str, float, Any], None]
+
+
+@dataclass
+class Sample:
+    """One sensor reading (``stamp`` in simulated seconds)."""
+
+    modality: str
+    stamp: float
+    data: Any
+
+
+class Simulator:
+    """MuJoCo simulation of one world with the skid-steer vehicle and its sensors.
+
+    Args:
+        world: a generated world (or an int seed, generated with ``biome``).
+        night: night lighting for the RGB camera.
+        sensors: modalities to build (subset of :data:`MODALITIES`; default: those enabled in config).
+        lidar_points: override of ``sensors.lidar.points_per_scan``.
+        seed: seeds sensor noise (the world has its own seed).
+    """
+
+    def __init__(self, world: World | int, biome: str | None = None, cfg: DictConfig | None = None,
+                 night: bool = False, sensors: Iterable[str] | None = None, lidar_points: int | None = None,
+                 seed: int = 0) -> None:
+        if not isinstance(world, World):
+            world = generate_world(int(world), biome=biome, cfg=cfg)
+        self.world = world
+        self.cfg = cfg = world.cfg
+        self.model, self.info = build_model(world)
+        self.data = mujoco.MjData(self.model)
+        s = cfg.sensors
+        if sensors is None:
+            sensors = [m for m in MODALITIES if bool(s[m].enabled)]
+        self.enabled = set(sensors)
+        unknown = self.enabled - set(MODALITIES)
+        if unknown:
+            raise ValueError(f"unknown sensors {sorted(unknown)}")
+        self.cameras = Cameras(self.model, world, self.info, cfg, rgb="rgb" in self.enabled,
+                               thermal="thermal" in self.enabled, depth="depth" in self.enabled, seed=seed)
+        self.lidar = Lidar(self.model, world, self.info, cfg, lidar_points, seed=seed) if "lidar" in self.enabled else None
+        self.imu = Imu(self.model, cfg, seed=seed)
+        self.lighting = Lighting(self.model, cfg, night=night, seed=seed)
+        self.lighting.apply(self.cameras.renderers())
+        self.controller = TwistController(cfg)
+        self.tracker = MetricTracker(world, cfg)
+        self.dt = float(self.model.opt.timestep)
+        self._obstacle = np.zeros(self.model.ngeom, bool)
+        self._obstacle[self.info.obstacle_geoms] = True
+        self._vehicle = np.zeros(self.model.ngeom, bool)
+        self._vehicle[self.info.vehicle_geoms] = True
+        self._metric_every = max(1, int(round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt))))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def night(self) -> bool:
+        return self.lighting.night
+
+    def set_night(self, night: bool) -> None:
+        self.lighting.set_night(night, self.cameras.renderers())
+
+    def pose(self) -> np.ndarray:
+        """(x, y, yaw) of the chassis."""
+        b = self.info.base_body
+        q = self.data.xquat[b]
+        yaw = np.arctan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        return np.array([self.data.xpos[b, 0], self.data.xpos[b, 1], yaw])
+
+    def up_z(self) -> float:
+        return float(self.data.xmat[self.info.base_body].reshape(3, 3)[2, 2])
+
+    def twist(self) -> tuple[float, float]:
+        """(forward speed, yaw rate) in the vehicle frame."""
+        o = odometry(self.model, self.data, self.info.base_body)
+        return float(o["linear_velocity"][0]), float(o["angular_velocity"][2])
+
+    def in_obstacle_contact(self) -> tuple[bool, int]:
+        """Whether any vehicle geom touches a solid obstacle now (and that obstacle's geom id)."""
+        n = self.data.ncon
+        if n == 0:
+            return False, -1
+        g = self.data.contact.geom[:n]
+        hit = (self._vehicle[g[:, 0]] & self._obstacle[g[:, 1]]) | (self._vehicle[g[:, 1]] & self._obstacle[g[:, 0]])
+        if not hit.any():
+            return False, -1
+        i = int(np.argmax(hit))
+        return True, int(g[i, 1] if self._obstacle[g[i, 1]] else g[i, 0])
+
+    # ------------------------------------------------------------------ control
+    def reset(self, pose: np.ndarray | None = None, settle: float = 0.3) -> None:
+        """Place the vehicle at ``pose`` (x, y, yaw; default the world's start) on the terrain, at rest,
+        and let it settle for ``settle`` s (excluded from the metrics as recovery)."""
+        p = self.world.start if pose is None else np.asarray(pose, float)
+        d = self.data
+        keep_t = d.time
+        mujoco.mj_resetData(self.model, d)
+        d.time = keep_t
+        c = self.cfg.vehicle
+        z = float(self.world.height_at(p[0], p[1]))
+        # Lift above the highest terrain under the footprint so no wheel starts inside the ground.
+        fx = np.array([-1, 1, -1, 1, 0]) * c.chassis.length / 2
+        fy = np.array([-1, -1, 1, 1, 0]) * c.chassis.width / 2
+        cy, sy = np.cos(p[2]), np.sin(p[2])
+        zs = self.world.height_at(p[0] + cy * fx - sy * fy, p[1] + sy * fx + cy * fy)
+        z = max(z, float(np.max(zs)))
+        d.qpos[0:3] = [p[0], p[1], z + c.chassis.clearance + c.chassis.height / 2 + c.start_height * 0.2]
+        d.qpos[3:7] = [np.cos(p[2] / 2), 0, 0, np.sin(p[2] / 2)]
+        d.ctrl[:] = 0
+        self.controller.reset()
+        self.cmd = (0.0, 0.0)
+        self._contact = False
+        self._last_contact_t = -np.inf
+        mujoco.mj_forward(self.model, d)
+        self._step_i = 0
+        self._next = {m: self.t for m in MODALITIES}
+        if settle > 0:
+            self.tracker.pause(settle)
+            for _ in range(int(round(settle / self.dt))):
+                self._physics_step(record_collisions=False)
+
+    def set_command(self, v: float, w: float) -> None:
+        """Hold a body twist command (forward m/s, yaw rad/s) until changed."""
+        self.cmd = (float(v), float(w))
+
+    def _physics_step(self, record_collisions: bool = True) -> Event | None:
+        v_meas, w_meas = self.twist()
+        self.data.ctrl[:] = self.controller(self.cmd[0], self.cmd[1], v_meas, w_meas, self.dt)
+        mujoco.mj_step(self.model, self.data)
+        self._step_i += 1
+        ev = None
+        touching, gid = self.in_obstacle_contact()
+        if touching:
+            if record_collisions and not self._contact and self.t - self._last_contact_t > self.cfg.sensors.contact_debounce:
+                ev = self.tracker.add_collision(self.t, self.pose()[:2], self.info.geom_kind.get(gid, "obstacle"))
+            self._last_contact_t = self.t
+        self._contact = touching
+        return ev
+
+    def advance(self, duration: float, callback: SampleCallback | None = None,
+                sample: Iterable[str] = ()) -> list[Event]:
+        """Simulate ``duration`` seconds under the held command.
+
+        Sensors in ``sample`` are read at their configured rates and handed to ``callback(modality,
+        stamp, data)``. Returns the metric events of this interval (collisions, terrain, interventions).
+        Interventions are returned, not acted upon: callers decide whether to :meth:`reset_to_safe_pose`.
+        """
+        sample = [m for m in sample if m in self.enabled or m in ("imu", "odom")]
+        rates = {m: float(self.cfg.sensors[m].rate) for m in sample}
+        events: list[Event] = []
+        n = int(round(duration / self.dt))
+        for _ in range(n):
+            ev = self._physics_step()
+            if ev is not None:
+                events.append(ev)
+            if self._step_i % self._metric_every == 0:
+                v, _ = self.twist()
+                events.extend(self.tracker.update(self.t, self._metric_every * self.dt, self.pose()[:2], self.up_z(),
+                                                  abs(v), abs(self.cmd[0])))
+            for m in sample:
+                if self.t + 1e-9 >= self._next[m]:
+                    self._next[m] += 1.0 / rates[m]
+                    if self._next[m] < self.t:
+                        self._next[m] = self.t + 1.0 / rates[m]
+                    if callback is not None:
+                        callback(m, self.t, self.read(m))
+        return events
+
+    def read(self, modality: str) -> Any:
+        """Read one sensor now: rgb (H,W,3 uint8), thermal (H,W uint16 centikelvin), depth (H,W float32 m),
+        lidar ((N,4) float32, LiDAR frame), imu (acc, gyro, quat_xyzw), odom (dict)."""
+        if modality == "rgb":
+            return self.lighting.process_rgb(self.cameras.rgb(self.data))
+        if modality == "thermal":
+            return self.cameras.thermal(self.data)
+        if modality == "depth":
+            return self.cameras.depth(self.data)
+        if modality == "lidar":
+            assert self.lidar is not None, "lidar disabled"
+            return self.lidar.scan(self.data)
+        if modality == "imu":
+            return self.imu.sample(self.data)
+        if modality == "odom":
+            return odometry(self.model, self.data, self.info.base_body)
+        raise ValueError(modality)
+
+    def reset_to_safe_pose(self) -> np.ndarray:
+        """Reset after a collision or intervention: back along the driven path to a pose at least
+        ``metrics.safe_pose_backoff`` s old and ``metrics.safe_pose_clearance`` m from obstacles."""
+        mc = self.cfg.metrics
+        w = self.world
+        pose = None
+        now = self.t
+        for (t, x, y) in reversed(self.tracker.path):
+            if now - t < mc.safe_pose_backoff:
+                continue
+            xy = np.array([x, y])
+            if w.inside(xy, 1.0) and w.sample(w.clearance, xy) > mc.safe_pose_clearance and not w.sample(w.ditch, xy):
+                pose = xy
+                break
+        if pose is None:
+            p = w.start.copy()
+        else:
+            yaw = self.pose()[2]
+            p = np.array([pose[0], pose[1], yaw])
+        self.reset(p, settle=float(mc.get("recovery_settle", 0.5)))
+        return p
+
+    def privileged(self) -> dict[str, Any]:
+        """Ground truth for metrics and evaluation (never an observation)."""
+        w = self.world
+        p = self.pose()
+        xy = p[:2]
+        v, yr = self.twist()
+        return {"t": self.t, "pose": p, "position": self.data.xpos[self.info.base_body].copy(),
+                "speed": v, "yaw_rate": yr, "up_z": self.up_z(), "flipped": self.up_z() < self.cfg.metrics.flip_cos,
+                "on_trail": bool(w.on_trail(xy)) if w.has_trail else None,
+                "terrain_roughness": float(w.sample(w.roughness, xy)), "in_ditch": bool(w.sample(w.ditch, xy)),
+                "clearance": float(w.sample(w.clearance, xy)), "in_contact": self._contact,
+                "collisions": self.tracker.count("collision"), "recovering": self.tracker.recovering,
+                "stuck_timer": self.tracker._stuck_t}
+
+    def close(self) -> None:
+        self.cameras.close()
+
+    def __enter__(self) -> "Simulator":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def is_intervention(ev: Event) -> bool:
+    return ev.kind in INTERVENTIONS
