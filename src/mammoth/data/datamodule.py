@@ -1,0 +1,203 @@
+"""LightningDataModule mixing preprocessed datasets with weights and a fixed, stored 80/20 split."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import lightning as L
+import torch
+from torch.utils.data import ConcatDataset, DataLoader, WeightedRandomSampler
+
+from mammoth.data.dataset import GoalConfig, MammothDataset, collate
+from mammoth.data.storage import load_or_make_split, open_dataset
+
+log = logging.getLogger("mammoth.data")
+
+
+def _plain(value: Any) -> Any:
+    """OmegaConf containers -> plain Python (Hydra passes DictConfig/ListConfig)."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(value, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(value, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra
+        pass
+    return value
+
+
+def _as_entries(value: Any) -> list[dict[str, Any]]:
+    """Normalise dataset specs: a path, a list of paths, or a list of ``{path, weight}``."""
+    value = _plain(value)
+    if value is None:
+        return []
+    if isinstance(value, (str, Path)):
+        value = [value]
+    if isinstance(value, Mapping):
+        value = [value]
+    out = []
+    for entry in value:
+        entry = _plain(entry)
+        if isinstance(entry, (str, Path)):
+            out.append({"path": str(entry), "weight": 1.0})
+        elif isinstance(entry, Mapping) and "path" in entry:
+            out.append({"path": str(entry["path"]), "weight": float(entry.get("weight", 1.0))})
+        else:
+            raise ValueError(f"dataset entry {entry!r} must be a path or a mapping with 'path' (and 'weight')")
+    return out
+
+
+class MammothDataModule(L.LightningDataModule):
+    """Batches from one or more preprocessed datasets, following :mod:`mammoth.data.batch`.
+
+    Args:
+        datasets: list of ``{path, weight}`` (or plain paths); each dataset is drawn with probability
+            proportional to its weight, whatever its size.
+        batch_size, num_workers: DataLoader settings.
+        context, horizon: frames of context per sample and waypoints per label.
+        context_spacing: frames between context frames.
+        goal: NoMaD goal sampling (:class:`GoalConfig` fields).
+        split_seed, val_fraction: per-dataset split; stored in the dataset folder so it stays fixed.
+        max_points: LiDAR points kept per scan (random subset when training, strided for validation).
+        include_depth: add the optional ``depth`` key (zeros where a dataset has no depth).
+        samples_per_epoch: training samples per epoch (default: the size of all training splits).
+        prepare: optional hook run in ``prepare_data()`` that returns dataset paths (added with weight
+            1): a callable, or a Hydra node with ``_target_`` (instantiated then).
+        verify: check dataset checksums when opening.
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[Any] | None = None,
+        batch_size: int = 100,
+        num_workers: int = 4,
+        context: int = 4,
+        horizon: int = 8,
+        context_spacing: int = 1,
+        goal: Mapping[str, Any] | GoalConfig | None = None,
+        split_seed: int = 0,
+        val_fraction: float = 0.2,
+        max_points: int = 16384,
+        include_depth: bool = False,
+        samples_per_epoch: int | None = None,
+        prepare: Any = None,
+        verify: bool = True,
+        pin_memory: bool = False,
+        persistent_workers: bool = False,
+        drop_last: bool = True,
+    ) -> None:
+        super().__init__()
+        self.entries = _as_entries(datasets)
+        self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.context, self.horizon, self.context_spacing = int(context), int(horizon), int(context_spacing)
+        goal = _plain(goal)
+        self.goal = goal if isinstance(goal, GoalConfig) else GoalConfig.from_dict(goal)
+        self.split_seed, self.val_fraction = int(split_seed), float(val_fraction)
+        self.max_points, self.include_depth = int(max_points), bool(include_depth)
+        self.samples_per_epoch = samples_per_epoch
+        self.prepare = prepare
+        self.verify = verify
+        self.pin_memory, self.persistent_workers, self.drop_last = pin_memory, persistent_workers, drop_last
+        self._prepared: list[dict[str, Any]] | None = None
+        self.train_set: ConcatDataset | None = None
+        self.val_set: ConcatDataset | None = None
+        self._train_weights: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------------------------ hook
+    def _run_prepare(self) -> list[dict[str, Any]]:
+        if self.prepare is None:
+            return []
+        hook = self.prepare
+        if callable(hook):
+            result = hook()
+        else:
+            node = _plain(hook)
+            if not isinstance(node, Mapping) or "_target_" not in node:
+                raise ValueError(f"data.prepare must be callable or a node with _target_, got {hook!r}")
+            from hydra.utils import instantiate
+
+            result = instantiate(node)
+            if callable(result) and not isinstance(result, (str, Path, list, tuple)):
+                result = result()
+        return _as_entries(result)
+
+    def prepare_data(self) -> None:
+        """Run the ``prepare`` hook (e.g. build the embedded simulator dataset)."""
+        self._prepared = self._run_prepare()
+
+    def all_entries(self) -> list[dict[str, Any]]:
+        """Configured datasets plus those the prepare hook returned."""
+        if self._prepared is None:
+            # setup() without prepare_data() (other ranks, or direct use): hooks must be idempotent
+            self._prepared = self._run_prepare()
+        return self.entries + self._prepared
+
+    # ------------------------------------------------------------------------------------ setup
+    def setup(self, stage: str | None = None) -> None:
+        """Open, verify and split every dataset."""
+        if self.train_set is not None:
+            return
+        entries = self.all_entries()
+        if not entries:
+            raise ValueError("MammothDataModule: no datasets configured (data.datasets is empty, no prepare hook)")
+        trains, vals, weights = [], [], []
+        for e in entries:
+            path = Path(e["path"])
+            if not path.exists():
+                raise FileNotFoundError(f"dataset {path} does not exist; run `mammoth-data preprocess` first")
+            stored = open_dataset(path, verify=self.verify)
+            val_blocks = load_or_make_split(stored, self.split_seed, self.val_fraction)
+            kw = dict(context=self.context, horizon=self.horizon, context_spacing=self.context_spacing,
+                      goal=self.goal, max_points=self.max_points, include_depth=self.include_depth,
+                      seed=self.split_seed)
+            tr = MammothDataset(stored, "train", val_blocks, **kw)
+            va = MammothDataset(stored, "val", val_blocks, **kw)
+            log.info("dataset %s: %d train / %d val samples (weight %g)", path, len(tr), len(va), e["weight"])
+            if len(tr) == 0:
+                log.warning("dataset %s has no training samples", path)
+                continue
+            trains.append(tr)
+            vals.append(va)
+            weights.append(torch.full((len(tr),), e["weight"] / len(tr), dtype=torch.double))
+        if not trains:
+            raise ValueError("MammothDataModule: none of the datasets has training samples")
+        self.train_set = ConcatDataset(trains)
+        self.val_set = ConcatDataset([v for v in vals if len(v)]) if any(len(v) for v in vals) else None
+        self._train_weights = torch.cat(weights)
+
+    # ------------------------------------------------------------------------------------ loaders
+    def _loader(self, dataset: Any, sampler: Any = None, drop_last: bool = False) -> DataLoader:
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            sampler=sampler,
+            shuffle=False,
+            num_workers=self.num_workers,
+            collate_fn=collate,
+            pin_memory=self.pin_memory,
+            persistent_workers=self.persistent_workers and self.num_workers > 0,
+            drop_last=drop_last,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        """Weighted mixture of the training splits (sampled with replacement)."""
+        self.setup("fit")
+        assert self.train_set is not None and self._train_weights is not None
+        n = int(self.samples_per_epoch or len(self.train_set))
+        sampler = WeightedRandomSampler(self._train_weights, num_samples=n, replacement=True)
+        drop = self.drop_last and n >= self.batch_size
+        return self._loader(self.train_set, sampler, drop_last=drop)
+
+    def val_dataloader(self) -> DataLoader | list:
+        """All validation splits in order."""
+        self.setup("validate")
+        return self._loader(self.val_set) if self.val_set is not None else []
+
+    def test_dataloader(self) -> DataLoader | list:
+        """The held-out 20% (the paper's train/test split)."""
+        return self.val_dataloader()
+
+
+HookType = Callable[[], Any]

@@ -1,0 +1,237 @@
+"""Torch dataset over one stored dataset folder, and the collate function producing the batch contract.
+
+A sample is anchored at a frame with valid waypoints. Its context is the ``context`` frames ending at
+the anchor (``context_spacing`` frames apart, oldest first). **Context frames before the start of the
+anchor's run (or outside the shard) are marked unavailable for every modality and zero-filled**, so
+the policy masks them exactly like dropped modalities; samples are never excluded for that reason.
+
+Goals are drawn at load time as NoMaD does: the goal offset is uniform over
+``min_goal_distance..max_goal_distance`` frames ahead (limited to the run), plus, with negative mining,
+one extra outcome "negative": a goal frame from another run, with ``action_valid`` False and distance
+``max_goal_distance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from mammoth.data.batch import MODALITIES
+from mammoth.data.labels import normalise_cost
+from mammoth.data.storage import StoredDataset, split_masks
+
+_MOD_INDEX = {m: i for i, m in enumerate(MODALITIES)}
+
+
+@dataclass
+class GoalConfig:
+    """NoMaD-style goal sampling (``goal`` block of the data configs)."""
+
+    #: goal offsets in frames ahead of the anchor, inclusive (NoMaD: 0..20)
+    min_goal_distance: int = 0
+    max_goal_distance: int = 20
+    #: add the "negative" outcome: a goal image from a different run
+    negative_mining: bool = True
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> "GoalConfig":
+        return cls(**dict(data or {}))
+
+
+class MammothDataset(Dataset):
+    """Samples of one :class:`StoredDataset` restricted to the train or validation split."""
+
+    def __init__(
+        self,
+        stored: StoredDataset,
+        split: str,
+        val_blocks: list[list[int]],
+        *,
+        context: int = 4,
+        horizon: int = 8,
+        context_spacing: int = 1,
+        goal: GoalConfig | None = None,
+        max_points: int = 16384,
+        include_depth: bool = False,
+        seed: int = 0,
+    ) -> None:
+        if split not in ("train", "val"):
+            raise ValueError(f"split must be 'train' or 'val', got {split!r}")
+        m = stored.manifest
+        if horizon > int(m["num_waypoints"]):
+            raise ValueError(f"{stored.root}: stores {m['num_waypoints']} waypoints, horizon {horizon} requested")
+        self.stored, self.split = stored, split
+        self.context, self.horizon, self.spacing = context, horizon, context_spacing
+        self.goal = goal or GoalConfig()
+        self.max_points, self.include_depth, self.seed = max_points, include_depth, seed
+        self.size = int(m["image_size"])
+        stats = (m.get("label_stats") or {}).get("cost")
+        unknown = float(m.get("cost_unknown_value", 0.0))
+        block = int((m.get("split") or {}).get("block_frames", 40))
+        masks = split_masks(stored, val_blocks, block)
+        anchors, costs, run_keys = [], [], []
+        for si, shard in enumerate(stored.shards):
+            valid = np.asarray(shard.array("waypoint_valid"))
+            chosen = valid & (masks[si] if split == "val" else ~masks[si])
+            idx = np.nonzero(chosen)[0]
+            anchors.append(np.stack([np.full(len(idx), si), idx], axis=1))
+            costs.append(normalise_cost(np.asarray(shard.array("cost_raw")), stats, unknown))
+            run = np.asarray(shard.array("run_id"))
+            run_keys.append(np.where(run >= 0, si * (1 << 20) + run, -1))
+        self.anchors = np.concatenate(anchors).astype(np.int64) if anchors else np.zeros((0, 2), np.int64)
+        self.costs = costs
+        # every usable frame of the dataset (both splits: a negative only needs *another* run's image)
+        self._all_frames = np.concatenate([np.stack([np.full(int((rk >= 0).sum()), si), np.nonzero(rk >= 0)[0]], 1)
+                                           for si, rk in enumerate(run_keys)]) if run_keys else np.zeros((0, 2))
+        self._all_runs = np.concatenate([rk[rk >= 0] for rk in run_keys]) if run_keys else np.zeros(0)
+        self._run_keys = run_keys
+        self._n_runs = int(len(np.unique(self._all_runs)))
+
+    def __len__(self) -> int:
+        return len(self.anchors)
+
+    # ------------------------------------------------------------------------------------------ helpers
+    def _rng(self, index: int) -> np.random.Generator:
+        if self.split == "val":
+            return np.random.default_rng([self.seed, index])
+        # the DataLoader seeds torch per worker and epoch, so goals differ across epochs yet are
+        # reproducible under lightning.seed_everything
+        return np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
+
+    def _image(self, si: int, name: str, i: int, channels: int) -> np.ndarray:
+        shard = self.stored.shards[si]
+        if not shard.has(name):
+            return np.zeros((channels, self.size, self.size), np.uint8)
+        return np.ascontiguousarray(shard.array(name)[i].transpose(2, 0, 1))
+
+    def _points(self, si: int, i: int, rng: np.random.Generator) -> np.ndarray:
+        shard = self.stored.shards[si]
+        off = shard.array("point_offsets")
+        a, b = int(off[i]), int(off[i + 1])
+        if b - a > self.max_points:
+            if self.split == "train":
+                sel = np.sort(rng.choice(b - a, self.max_points, replace=False))
+            else:
+                sel = np.linspace(0, b - a - 1, self.max_points).astype(np.int64)
+            return np.asarray(shard.array("points")[a:b][sel], np.float32)
+        return np.asarray(shard.array("points")[a:b], np.float32)
+
+    # ------------------------------------------------------------------------------------------ item
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        si, k = (int(v) for v in self.anchors[index])
+        shard = self.stored.shards[si]
+        rng = self._rng(index)
+        run = self._run_keys[si]
+        n = shard.num_frames
+        K, S = self.context, self.size
+        avail_all = shard.array("available")
+        rgb = np.zeros((K, 3, S, S), np.uint8)
+        thermal = np.zeros((K, 1, S, S), np.uint8)
+        depth = np.zeros((K, 1, S, S), np.uint8) if self.include_depth else None
+        velocity = np.zeros((K, 1), np.float32)
+        available = np.zeros((len(MODALITIES), K), bool)
+        points: list[np.ndarray] = []
+        vel_all = shard.array("velocity")
+        for j in range(K):
+            i = k - (K - 1 - j) * self.spacing
+            if i < 0 or i >= n or run[i] != run[k]:
+                points.append(np.zeros((0, 4), np.float32))
+                continue
+            av = np.asarray(avail_all[i])
+            available[:, j] = av
+            if av[_MOD_INDEX["rgb"]]:
+                rgb[j] = self._image(si, "rgb", i, 3)
+            if av[_MOD_INDEX["thermal"]]:
+                thermal[j] = self._image(si, "thermal", i, 1)
+            if depth is not None and shard.has("depth") and bool(shard.array("depth_available")[i]):
+                depth[j] = self._image(si, "depth", i, 1)
+            points.append(self._points(si, i, rng) if av[_MOD_INDEX["lidar"]] else np.zeros((0, 4), np.float32))
+            if av[_MOD_INDEX["velocity"]]:
+                velocity[j, 0] = float(vel_all[i])
+        available[_MOD_INDEX["lidar"]] &= np.array([len(p) > 0 for p in points])
+
+        goal_rgb, goal_ok, distance, action_valid = self._goal(si, k, run, rng)
+        item = {
+            "rgb": rgb,
+            "thermal": thermal,
+            "lidar": points,
+            "velocity": velocity,
+            "available": available,
+            "goal_rgb": goal_rgb,
+            "goal_available": goal_ok,
+            "waypoints": np.asarray(shard.array("waypoints")[k, : self.horizon], np.float32),
+            "cost": self.costs[si][k, : self.horizon].astype(np.float32),
+            "distance": np.float32(distance),
+            "action_valid": action_valid,
+        }
+        if depth is not None:
+            item["depth"] = depth
+        return item
+
+    def _has_other_run(self, run_key: int) -> bool:
+        # runs are disjoint, so with two or more runs there is always another one
+        return self._n_runs >= 2
+
+    def _negative(self, run_key: int, rng: np.random.Generator) -> tuple[int, int]:
+        """A random usable frame from another run (rejection sampling, exhaustive fallback)."""
+        for _ in range(16):
+            j = int(rng.integers(len(self._all_runs)))
+            if self._all_runs[j] != run_key:
+                break
+        else:
+            cand = np.nonzero(self._all_runs != run_key)[0]
+            j = int(cand[int(rng.integers(len(cand)))])
+        return int(self._all_frames[j][0]), int(self._all_frames[j][1])
+
+    def _goal(self, si: int, k: int, run: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, bool, float, bool]:
+        g = self.goal
+        n = len(run)
+        end = k
+        while end + 1 < n and end + 1 - k <= g.max_goal_distance and run[end + 1] == run[k]:
+            end += 1
+        lo, hi = g.min_goal_distance, min(g.max_goal_distance, end - k)
+        n_pos = max(0, hi - lo + 1)
+        can_negative = g.negative_mining and self._has_other_run(run[k])
+        outcomes = n_pos + (1 if can_negative else 0)
+        if outcomes == 0:
+            return np.zeros((3, self.size, self.size), np.uint8), False, 0.0, True
+        pick = int(rng.integers(outcomes))
+        if pick < n_pos:
+            gs, gi, distance, action_valid = si, k + lo + pick, float(lo + pick), True
+        else:
+            gs, gi = self._negative(run[k], rng)
+            distance, action_valid = float(g.max_goal_distance), False
+        ok = bool(self.stored.shards[gs].has("rgb") and self.stored.shards[gs].array("available")[gi, 0])
+        img = self._image(gs, "rgb", gi, 3) if ok else np.zeros((3, self.size, self.size), np.uint8)
+        return img, ok, distance, action_valid
+
+
+def collate(items: Sequence[Mapping[str, Any]]) -> dict[str, torch.Tensor]:
+    """Stack samples into the batch contract of :mod:`mammoth.data.batch` (LiDAR flattened)."""
+    B = len(items)
+    K = items[0]["rgb"].shape[0]
+    counts = [len(p) for it in items for p in it["lidar"]]
+    pts = [p for it in items for p in it["lidar"]]
+    lidar = torch.from_numpy(np.concatenate(pts).astype(np.float32, copy=False)) if pts else torch.zeros(0, 4)
+    frame = torch.repeat_interleave(torch.arange(B * K, dtype=torch.int64), torch.tensor(counts, dtype=torch.int64))
+    batch = {
+        "rgb": torch.from_numpy(np.stack([it["rgb"] for it in items])),
+        "thermal": torch.from_numpy(np.stack([it["thermal"] for it in items])),
+        "lidar_points": lidar.reshape(-1, 4),
+        "lidar_frame": frame,
+        "velocity": torch.from_numpy(np.stack([it["velocity"] for it in items])),
+        "available": torch.from_numpy(np.stack([it["available"] for it in items])),
+        "goal_rgb": torch.from_numpy(np.stack([it["goal_rgb"] for it in items])),
+        "goal_available": torch.tensor([bool(it["goal_available"]) for it in items], dtype=torch.bool),
+        "waypoints": torch.from_numpy(np.stack([it["waypoints"] for it in items])),
+        "cost": torch.from_numpy(np.stack([it["cost"] for it in items])),
+        "distance": torch.tensor([float(it["distance"]) for it in items], dtype=torch.float32),
+        "action_valid": torch.tensor([bool(it["action_valid"]) for it in items], dtype=torch.bool),
+    }
+    if all("depth" in it for it in items):
+        batch["depth"] = torch.from_numpy(np.stack([it["depth"] for it in items]))
+    return batch
