@@ -109,18 +109,19 @@ class MammothDataModule(L.LightningDataModule):
     def _run_prepare(self) -> list[dict[str, Any]]:
         if self.prepare is None:
             return []
-        hook = self.prepare
+        hook = _plain(self.prepare)
         if callable(hook):
             result = hook()
-        else:
-            node = _plain(hook)
-            if not isinstance(node, Mapping) or "_target_" not in node:
-                raise ValueError(f"data.prepare must be callable or a node with _target_, got {hook!r}")
+        elif isinstance(hook, Mapping) and "_target_" in hook:
             from hydra.utils import instantiate
 
-            result = instantiate(node)
-            if callable(result) and not isinstance(result, (str, Path, list, tuple)):
+            result = instantiate(hook)
+            if callable(result):  # a `_partial_: true` node
                 result = result()
+        elif isinstance(hook, (str, Path, list, tuple)):
+            result = hook  # already resolved to dataset paths (e.g. instantiated eagerly by Hydra)
+        else:
+            raise ValueError(f"data.prepare must be callable or a node with _target_, got {hook!r}")
         return _as_entries(result)
 
     def prepare_data(self) -> None:

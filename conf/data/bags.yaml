@@ -1,0 +1,27 @@
+# Your robot's bags, preprocessed with `mammoth-data preprocess BAGS --source NAME --out DIR`.
+# Paper setup: TartanDrive 2.0 + an in-house thermal dataset, each split 80/20, mixed by weight.
+_target_: mammoth.data.datamodule.MammothDataModule
+datasets:
+  - path: ${paths.data_dir}/tartandrive2
+    weight: 1.0
+  - path: ${paths.data_dir}/thermal_robot
+    weight: 1.0
+prepare: null
+batch_size: 100
+num_workers: 4
+context: ${model.context}
+horizon: ${model.horizon}
+context_spacing: 1
+goal:
+  min_goal_distance: 0
+  max_goal_distance: 20
+  negative_mining: true
+split_seed: 0
+val_fraction: 0.2
+max_points: 16384
+include_depth: false
+samples_per_epoch: null
+verify: true
+pin_memory: false
+persistent_workers: false
+drop_last: true

@@ -1,0 +1,25 @@
+# Datasets already processed for GNM/ViNT/NoMaD, imported with `mammoth-data import-gnm` (RGB only;
+# thermal, LiDAR and velocity unavailable; cost unknown -> 0, flagged in the manifest).
+_target_: mammoth.data.datamodule.MammothDataModule
+datasets:
+  - path: ${paths.data_dir}/gnm
+    weight: 1.0
+prepare: null
+batch_size: 100
+num_workers: 4
+context: ${model.context}
+horizon: ${model.horizon}
+context_spacing: 1
+goal:
+  min_goal_distance: 0
+  max_goal_distance: 20
+  negative_mining: true
+split_seed: 0
+val_fraction: 0.2
+max_points: 16384
+include_depth: false
+samples_per_epoch: null
+verify: true
+pin_memory: false
+persistent_workers: false
+drop_last: true

@@ -1,0 +1,27 @@
+# Preprocessing defaults (mirror of mammoth.data.preprocess.PreprocessConfig; `mammoth-data preprocess
+# --config my.yaml` overrides any subset). Not a datamodule: used by the mammoth-data CLI.
+rate_hz: 4.0                 # dataset sample rate (NoMaD/paper)
+image_tolerance_s: 0.1       # nearest camera frame must be this close to the sample time, else unavailable
+lidar_tolerance_s: 0.1
+odom_tolerance_s: 0.1        # for the ego velocity
+image_size: 96               # paper: 96x96 RGB and thermal
+point_range_x: [0.0, 25.6]   # PointPillars range (paper)
+point_range_y: [-17.92, 17.92]
+point_range_z: null
+use_header_stamps: true
+reorder_slack_s: 0.5         # how late an out-of-order message may still compete for its sample
+depth_model: null            # TorchScript RGB->depth model file for the FlowNav prior (optional)
+split_seed: 0
+val_fraction: 0.2
+split_block_s: 10.0          # the split draws contiguous 10 s blocks
+labels:
+  num_waypoints: 8
+  waypoint_spacing: 1        # frames between waypoints
+  max_backward_speed: 0.1    # m/s; faster reversing splits the run (reversing frames are not anchors)
+  max_speed: 15.0            # m/s; a faster step is an odometry jump and splits the run
+  max_odom_gap_s: 0.5
+  cost_window_s: 1.0         # IMU window centred on the time the robot passes a waypoint
+  cost_band_hz: [1.0, 30.0]  # Welch PSD band of vertical acceleration (top capped at Nyquist)
+  cost_nperseg: 64
+  cost_min_coverage: 0.8
+  cost_percentiles: [5.0, 95.0]   # log10 band power at these percentiles -> cost 0 and 1 (per platform)

@@ -1,0 +1,25 @@
+# DEFAULT data: the simulator's embedded dataset (built on first use by mammoth.sim, cached).
+_target_: mammoth.data.datamodule.MammothDataModule
+datasets: []                 # prepare returns the embedded dataset path(s); add more {path, weight} to mix
+prepare:
+  _target_: mammoth.sim.embedded.ensure_embedded_dataset
+  _partial_: true            # called in prepare_data(), not when the config is instantiated
+  cache_dir: ${paths.cache_dir}
+batch_size: 100              # paper
+num_workers: 4
+context: ${model.context}
+horizon: ${model.horizon}
+context_spacing: 1           # frames between context frames (at the dataset rate, 4 Hz)
+goal:                        # NoMaD goal sampling
+  min_goal_distance: 0
+  max_goal_distance: 20      # goals up to 20 frames ahead
+  negative_mining: true      # plus one "negative" outcome: a goal from another run (action_valid false)
+split_seed: 0
+val_fraction: 0.2            # 80/20 per dataset (paper); stored in each dataset folder
+max_points: 16384            # LiDAR points kept per scan (random subset when training)
+include_depth: false         # true adds the FlowNav depth key
+samples_per_epoch: null      # null = size of all training splits
+verify: true                 # sha256 checks on open (fast path when unchanged)
+pin_memory: false
+persistent_workers: false
+drop_last: true

@@ -1,0 +1,139 @@
+"""``mammoth-data``: inspect bags, preprocess them into datasets, import GNM data, verify datasets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import yaml
+
+from mammoth.data.bags.reader import BagReadError, find_bags, summarise_bag
+from mammoth.data.preprocess import EXPECTED_TYPES, PreprocessConfig, PreprocessError, preprocess_bags
+from mammoth.data.sources import SourceConfigError, load_source
+from mammoth.data.storage import DatasetIntegrityError, open_dataset
+
+#: preprocessing defaults mirrored in YAML (``--config`` overrides any subset of them)
+DEFAULT_PREPROCESS_YAML = Path(__file__).resolve().parents[3] / "conf" / "data" / "preprocess" / "default.yaml"
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    source = load_source(args.source) if args.source else None
+    status = 0
+    for bag in find_bags(args.paths):
+        try:
+            s = summarise_bag(bag)
+        except BagReadError as err:
+            print(f"ERROR {err}", file=sys.stderr)
+            status = 1
+            continue
+        print(f"{bag}  (ROS{s.ros_version}, {s.duration_s:.1f} s)")
+        print(f"  {'topic':<44} {'type':<36} {'count':>7} {'rate Hz':>8} {'span s':>8}")
+        for t in sorted(s.topics.values(), key=lambda t: t.topic):
+            span = (t.last_ns - t.first_ns) * 1e-9 if t.first_ns is not None and t.last_ns is not None else 0.0
+            flag = f"  ({t.out_of_order} out of order)" if t.out_of_order else ""
+            print(f"  {t.topic:<44} {t.msgtype:<36} {t.count:>7} {t.rate_hz:>8.2f} {span:>8.1f}{flag}")
+        if source is not None:
+            print(f"  modalities for source '{source.name}':")
+            for modality, topic in source.topics.items():
+                if topic is None:
+                    verdict = "not on this platform"
+                elif topic not in s.topics:
+                    verdict = f"MISSING ({topic})"
+                elif s.topics[topic].msgtype not in EXPECTED_TYPES[modality]:
+                    verdict = f"WRONG TYPE {s.topics[topic].msgtype} ({topic})"
+                elif s.topics[topic].count == 0:
+                    verdict = f"EMPTY ({topic})"
+                else:
+                    verdict = f"found {topic} ({s.topics[topic].count} msgs, {s.topics[topic].rate_hz:.1f} Hz)"
+                print(f"    {modality:<8} {verdict}")
+    return status
+
+
+def _load_preprocess_config(path: str | None, overrides: dict) -> PreprocessConfig:
+    data: dict = {}
+    for p in (DEFAULT_PREPROCESS_YAML, Path(path) if path else None):
+        if p is not None and p.is_file():
+            data.update(yaml.safe_load(p.read_text()) or {})
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return PreprocessConfig.from_dict(data)
+
+
+def _preprocess(args: argparse.Namespace) -> int:
+    bags = find_bags(args.bags)
+    if not bags:
+        print("ERROR no bags found", file=sys.stderr)
+        return 1
+    cfg = _load_preprocess_config(args.config, {"rate_hz": args.rate_hz, "depth_model": args.depth_model})
+    out = preprocess_bags(bags, args.source, Path(args.out), cfg=cfg, workers=args.workers)
+    manifest = json.loads((out / "manifest.json").read_text())
+    print(f"wrote {out}: {manifest['num_frames']} frames from {len(manifest['shards'])} bag(s)")
+    for err in manifest["errors"]:
+        print(f"ERROR {err}", file=sys.stderr)
+    return 2 if manifest["errors"] else 0
+
+
+def _import_gnm(args: argparse.Namespace) -> int:
+    from mammoth.data.gnm_import import import_gnm
+
+    out = import_gnm(Path(args.root), Path(args.out), name=args.name, rate_hz=args.rate_hz,
+                     waypoint_spacing=args.waypoint_spacing, yaw_offset=args.yaw_offset)
+    manifest = json.loads((out / "manifest.json").read_text())
+    print(f"wrote {out}: {manifest['num_frames']} frames from {len(manifest['shards'])} trajectories (RGB only)")
+    return 2 if manifest["errors"] else 0
+
+
+def _verify(args: argparse.Namespace) -> int:
+    ds = open_dataset(Path(args.dataset))
+    print(f"{args.dataset}: OK ({ds.num_frames} frames, {len(ds.shards)} shards)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of ``mammoth-data``."""
+    p = argparse.ArgumentParser(prog="mammoth-data", description=__doc__)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True)
+    pi = sub.add_parser("inspect", help="topics, types, counts, rates, time span of bags")
+    pi.add_argument("paths", nargs="+", help="bags or folders of bags")
+    pi.add_argument("--source", help="topic map (name or YAML) to check which modalities the bags provide")
+    pi.set_defaults(func=_inspect)
+    pp = sub.add_parser("preprocess", help="bags -> memory-mapped dataset folder")
+    pp.add_argument("bags", nargs="+", help="bags or folders of bags (one platform)")
+    pp.add_argument("--source", required=True, help="topic map: tartandrive2, thermal_robot, sim or a YAML path")
+    pp.add_argument("--out", required=True, help="dataset folder (resumable)")
+    pp.add_argument("--workers", type=int, default=2, help="parallel processes")
+    pp.add_argument("--config", help="YAML overriding conf/data/preprocess/default.yaml")
+    pp.add_argument("--rate-hz", type=float, dest="rate_hz")
+    pp.add_argument("--depth-model", dest="depth_model", help="TorchScript depth model for the FlowNav prior")
+    pp.set_defaults(func=_preprocess)
+    pg = sub.add_parser("import-gnm", help="GNM/ViNT/NoMaD trajectory folders -> RGB-only dataset")
+    pg.add_argument("root", help="folder of trajectories (each with 0.jpg... and traj_data.pkl)")
+    pg.add_argument("--out", required=True)
+    pg.add_argument("--name", default="gnm")
+    pg.add_argument("--rate-hz", type=float, default=4.0, dest="rate_hz")
+    pg.add_argument("--waypoint-spacing", type=int, default=1, dest="waypoint_spacing")
+    pg.add_argument("--yaw-offset", type=float, default=0.0, dest="yaw_offset")
+    pg.set_defaults(func=_import_gnm)
+    pv = sub.add_parser("verify", help="check a dataset folder's checksums")
+    pv.add_argument("dataset")
+    pv.set_defaults(func=_verify)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mammoth-data`` console script."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
+    try:
+        return int(args.func(args))
+    except (BagReadError, PreprocessError, SourceConfigError, DatasetIntegrityError, FileNotFoundError) as err:
+        print(f"ERROR {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
