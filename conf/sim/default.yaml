@@ -110,6 +110,9 @@ lighting:
           headlight_attenuation: [1.0, 0.05, 0.06],
           read_noise: 3.0, shot_noise: 0.6, gain: 2.0}
   shadowsize: 1024
+  numslices: 14             # primitive tessellation: CPU rendering cost is mostly vertices
+  numstacks: 7
+  offsamples: 0              # MSAA off: halves the CPU (llvmpipe) render time
 
 expert:
   grid_res: 0.2
@@ -152,10 +155,13 @@ env:
   imu_window: 100            # IMU samples per observation (0.5 s at 200 Hz)
   route_spacing: 2.0         # goal image spacing along expert routes (topological maps)
   lidar_points: 6000         # fixed observation size; rays without a return are zeros
+  reward: {progress: 1.0, success: 10.0, speed: 1.0, collision: -5.0, ub: -1.0}
 
 recorder:
   jpeg: false                # raw images by default (mono16 thermal always raw)
-  chunk_seconds: 30.0
+  compression: null          # ROS1 chunk compression: null | lz4 | bz2
+  lidar_layout: xyzi         # xyzi | livox_xyzrtl
+  control_rate: 10.0         # expert decisions per second
 
 embedded:
   minutes: 2.0

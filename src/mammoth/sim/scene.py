@@ -80,7 +80,8 @@ def build_model(world: World) -> tuple[mujoco.MjModel, SceneInfo]:
   <statistic extent="20" center="0 0 0"/>
   <visual>
     <global offwidth="{max_w}" offheight="{max_h}"/>
-    <quality shadowsize="{cfg.lighting.shadowsize}"/>
+    <quality shadowsize="{cfg.lighting.shadowsize}" offsamples="{cfg.lighting.offsamples}"
+             numslices="{cfg.lighting.numslices}" numstacks="{cfg.lighting.numstacks}"/>
     <map znear="0.0025" zfar="5"/>
     <headlight ambient="0.1 0.1 0.1" diffuse="0.1 0.1 0.1" specular="0 0 0"/>
   </visual>

@@ -31,38 +31,55 @@ class Cameras:
                  rgb: bool = True, thermal: bool = True, depth: bool = False, seed: int = 0) -> None:
         self.model, self.world, self.info, self.cfg = model, world, info, cfg
         s = cfg.sensors
-        self.rgb_r = mujoco.Renderer(model, s.rgb.height, s.rgb.width) if rgb else None
-        self.depth_r = None
-        if depth:
-            self.depth_r = mujoco.Renderer(model, s.rgb.height, s.rgb.width)
-            self.depth_r.enable_depth_rendering()
-        self.th_seg = self.th_depth = None
-        if thermal:
-            self.th_seg = mujoco.Renderer(model, s.thermal.height, s.thermal.width)
-            self.th_seg.enable_segmentation_rendering()
-            self.th_depth = mujoco.Renderer(model, s.thermal.height, s.thermal.width)
-            self.th_depth.enable_depth_rendering()
+        # One renderer (GL context) per resolution; depth / segmentation are toggled per frame, which is
+        # much cheaper than switching contexts.
+        self._by_size: dict[tuple[int, int], mujoco.Renderer] = {}
+        self.rgb_r = self._renderer(s.rgb.height, s.rgb.width) if (rgb or depth) else None
+        self.depth_r = self.rgb_r if depth else None
+        self.th_r = self._renderer(s.thermal.height, s.thermal.width) if thermal else None
+        self.has = {"rgb": rgb, "thermal": thermal, "depth": depth}
         self._rng = np.random.default_rng(seed + 101)
         # Per-geom temperature: material temperature plus a fixed per-object offset (trees differ a bit).
         temps = np.array([cfg.materials[m].temperature for m in info.material_names])
         offs = np.random.default_rng(world.seed + 7).normal(0.0, 0.6, model.ngeom)
         self.geom_temp = np.where(info.geom_material >= 0, temps[np.maximum(info.geom_material, 0)] + offs, 0.0)
         self._pix_dirs: dict[tuple[int, int, float], np.ndarray] = {}
+        self.last_kelvin: np.ndarray | None = None
+
+    def _renderer(self, h: int, w: int) -> mujoco.Renderer:
+        key = (int(h), int(w))
+        if key not in self._by_size:
+            self._by_size[key] = mujoco.Renderer(self.model, key[0], key[1])
+        return self._by_size[key]
 
     def renderers(self) -> list[mujoco.Renderer]:
-        return [r for r in (self.rgb_r, self.depth_r, self.th_seg, self.th_depth) if r is not None]
+        return list(self._by_size.values())
+
+    @staticmethod
+    def _render(r: mujoco.Renderer, data: mujoco.MjData, camera: str, mode: str) -> np.ndarray:
+        if mode == "depth":
+            r.enable_depth_rendering()
+        elif mode == "seg":
+            r.enable_segmentation_rendering()
+        else:
+            r.disable_depth_rendering()
+            r.disable_segmentation_rendering()
+        r.update_scene(data, camera=camera)
+        out = r.render()
+        if mode != "rgb":
+            r.disable_depth_rendering()
+            r.disable_segmentation_rendering()
+        return out
 
     def rgb(self, data: mujoco.MjData) -> np.ndarray:
         """(H, W, 3) uint8 image of the RGB camera under the model's current lighting."""
-        assert self.rgb_r is not None, "rgb camera disabled"
-        self.rgb_r.update_scene(data, camera="rgb")
-        return self.rgb_r.render().copy()
+        assert self.has["rgb"] and self.rgb_r is not None, "rgb camera disabled"
+        return self._render(self.rgb_r, data, "rgb", "rgb").copy()
 
     def depth(self, data: mujoco.MjData) -> np.ndarray:
         """(H, W) float32 depth in metres (along the optical axis) from the RGB camera, 0 = no return."""
         assert self.depth_r is not None, "depth camera disabled"
-        self.depth_r.update_scene(data, camera="rgb")
-        d = self.depth_r.render().astype(np.float32)
+        d = self._render(self.depth_r, data, "rgb", "depth").astype(np.float32)
         d[d > self.cfg.sensors.depth.max_range] = 0.0
         return d
 
@@ -79,12 +96,10 @@ class Cameras:
 
         Segmentation gives the object per pixel; ground pixels are back-projected with the depth buffer
         and looked up in the world's ground temperature map. Lighting does not enter at all."""
-        assert self.th_seg is not None and self.th_depth is not None, "thermal camera disabled"
+        assert self.th_r is not None, "thermal camera disabled"
         s = self.cfg.sensors.thermal
-        self.th_seg.update_scene(data, camera="thermal")
-        seg = self.th_seg.render()
-        self.th_depth.update_scene(data, camera="thermal")
-        depth = self.th_depth.render()
+        seg = self._render(self.th_r, data, "thermal", "seg")
+        depth = self._render(self.th_r, data, "thermal", "depth")
         gid = seg[..., 0]
         is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
         T = np.full(gid.shape, self.cfg.materials.sky.temperature, dtype=np.float64)
@@ -105,7 +120,8 @@ class Cameras:
 
     def thermal(self, data: mujoco.MjData) -> np.ndarray:
         """(H, W) uint16 radiometric image: kelvin * ``sensors.thermal.scale`` (centikelvin by default)."""
-        T = self.thermal_kelvin(data) * float(self.cfg.sensors.thermal.scale)
+        self.last_kelvin = self.thermal_kelvin(data)
+        T = self.last_kelvin * float(self.cfg.sensors.thermal.scale)
         return np.clip(np.rint(T), 0, 65535).astype(np.uint16)
 
     def close(self) -> None:
@@ -196,10 +212,9 @@ class Lidar:
             refl[g] = self.ground_refl[self.world.sample(self.world.material, pts_w[g, :2])]
         cosi = np.abs(np.einsum("ij,ij->i", nrm, dirs))
         inten = np.clip(refl * (0.3 + 0.7 * cosi) * float(lc.intensity_scale), 0, 255)
-        r_noisy = r + self._rng.normal(0, float(lc.range_noise), r.shape)
-        pts_s = dirs_s * r_noisy[:, None]
-        out = np.concatenate([pts_s, inten[:, None]], axis=1)[ok]
-        return out.astype(np.float32)
+        r_noisy = r[ok] + self._rng.normal(0, float(lc.range_noise), int(ok.sum()))
+        pts_s = dirs_s[ok] * r_noisy[:, None]
+        return np.concatenate([pts_s, inten[ok, None]], axis=1).astype(np.float32)
 
     def _march(self, o: np.ndarray, dirs: np.ndarray, tmax: np.ndarray) -> np.ndarray:
         """Distance along each ray to the heightfield (inf if none before ``tmax``)."""

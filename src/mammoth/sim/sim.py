@@ -72,6 +72,7 @@ class Simulator:
         self._obstacle[self.info.obstacle_geoms] = True
         self._vehicle = np.zeros(self.model.ngeom, bool)
         self._vehicle[self.info.vehicle_geoms] = True
+        self._debounce = float(cfg.sensors.contact_debounce)
         self._metric_every = max(1, int(round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt))))
         self.reset()
 
@@ -99,8 +100,10 @@ class Simulator:
 
     def twist(self) -> tuple[float, float]:
         """(forward speed, yaw rate) in the vehicle frame."""
-        o = odometry(self.model, self.data, self.info.base_body)
-        return float(o["linear_velocity"][0]), float(o["angular_velocity"][2])
+        R = self.data.xmat[self.info.base_body]
+        qv = self.data.qvel
+        # Free joint: world-frame linear velocity, body-frame angular velocity.
+        return float(R[0] * qv[0] + R[3] * qv[1] + R[6] * qv[2]), float(qv[5])
 
     def in_obstacle_contact(self) -> tuple[bool, int]:
         """Whether any vehicle geom touches a solid obstacle now (and that obstacle's geom id)."""
@@ -115,12 +118,29 @@ class Simulator:
         return True, int(g[i, 1] if self._obstacle[g[i, 1]] else g[i, 0])
 
     # ------------------------------------------------------------------ control
-    def reset(self, pose: np.ndarray | None = None, settle: float = 0.3) -> None:
+    def reseed(self, seed: int) -> None:
+        """Restart every sensor-noise stream and the LiDAR pattern from ``seed`` (for reproducible runs)."""
+        self.cameras._rng = np.random.default_rng(seed + 101)
+        if self.lidar is not None:
+            self.lidar._rng = np.random.default_rng(seed + 202)
+            self.lidar._k = 0
+        self.imu._rng = np.random.default_rng(seed + 303)
+        self.lighting._rng = np.random.default_rng(seed + 404)
+
+    def new_run(self, seed: int | None = None, pose: np.ndarray | None = None) -> None:
+        """Start a fresh run: time 0, empty metric tracker, optional reseed, vehicle at ``pose``."""
+        if seed is not None:
+            self.reseed(seed)
+        self.tracker = MetricTracker(self.world, self.cfg)
+        self.data.time = 0.0
+        self.reset(pose, keep_time=False)
+
+    def reset(self, pose: np.ndarray | None = None, settle: float = 0.3, keep_time: bool = True) -> None:
         """Place the vehicle at ``pose`` (x, y, yaw; default the world's start) on the terrain, at rest,
         and let it settle for ``settle`` s (excluded from the metrics as recovery)."""
         p = self.world.start if pose is None else np.asarray(pose, float)
         d = self.data
-        keep_t = d.time
+        keep_t = d.time if keep_time else 0.0
         mujoco.mj_resetData(self.model, d)
         d.time = keep_t
         c = self.cfg.vehicle
@@ -158,7 +178,7 @@ class Simulator:
         ev = None
         touching, gid = self.in_obstacle_contact()
         if touching:
-            if record_collisions and not self._contact and self.t - self._last_contact_t > self.cfg.sensors.contact_debounce:
+            if record_collisions and not self._contact and self.t - self._last_contact_t > self._debounce:
                 ev = self.tracker.add_collision(self.t, self.pose()[:2], self.info.geom_kind.get(gid, "obstacle"))
             self._last_contact_t = self.t
         self._contact = touching

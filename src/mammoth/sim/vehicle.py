@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from omegaconf import DictConfig
 
@@ -74,23 +72,28 @@ def wheel_speeds(cfg: DictConfig, v: float, w: float) -> np.ndarray:
     return np.clip(np.array([left, right, left, right]), -lim, lim)
 
 
-@dataclass
 class TwistController:
     """Inner loop: track a commanded twist using measured speed and yaw rate (PI on yaw rate)."""
 
-    cfg: DictConfig
-    _i_yaw: float = 0.0
+    def __init__(self, cfg: DictConfig) -> None:
+        c = cfg.controller
+        self.kp, self.ki, self.kv = float(c.yaw_rate_kp), float(c.yaw_rate_ki), float(c.speed_kp)
+        self.track = float(cfg.vehicle.track * c.slip_gain)
+        self.r = float(cfg.vehicle.wheel.radius)
+        self.lim = float(cfg.vehicle.actuator.max_wheel_speed)
+        self._i_yaw = 0.0
 
     def reset(self) -> None:
         self._i_yaw = 0.0
 
     def __call__(self, v_cmd: float, w_cmd: float, v_meas: float, w_meas: float, dt: float) -> np.ndarray:
-        c = self.cfg.controller
         e = w_cmd - w_meas
-        self._i_yaw = float(np.clip(self._i_yaw + e * dt, -1.0, 1.0))
-        w = w_cmd + c.yaw_rate_kp * e + c.yaw_rate_ki * self._i_yaw
-        v = v_cmd + c.speed_kp * (v_cmd - v_meas)
-        return wheel_speeds(self.cfg, v, w)
+        self._i_yaw = min(max(self._i_yaw + e * dt, -1.0), 1.0)
+        w = w_cmd + self.kp * e + self.ki * self._i_yaw
+        v = v_cmd + self.kv * (v_cmd - v_meas)
+        left = (v - w * self.track / 2) / self.r
+        right = (v + w * self.track / 2) / self.r
+        return np.clip(np.array([left, right, left, right]), -self.lim, self.lim)
 
 
 def pure_pursuit(cfg: DictConfig, pose: np.ndarray, path: np.ndarray, speed: float | None = None,

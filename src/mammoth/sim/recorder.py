@@ -1,0 +1,191 @@
+"""Drive the expert through worlds and record ROS bags (ROS1 ``.bag`` or ROS2 MCAP) with real message
+types, on the topics of a platform's topic map (``conf/data/source/<name>.yaml``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from mammoth.sim.config import load_config
+from mammoth.sim.expert import Expert
+from mammoth.sim.sim import Simulator, is_intervention
+from mammoth.sim.world import generate_world, split_seed
+
+#: bag stamps start here (ns) so that they look like wall-clock ROS time, not 0
+EPOCH_NS = 1_700_000_000 * 10**9
+EXT = {"ros1": ".bag", "mcap": ".mcap", "db3": ".db3"}
+
+
+@dataclass
+class RecordResult:
+    """One recorded bag and what happened while recording it."""
+
+    path: Path
+    seed: int
+    biome: str
+    night: bool
+    seconds: float
+    counts: dict[str, int]
+    metrics: dict[str, Any]
+
+
+def _yaw_quat_xyzw(yaw: float) -> np.ndarray:
+    return np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])
+
+
+def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def imu_to_axis(v: np.ndarray, axis: str) -> np.ndarray:
+    """Express a vector of our z-up IMU frame in a sensor frame whose ``axis`` (x, y, z, -x, -y, -z)
+    points up, as the platform's topic map declares (a right-handed rotation of the axes)."""
+    x, y, z = v
+    return {"z": np.array([x, y, z]), "-z": np.array([x, -y, -z]), "y": np.array([x, z, -y]),
+            "-y": np.array([x, -z, y]), "x": np.array([z, y, -x]), "-x": np.array([-z, y, x])}[axis]
+
+
+def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str = "ros1", source: str = "sim",
+                 night: bool = False, overrides: Mapping[str, Any] | None = None, sensor_seed: int = 0,
+                 progress: Callable[[float], None] | None = None) -> RecordResult:
+    """Drive the expert for ``minutes`` in world ``seed``/``biome`` and write one bag to ``out_path``.
+
+    Collisions and interventions (rare for the expert) reset the vehicle to a safe pose, as in the
+    evaluation; the odometry then jumps, which the data pipeline splits into separate runs.
+    ``progress(sim_seconds)`` is called about once per simulated second."""
+    from mammoth.data.bags.writer import BagWriter
+    from mammoth.data.sources import load_source
+
+    src = load_source(source)
+    cfg = load_config(biome, overrides)
+    world = generate_world(seed, cfg=cfg)
+    topics = {m: src.topic(m) for m in ("rgb", "thermal", "lidar", "imu", "odom", "depth")}
+    wanted = [m for m, t in topics.items() if t]
+    sensors = [m for m in wanted if m in ("rgb", "thermal", "lidar", "depth")] + ["imu", "odom"]
+    rc = cfg.recorder
+    counts = {m: 0 for m in wanted}
+    yaw_fix = _yaw_quat_xyzw(-src.yaw_offset)  # the pipeline adds yaw_offset back
+    cpk = float(src.thermal.counts_per_kelvin)
+    axis = src.imu_vertical_axis
+    lidar_frame_offset = np.asarray(cfg.sensors.lidar.pos, float)
+    with Simulator(world, night=night, sensors=sensors, seed=sensor_seed) as sim, \
+            BagWriter(Path(out_path), fmt, compression=rc.get("compression")) as bag:  # type: ignore[arg-type]
+        expert = Expert(sim, seed=sensor_seed + seed)
+
+        def write(m: str, stamp: float, data: Any) -> None:
+            ns = EPOCH_NS + int(round(stamp * 1e9))
+            t = topics.get(m)
+            if not t:
+                return
+            counts[m] += 1
+            if m == "rgb":
+                if rc.jpeg:
+                    bag.write_compressed_image(t, ns, data, fmt="jpeg", frame_id="camera")
+                else:
+                    bag.write_image(t, ns, data, "rgb8", frame_id="camera")
+            elif m == "thermal":
+                k = sim.cameras.last_kelvin if sim.cameras.last_kelvin is not None else data / 100.0
+                bag.write_image(t, ns, np.clip(np.rint(k * cpk), 0, 65535).astype(np.uint16), "mono16",
+                                frame_id="thermal")
+            elif m == "depth":
+                bag.write_image(t, ns, data.astype(np.float32), "32FC1", frame_id="camera")
+            elif m == "lidar":
+                bag.write_pointcloud(t, ns, data, frame_id="lidar", layout=str(rc.lidar_layout))
+            elif m == "imu":
+                acc, gyr, q = data
+                bag.write_imu(t, ns, imu_to_axis(acc, axis), imu_to_axis(gyr, axis), orientation_xyzw=q,
+                              frame_id="imu")
+            elif m == "odom":
+                q = _quat_mul_xyzw(yaw_fix, data["orientation_xyzw"])
+                bag.write_odometry(t, ns, data["position"], q, data["linear_velocity"], data["angular_velocity"],
+                                   frame_id="odom", child_frame_id="base_link")
+
+        total = float(minutes) * 60.0
+        tick = 1.0 / float(rc.control_rate)
+        t0 = sim.t
+        last_p = t0
+        while sim.t - t0 < total:
+            v, w = expert.act()
+            sim.set_command(v, w)
+            events = sim.advance(tick, callback=write, sample=wanted)
+            if any(e.kind == "collision" or is_intervention(e) for e in events):
+                sim.reset_to_safe_pose()
+                expert.replan()
+            if progress is not None and sim.t - last_p >= 1.0:
+                progress(sim.t - last_p)
+                last_p = sim.t
+        metrics = sim.tracker.summary()
+        seconds = sim.t - t0
+    res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), float(seconds), counts, metrics)
+    meta = {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds, "counts": counts,
+            "source": source, "format": fmt, "expert_metrics": metrics, "world": world.summary()}
+    Path(str(out_path) + ".json").write_text(json.dumps(meta, indent=2, default=float))
+    return res
+
+
+def _record_job(args: dict[str, Any]) -> RecordResult:
+    return record_world(**args)
+
+
+def plan_dataset(minutes: float, worlds: int, seed: int = 0, split: str = "train",
+                 night_share: float = 0.0, biomes: list[str] | None = None) -> list[dict[str, Any]]:
+    """World list for a dataset: seeds from the split's range (offset by ``seed``), biomes cycled,
+    every ``1/night_share``-th world at night."""
+    cfg = load_config()
+    jobs = []
+    for i in range(int(worlds)):
+        wseed, biome = split_seed(split, int(seed) * 1000 + i, cfg)
+        if biomes:
+            biome = biomes[i % len(biomes)]
+        night = night_share > 0 and (i + 1) * night_share >= math.floor(i * night_share) + 1
+        jobs.append({"seed": wseed, "biome": biome, "minutes": float(minutes) / int(worlds), "night": bool(night)})
+    return jobs
+
+
+def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1", source: str = "sim",
+                   seed: int = 0, split: str = "train", night_share: float = 0.0,
+                   overrides: Mapping[str, Any] | None = None, workers: int = 1, progress: bool = True,
+                   biomes: list[str] | None = None) -> list[RecordResult]:
+    """Record ``minutes`` of expert driving spread over ``worlds`` worlds, one bag per world, into
+    ``out_dir``. With ``workers > 1`` worlds record in parallel processes. Shows a tqdm bar of
+    simulated seconds when ``progress``."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ov = OmegaConf.to_container(OmegaConf.create(dict(overrides or {})))
+    jobs = []
+    for j in plan_dataset(minutes, worlds, seed, split, night_share, biomes):
+        name = f"{source}_{split}_{j['biome']}_s{j['seed']}_{'night' if j['night'] else 'day'}{EXT[fmt]}"
+        jobs.append({**j, "out_path": out_dir / name, "fmt": fmt, "source": source, "overrides": ov,
+                     "sensor_seed": int(seed)})
+    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim record", disable=not progress)
+    results: list[RecordResult] = []
+    if workers <= 1 or len(jobs) == 1:
+        for j in jobs:
+            results.append(record_world(**j, progress=lambda s: bar.update(int(round(s)))))
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # fresh processes: no forked GL contexts
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+            for r in ex.map(_record_job, jobs):
+                bar.update(int(round(r.seconds)))
+                results.append(r)
+    bar.close()
+    return results
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
