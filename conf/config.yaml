@@ -28,6 +28,7 @@ seed: 0
 deterministic: false
 ckpt_path: null              # resume a run: ckpt_path=.../checkpoints/last.ckpt
 init_from: null              # fine-tune from a checkpoint's (EMA) policy weights (the *_ft rows)
+finetune: false            # the *_ft rows set this; they then require init_from
 validate_only: false
 
 model:

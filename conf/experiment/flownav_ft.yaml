@@ -3,6 +3,6 @@
 defaults:
   - flownav
 experiment_name: flownav_ft
-init_from: ???
+finetune: true             # needs init_from=path/to/a/nomad-or-flownav/checkpoint.ckpt
 trainer:
   max_epochs: 5

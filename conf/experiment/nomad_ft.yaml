@@ -3,6 +3,6 @@
 defaults:
   - nomad
 experiment_name: nomad_ft
-init_from: ???              # a mammoth checkpoint of the nomad experiment (e.g. its last.ckpt)
+finetune: true             # needs init_from=path/to/a/nomad-or-flownav/checkpoint.ckpt
 trainer:
   max_epochs: 5

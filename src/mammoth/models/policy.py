@@ -98,16 +98,17 @@ class MammothPolicy(nn.Module):
         return torch.stack(cols, dim=1)
 
     # ---------------------------------------------------------------------------------------- encode
-    def _encode_frames(self, m: str, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> torch.Tensor:
-        """Encode the kept frames of modality ``m``; ``keep [B, K]`` -> tokens ``[B, K, D]`` (zeros elsewhere)."""
+    def encode_frames(self, m: str, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> torch.Tensor:
+        """Encode the kept frames of modality ``m``; ``keep [B, K]`` -> tokens ``[B, K, D]`` (zeros elsewhere).
+
+        Frames are encoded independently of each other, which is what lets the runtime cache them.
+        """
         b, k = keep.shape
-        flat_keep = keep.reshape(-1)
-        idx = flat_keep.nonzero(as_tuple=True)[0]
+        idx = keep.reshape(-1).nonzero(as_tuple=True)[0]
         out = self.readout.new_zeros(b * k, self.embed_dim)
         enc = self.encoders[m]
         if m in IMAGE_MODALITIES:
-            imgs = batch[m].flatten(0, 1)
-            enc_out = enc(imgs[idx])
+            enc_out = enc(batch[m].flatten(0, 1)[idx])
         elif m == "velocity":
             enc_out = enc(batch["velocity"].reshape(b * k, -1)[idx])
         elif m == "lidar":
@@ -121,32 +122,51 @@ class MammothPolicy(nn.Module):
         out[idx] = enc_out.to(out.dtype)
         return out.view(b, k, self.embed_dim)
 
-    def tokens(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor):
-        """Build ``(tokens [B, S, D], valid [B, S])`` from a batch and the final keep masks."""
+    def encode_goal(
+        self, current_rgb: torch.Tensor, goal_rgb: torch.Tensor, current_keep: torch.Tensor, goal_keep: torch.Tensor
+    ) -> torch.Tensor:
+        """NoMaD-style goal token from the current RGB frame stacked with the goal image -> ``[B, D]``.
+
+        A masked current frame is zeroed so that it cannot leak in through the goal encoder.
+        """
+        goal_tok = self.readout.new_zeros(goal_rgb.shape[0], self.embed_dim)
+        idx = goal_keep.nonzero(as_tuple=True)[0]
+        if self.goal_encoder is not None and idx.numel():
+            current = current_rgb * current_keep.view(-1, 1, 1, 1).to(current_rgb.dtype)
+            stacked = torch.cat([current, goal_rgb], dim=1)[idx]
+            goal_tok[idx] = self.goal_encoder(stacked).to(goal_tok.dtype)
+        return goal_tok
+
+    def assemble(
+        self, frame_tokens: list[torch.Tensor], goal_tok: torch.Tensor, keep: torch.Tensor, goal_keep: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Add type/time embeddings, append goal and readout tokens -> ``(tokens [B, S, D], valid [B, S])``."""
         b = keep.shape[0]
-        parts, valid = [], []
-        for i, m in enumerate(self.modalities):
-            tok = self._encode_frames(m, batch, keep[:, i]) + self.type_embed[i] + self.time_embed
-            parts.append(tok)
-            valid.append(keep[:, i])
-        goal_tok = self.readout.new_zeros(b, self.embed_dim)
-        if self.goal_encoder is not None:
-            goal_keep = goal_keep & batch["goal_available"]
-            idx = goal_keep.nonzero(as_tuple=True)[0]
-            if idx.numel():
-                current = batch["rgb"][:, -1]
-                if "rgb" in self.modalities:  # a masked current frame must not leak through the goal encoder
-                    current = current * keep[:, self.modalities.index("rgb"), -1].view(-1, 1, 1, 1).to(current.dtype)
-                stacked = torch.cat([current, batch["goal_rgb"]], dim=1)[idx]
-                goal_tok[idx] = self.goal_encoder(stacked).to(goal_tok.dtype)
-        else:
-            goal_keep = torch.zeros_like(goal_keep)
         n = len(self.modalities)
+        parts = [tok + self.type_embed[i] + self.time_embed for i, tok in enumerate(frame_tokens)]
         parts.append((goal_tok + self.type_embed[n]).unsqueeze(1))
         parts.append((self.readout + self.type_embed[n + 1]).expand(b, 1, -1))
+        valid = [keep[:, i] for i in range(n)]
         valid.append(goal_keep.unsqueeze(1))
         valid.append(torch.ones(b, 1, dtype=torch.bool, device=keep.device))
         return torch.cat(parts, dim=1), torch.cat(valid, dim=1)
+
+    def effective_goal_keep(self, batch: Mapping[str, torch.Tensor], goal_keep: torch.Tensor) -> torch.Tensor:
+        """The goal token takes part only if requested, available, and the policy has a goal encoder."""
+        if self.goal_encoder is None:
+            return torch.zeros_like(goal_keep)
+        return goal_keep & batch["goal_available"]
+
+    def tokens(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor):
+        """Encode a batch and build ``(tokens [B, S, D], valid [B, S])`` for the final keep masks."""
+        frame_tokens = [self.encode_frames(m, batch, keep[:, i]) for i, m in enumerate(self.modalities)]
+        goal_keep = self.effective_goal_keep(batch, goal_keep)
+        if "rgb" in self.modalities:
+            current_keep = keep[:, self.modalities.index("rgb"), -1]
+        else:
+            current_keep = torch.ones_like(goal_keep)
+        goal_tok = self.encode_goal(batch["rgb"][:, -1], batch["goal_rgb"], current_keep, goal_keep)
+        return self.assemble(frame_tokens, goal_tok, keep, goal_keep)
 
     def condition(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor) -> FusionOutput:
         """Fused context ``[B, D]`` (and MoE statistics) for the given keep masks."""

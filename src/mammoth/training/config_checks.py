@@ -44,6 +44,8 @@ def validate_config(cfg: DictConfig) -> None:
         value = cfg.get(key)
         if value and not Path(value).is_file():
             raise ConfigError(f"{key}={value}: no such checkpoint file")
+    if cfg.get("finetune") and not cfg.get("init_from") and not cfg.get("ckpt_path"):
+        raise ConfigError(f"experiment {cfg.experiment_name} fine-tunes: set init_from=path/to/checkpoint.ckpt")
     if cfg.get("ckpt_path") and cfg.get("init_from"):
         raise ConfigError("set either ckpt_path (resume a run) or init_from (fine-tune from weights), not both")
     if int(cfg.data.batch_size) < 1:

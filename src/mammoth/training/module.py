@@ -90,9 +90,7 @@ class MammothModule(L.LightningModule):
         b = batch["waypoints"].shape[0]
         drop, goal_drop = self.dropout.sample(b, device=self.device)
         keep = p.availability(batch) & ~drop.unsqueeze(-1)
-        goal_keep = ~goal_drop & batch["goal_available"]
-        if p.goal_encoder is None:
-            goal_keep = torch.zeros_like(goal_keep)
+        goal_keep = p.effective_goal_keep(batch, ~goal_drop)
         fused = p.condition(batch, keep, goal_keep)
         x0 = p.codec.encode(batch["waypoints"], batch["cost"])
         l_diff = p.head.loss(fused.context, x0, batch["action_valid"])
@@ -132,7 +130,7 @@ class MammothModule(L.LightningModule):
     def validation_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int) -> None:
         p = self.eval_policy
         keep = p.availability(batch)
-        goal_keep = batch["goal_available"] if p.goal_encoder is not None else torch.zeros_like(batch["goal_available"])
+        goal_keep = p.effective_goal_keep(batch, torch.ones_like(batch["goal_available"]))
         gen = torch.Generator().manual_seed(batch_idx)
         pred = p.predict(batch, keep, goal_keep, num_samples=self.num_samples, generator=gen)
         valid = batch["action_valid"]

@@ -1,0 +1,96 @@
+"""DDPM step against diffusers, action normalisation, and the combined loss."""
+
+import torch
+from diffusers import DDPMScheduler
+from hypothesis import given, settings, strategies as st
+
+from mammoth.models.actions import ActionCodec
+from mammoth.models.heads.generative import DDPMHead, masked_mse
+from mammoth.training.module import MammothModule
+
+from .helpers import compose_config, small_model_overrides, synthetic_batch
+
+
+def test_ddpm_reverse_step_equals_diffusers():
+    head = DDPMHead(3, 8, 16, down_dims=(16, 32, 64), step_embed_dim=16)
+    sched = DDPMScheduler(num_train_timesteps=10, beta_schedule="squaredcos_cap_v2", clip_sample=True)
+    sched.set_timesteps(10)
+    x = torch.randn(5, 8, 3)
+    for t in sched.timesteps.tolist():
+        eps = torch.randn(5, 8, 3)
+        g = torch.Generator().manual_seed(t)
+        ref = sched.step(eps, t, x, generator=g).prev_sample
+        noise = torch.randn(5, 8, 3, generator=torch.Generator().manual_seed(t))
+        ours = head.step(eps, t, x, noise)
+        assert torch.allclose(ours, ref, atol=1e-5), t
+        x = ref
+
+
+def test_sampling_is_reproducible_with_explicit_noise():
+    torch.manual_seed(0)
+    head = DDPMHead(3, 8, 16, down_dims=(16, 32, 64), step_embed_dim=16).eval()
+    cond = torch.randn(2, 16)
+    noise = torch.randn(head.noise_shape_steps, 2 * 8, 8, 3)
+    assert torch.equal(head.sample(cond, 8, noise=noise), head.sample(cond, 8, noise=noise))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), heuristic=st.booleans())
+def test_action_codec_round_trip(seed, heuristic):
+    g = torch.Generator().manual_seed(seed)
+    steps = (torch.rand(3, 8, 2, generator=g) - 0.5) * 0.9  # within +-0.45 m per step < max_step
+    waypoints, cost = steps.cumsum(1), torch.rand(3, 8, generator=g)
+    codec = ActionCodec(0.5, heuristic)
+    z = codec.encode(waypoints, cost)
+    assert z.shape[-1] == (3 if heuristic else 2) and z.abs().max() <= 1
+    w2, c2 = codec.decode(z)
+    assert torch.allclose(w2, waypoints, atol=1e-5)
+    assert (c2 is None) != heuristic and (c2 is None or torch.allclose(c2, cost, atol=1e-6))
+
+
+def test_masked_mse_ignores_unweighted_samples():
+    pred, target = torch.zeros(4, 3), torch.ones(4, 3)
+    target2 = target.clone()
+    target2[1] = 100
+    w = torch.tensor([1.0, 0.0, 1.0, 1.0])
+    assert masked_mse(pred, target, w) == masked_mse(pred, target2, w) == 1.0
+
+
+def _module(extra=()):
+    cfg = compose_config([*small_model_overrides(), *extra])
+    torch.manual_seed(0)
+    return MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
+
+
+def test_distance_loss_counts_goal_conditioned_samples_only():
+    module = _module(["model.masking.goal_p=0.0"])
+    batch = synthetic_batch(6)
+    batch["goal_available"] = torch.tensor([True, True, False, True, False, True])
+    torch.manual_seed(1)
+    base = module.losses(batch)["dist"]
+    batch["distance"][~batch["goal_available"]] += 1000.0
+    torch.manual_seed(1)
+    assert torch.isclose(module.losses(batch)["dist"], base)
+
+
+def test_moe_balance_loss_reaches_the_total_loss():
+    module = _module()
+    terms = module.losses(synthetic_batch(4))
+    assert terms["moe"] > 0
+    terms["loss"].backward()
+    router = module.policy.fusion.layers[0].ffn.router.weight
+    assert router.grad is not None and router.grad.abs().sum() > 0
+    module.zero_grad()
+    # With beta = 1 the MoE term carries no weight, so only the diffusion/distance paths move the router.
+    module.hparams.loss["beta"] = 1.0
+    g1 = torch.autograd.grad(module.losses(synthetic_batch(4))["moe"], router)[0]
+    assert g1.abs().sum() > 0
+
+
+def test_training_step_skips_non_finite_loss():
+    module = _module()
+    batch = synthetic_batch(4)
+    batch["waypoints"][0, 0, 0] = float("nan")
+    before = [p.clone() for p in module.policy.parameters()]
+    assert module.training_step(batch, 1) is None
+    assert all(torch.equal(a, b) for a, b in zip(before, module.policy.parameters()))

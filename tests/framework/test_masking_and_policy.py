@@ -1,0 +1,108 @@
+"""Modality dropout statistics, and the mask-and-ignore property of the whole policy."""
+
+import itertools
+
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+
+from mammoth.models.builder import build_policy
+from mammoth.models.masking import ModalityDropout
+
+from .helpers import compose_config, small_model_overrides, synthetic_batch
+
+MODS = ["rgb", "thermal", "lidar", "velocity"]
+
+
+def paper_dropout():
+    return ModalityDropout(MODS, ["rgb", "lidar", "velocity"], 0.5, False, {"thermal": 0.2}, 0.5)
+
+
+def test_paper_dropout_rates_and_combinations():
+    g = torch.Generator().manual_seed(0)
+    drop, goal = paper_dropout().sample(60000, generator=g)
+    joint = drop[:, [0, 2, 3]]
+    assert abs(joint.any(1).float().mean() - 0.5) < 0.01
+    assert not joint.all(1).any(), "the subset dropping RGB, LiDAR and velocity together is excluded"
+    hit = joint[joint.any(1)]
+    combos = {c: 0 for c in itertools.product([False, True], repeat=3) if any(c) and not all(c)}
+    for row in hit.tolist():
+        combos[tuple(row)] += 1
+    shares = torch.tensor(list(combos.values()), dtype=torch.float) / hit.shape[0]
+    assert len(combos) == 6 and (shares - 1 / 6).abs().max() < 0.01
+    assert abs(drop[:, 1].float().mean() - 0.2) < 0.01
+    assert abs(goal.float().mean() - 0.5) < 0.01
+
+
+def test_dropout_ignores_modalities_the_policy_lacks_and_rejects_bad_probabilities():
+    d = ModalityDropout(["rgb"], ["rgb", "lidar", "velocity"], 0.5, False, {"thermal": 0.2}, 0.5)
+    drop, _ = d.sample(1000, generator=torch.Generator().manual_seed(0))
+    assert not drop.any(), "with one modality in the group, the only allowed subset would drop all of it"
+    with pytest.raises(ValueError, match="independent.thermal"):
+        ModalityDropout(MODS, [], 0.0, False, {"thermal": 1.5}, 0.5)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    cfg = compose_config(small_model_overrides())
+    return build_policy(cfg.model)
+
+
+@settings(max_examples=12, deadline=None)
+@given(mask=st.lists(st.booleans(), min_size=5, max_size=5), train=st.booleans(), seed=st.integers(0, 1000))
+def test_masked_inputs_do_not_change_the_output(policy, mask, train, seed):
+    """Max abs difference exactly 0 when a masked modality's (or masked goal's) input changes."""
+    policy.train(train)
+    batch = synthetic_batch(3, seed=seed)
+    b, k = 3, 4
+    keep = policy.availability(batch).clone()
+    keep[:, 1] = True  # make every modality available, then mask by the drawn pattern
+    for i, m in enumerate(mask[:4]):
+        keep[:, i] &= m
+    goal_keep = torch.full((b,), mask[4]) & batch["goal_available"]
+    other = synthetic_batch(3, seed=seed + 1)
+    changed = dict(batch)
+    if not mask[0]:
+        changed["rgb"] = other["rgb"]
+    if not mask[1]:
+        changed["thermal"] = other["thermal"]
+    if not mask[2]:
+        changed["lidar_points"] = batch["lidar_points"] * 3 + 1
+    if not mask[3]:
+        changed["velocity"] = batch["velocity"] + 5
+    if not mask[4]:
+        changed["goal_rgb"] = other["goal_rgb"]
+    torch.manual_seed(seed)
+    a = policy.condition(batch, keep, goal_keep).context
+    torch.manual_seed(seed)
+    c = policy.condition(changed, keep, goal_keep).context
+    assert (a - c).abs().max().item() == 0.0
+
+
+def test_unmasked_input_does_change_the_output(policy):
+    """The converse, so the test above cannot pass by ignoring everything."""
+    policy.eval()
+    batch = synthetic_batch(2)
+    keep = torch.ones(2, 4, 4, dtype=torch.bool)
+    goal_keep = torch.ones(2, dtype=torch.bool)
+    changed = dict(batch, velocity=batch["velocity"] + 5)
+    assert (policy.condition(batch, keep, goal_keep).context - policy.condition(changed, keep, goal_keep).context).abs().max() > 0
+
+
+def test_everything_masked_still_gives_finite_output(policy):
+    policy.eval()
+    batch = synthetic_batch(2)
+    keep = torch.zeros(2, 4, 4, dtype=torch.bool)
+    pred = policy.predict(batch, keep, torch.zeros(2, dtype=torch.bool), num_samples=3)
+    assert torch.isfinite(pred.trajectories).all() and torch.isfinite(pred.distance).all()
+
+
+def test_ranking_picks_lowest_predicted_cost(policy):
+    policy.eval()
+    batch = synthetic_batch(2)
+    pred = policy.predict(batch, policy.availability(batch), batch["goal_available"], num_samples=8,
+                          generator=torch.Generator().manual_seed(0))
+    assert pred.trajectories.shape == (2, 8, 8, 2) and pred.costs.shape == (2, 8, 8)
+    assert torch.equal(pred.chosen_index, pred.costs.mean(-1).argmin(-1))
+    assert torch.equal(pred.chosen, pred.trajectories[torch.arange(2), pred.chosen_index])

@@ -1,0 +1,89 @@
+"""Sparse MoE maths: sparse dispatch equals the dense reference, gating, noise and the balance loss."""
+
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+
+from mammoth.models.fusion.moe import SparseMoE, cv_squared
+
+
+def make(e=16, k=4, routers=5, gating="laplace", dim=32):
+    torch.manual_seed(0)
+    return SparseMoE(dim, num_experts=e, top_k=k, hidden=48, num_routers=routers, gating=gating)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    tokens=st.integers(1, 40),
+    experts=st.integers(1, 12),
+    k_frac=st.floats(0.0, 1.0),
+    gating=st.sampled_from(["laplace", "softmax"]),
+    routers=st.integers(1, 5),
+)
+def test_sparse_equals_dense_reference(tokens, experts, k_frac, gating, routers):
+    k = max(1, round(k_frac * experts))
+    moe = make(experts, k, routers, gating).eval()
+    x = torch.randn(tokens, 32)
+    rid = torch.randint(0, routers, (tokens,))
+    idx, gates, _, _ = moe.route(x, rid)
+    sparse = moe._experts_sparse(x, idx, gates)
+    dense = moe.experts_dense_reference(x, idx, gates)
+    assert (sparse - dense).abs().max() < 1e-5
+    y, _ = moe(x, rid)
+    assert torch.allclose(y, sparse)
+
+
+def test_gates_are_softmax_over_kept_k_and_laplace_logits_are_negative_distances():
+    moe = make().eval()
+    x = torch.randn(10, 32)
+    rid = torch.zeros(10, dtype=torch.long)
+    logits = moe.router.logits(x, rid)
+    expected = -torch.cdist(x, moe.router.weight[0])
+    assert torch.allclose(logits, expected, atol=1e-4)
+    idx, gates, _, _ = moe.route(x, rid)
+    assert torch.allclose(gates.sum(-1), torch.ones(10))
+    assert torch.equal(idx, expected.topk(4, dim=-1).indices)
+
+
+def test_balance_loss_sends_gradient_to_router_and_noise_weights():
+    moe = make().train()
+    x = torch.randn(64, 32)
+    _, stats = moe(x, torch.randint(0, 5, (64,)))
+    stats.aux_loss.backward()
+    assert moe.router.weight.grad is not None and moe.router.weight.grad.abs().sum() > 0
+    assert moe.router.noise_weight.grad is not None and moe.router.noise_weight.grad.abs().sum() > 0
+
+
+def test_eval_mode_is_deterministic_and_finite():
+    moe = make().eval()
+    x = torch.randn(20, 32)
+    rid = torch.randint(0, 5, (20,))
+    y1, s1 = moe(x, rid)
+    y2, s2 = moe(x, rid)
+    assert torch.equal(y1, y2) and torch.isfinite(y1).all() and torch.isfinite(s1.aux_loss)
+
+
+def test_routers_start_untied():
+    """Zero-initialised routers send every token to the same experts; ours must not."""
+    moe = make().eval()
+    idx, _, _, _ = moe.route(torch.randn(200, 32), torch.zeros(200, dtype=torch.long))
+    assert idx[:, 0].unique().numel() > 4
+
+
+def test_counts_are_per_router_and_sum_to_tokens_times_k():
+    moe = make().eval()
+    rid = torch.tensor([0] * 7 + [3] * 5)
+    _, stats = moe(torch.randn(12, 32), rid)
+    assert stats.counts.shape == (5, 16)
+    assert stats.counts[0].sum() == 7 * 4 and stats.counts[3].sum() == 5 * 4 and stats.counts[1].sum() == 0
+
+
+def test_cv_squared():
+    assert cv_squared(torch.ones(8)) == 0
+    assert cv_squared(torch.tensor([2.0])) == 0
+    assert torch.isclose(cv_squared(torch.tensor([0.0, 2.0])), torch.tensor(1.0))
+
+
+def test_top_k_above_experts_is_rejected():
+    with pytest.raises(ValueError, match="top_k"):
+        SparseMoE(8, num_experts=4, top_k=5)
