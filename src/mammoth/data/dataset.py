@@ -112,13 +112,15 @@ class MammothDataset(Dataset):
         shard = self.stored.shards[si]
         off = shard.array("point_offsets")
         a, b = int(off[i]), int(off[i + 1])
-        if b - a > self.max_points:
-            if self.split == "train":
-                sel = np.sort(rng.choice(b - a, self.max_points, replace=False))
-            else:
-                sel = np.linspace(0, b - a - 1, self.max_points).astype(np.int64)
-            return np.asarray(shard.array("points")[a:b][sel], np.float32)
-        return np.asarray(shard.array("points")[a:b], np.float32)
+        pts = shard.array("points")
+        n = b - a
+        if n > self.max_points:
+            # evenly strided subset (random phase when training): keeps the scan's spatial coverage,
+            # reads one contiguous range and costs no sort, unlike a random choice without replacement
+            phase = float(rng.random()) if self.split == "train" else 0.0
+            sel = ((np.arange(self.max_points) + phase) * (n / self.max_points)).astype(np.int64)
+            return pts[a:b][np.minimum(sel, n - 1)]
+        return np.array(pts[a:b], np.float32)
 
     # ------------------------------------------------------------------------------------------ item
     def __getitem__(self, index: int) -> dict[str, Any]:
@@ -214,10 +216,10 @@ def collate(items: Sequence[Mapping[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack samples into the batch contract of :mod:`mammoth.data.batch` (LiDAR flattened)."""
     B = len(items)
     K = items[0]["rgb"].shape[0]
-    counts = [len(p) for it in items for p in it["lidar"]]
     pts = [p for it in items for p in it["lidar"]]
+    counts = np.fromiter((len(p) for p in pts), np.int64, count=len(pts))
     lidar = torch.from_numpy(np.concatenate(pts).astype(np.float32, copy=False)) if pts else torch.zeros(0, 4)
-    frame = torch.repeat_interleave(torch.arange(B * K, dtype=torch.int64), torch.tensor(counts, dtype=torch.int64))
+    frame = torch.from_numpy(np.repeat(np.arange(B * K, dtype=np.int64), counts))
     batch = {
         "rgb": torch.from_numpy(np.stack([it["rgb"] for it in items])),
         "thermal": torch.from_numpy(np.stack([it["thermal"] for it in items])),

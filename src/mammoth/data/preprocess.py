@@ -22,7 +22,7 @@ import re
 import shutil
 import time
 from collections import Counter, defaultdict
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -206,8 +206,7 @@ class _PointSpool:
                 if entry is not None and entry[1]:
                     mm[offsets[i]:offsets[i + 1]] = src[entry[0]:entry[0] + entry[1]]
             del src
-        mm.flush()
-        del mm
+        del mm  # no msync: the page cache serves readers; atomicity comes from the folder rename
         self.path.unlink(missing_ok=True)
         return offsets
 
@@ -257,7 +256,12 @@ def _decode_image_msg(msg: Any, msgtype: str) -> np.ndarray:
 
 
 def _resize(img: np.ndarray, size: int) -> np.ndarray:
-    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
+    """Area-average resize to ``size`` x ``size``; large frames are first decimated by an integer stride
+    (still >= 2x the target, so the area filter keeps anti-aliasing) to halve the work."""
+    stride = min(img.shape[0], img.shape[1]) // (2 * size)
+    if stride >= 2:
+        img = img[::stride, ::stride]
+    return cv2.resize(np.ascontiguousarray(img), (size, size), interpolation=cv2.INTER_AREA)
 
 
 # ------------------------------------------------------------------------------------------ per bag
@@ -320,7 +324,10 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     period = int(round(1e9 / cfg.rate_hz))
     slack = int(cfg.reorder_slack_s * 1e9)
     size = cfg.image_size
-    identity = _source_identity(bag)
+    # hashing a multi-GB bag costs as much as decoding it; hashlib and file reads release the GIL,
+    # so the checksum runs alongside the decoding pass
+    hasher = ThreadPoolExecutor(max_workers=1)
+    identity_future = hasher.submit(_source_identity, bag)
 
     with open_bag(bag) as reader:
         present = {c.topic: c.msgtype for c in reader.connections}
@@ -354,19 +361,24 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         last_stamp: dict[str, int] = {}
         disorder: Counter[str] = Counter()
 
+        box = (cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
+
         def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> None:
             modality = modality_of[topic]
             try:
                 msg = reader.deserialize(raw, msgtype)
                 if modality == "lidar":
                     if msgtype.endswith("PointCloud2"):
-                        pts = dec.decode_pointcloud2(msg)
+                        if int(msg.width) * int(msg.height) == 0:
+                            empty_scans[topic] += 1
+                            return
+                        pts = dec.decode_pointcloud2(msg, crop=box)
                     else:
                         pts = dec.decode_livox_custom(msg)
-                    if len(pts) == 0:
-                        empty_scans[topic] += 1
-                        return
-                    pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
+                        if len(pts) == 0:
+                            empty_scans[topic] += 1
+                            return
+                        pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
                     if len(pts):
                         spool.add(k, pts)
                     return
@@ -495,6 +507,8 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     write_array(tmp / "waypoints.npy", wps)
     write_array(tmp / "waypoint_valid.npy", wp_valid)
     write_array(tmp / "cost_raw.npy", cost_raw)
+    identity = identity_future.result()
+    hasher.shutdown()
     return {
         "source_file": identity,
         "settings": _settings_fingerprint(source, cfg),

@@ -76,12 +76,9 @@ def atomic_write_json(path: Path, data: Any) -> None:
 
 
 def write_array(path: Path, array: np.ndarray) -> None:
-    """Write an array as ``.npy`` through ``open_memmap`` (no second in-memory copy for big arrays)."""
-    mm = np.lib.format.open_memmap(path, mode="w+", dtype=array.dtype, shape=array.shape)
-    if array.size:
-        mm[...] = array
-    mm.flush()
-    del mm
+    """Write an array as a standard ``.npy`` file (read back with ``np.load(mmap_mode="r")``)."""
+    with open(path, "wb") as fh:
+        np.lib.format.write_array(fh, np.ascontiguousarray(array), allow_pickle=False)
 
 
 def file_entry(path: Path) -> dict[str, Any]:
@@ -164,7 +161,8 @@ class Shard:
         """Read-only memmap of ``name`` (opened on first use)."""
         arr = self._arrays.get(name)
         if arr is None:
-            arr = np.load(self.root / f"{name}.npy", mmap_mode="r")
+            # a plain ndarray view of the memmap: indexing it skips np.memmap's per-access overhead
+            arr = np.load(self.root / f"{name}.npy", mmap_mode="r").view(np.ndarray)
             self._arrays[name] = arr
         return arr
 

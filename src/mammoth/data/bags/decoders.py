@@ -87,9 +87,13 @@ def decode_image(msg: Any) -> np.ndarray:
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if data.size < step * (h - 1) + row_bytes:
         raise DecodeError(f"image data has {data.size} bytes, {enc} {w}x{h} with step {step} needs {step * (h - 1) + row_bytes}")
-    rows = np.lib.stride_tricks.as_strided(data, shape=(h, row_bytes), strides=(step, 1))
-    shape = (h, w, ch) if ch > 1 else (h, w)
-    pixels = np.ascontiguousarray(rows).view(dtype).reshape(shape).astype(native, copy=False)
+    if data.size >= step * h:
+        rows = data[: step * h].reshape(h, step)[:, :row_bytes]  # a view: no copy of the frame
+    else:  # the last row's padding may be missing
+        rows = np.ascontiguousarray(np.lib.stride_tricks.as_strided(data, shape=(h, row_bytes), strides=(step, 1)))
+    pixels = rows.view(dtype)
+    pixels = pixels.reshape(h, w, ch) if ch > 1 else pixels.reshape(h, w)
+    pixels = pixels.astype(native, copy=False)
     if enc in _BAYER_TO_RGB:
         return cv2.cvtColor(pixels, _BAYER_TO_RGB[enc])
     if ch == 2:
@@ -159,13 +163,15 @@ def pointcloud2_dtype(msg: Any) -> tuple[np.dtype, bool]:
     return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}), inten is not None
 
 
-def decode_pointcloud2(msg: Any) -> np.ndarray:
+def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
     """Decode a ``sensor_msgs/PointCloud2`` of any field layout into float32 ``[N,4]`` x, y, z, intensity.
 
     Handles any ``point_step`` (e.g. Livox PointXYZRTL's packed 18 bytes), row padding
     (``row_step > width*point_step``), big-endian data and integer fields. Points at exactly (0,0,0)
-    (Livox marks lost returns that way) and points with any non-finite coordinate are dropped; a
-    missing intensity field reads as 0.
+    (Livox marks lost returns that way) and points with any non-finite value are dropped; a missing
+    intensity field reads as 0. With ``crop = (x_range, y_range, z_range_or_None)`` only points
+    inside that box are returned (lower bounds inclusive, upper exclusive), computed in one mask
+    pass over the strided fields and a single gather.
     """
     h, w = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
@@ -184,20 +190,35 @@ def decode_pointcloud2(msg: Any) -> np.ndarray:
         rows = np.lib.stride_tricks.as_strided(data, shape=(h, w * point_step), strides=(row_step, 1))
         data = np.ascontiguousarray(rows).reshape(-1)
     rec = np.frombuffer(data, dtype=dtype, count=h * w)
-    out = np.empty((h * w, 4), np.float32)
-    out[:, 0] = rec["x"]
-    out[:, 1] = rec["y"]
-    out[:, 2] = rec["z"]
-    out[:, 3] = rec["intensity"] if has_intensity else 0.0
-    return filter_points(out)
+    x, y, z = rec["x"], rec["y"], rec["z"]
+    inten = rec["intensity"] if has_intensity else None
+    keep = _valid_mask(x, y, z, inten, crop)
+    out = np.empty((int(np.count_nonzero(keep)), 4), np.float32)
+    out[:, 0] = x[keep]
+    out[:, 1] = y[keep]
+    out[:, 2] = z[keep]
+    out[:, 3] = inten[keep] if inten is not None else 0.0
+    return out
+
+
+def _valid_mask(x: np.ndarray, y: np.ndarray, z: np.ndarray, inten: np.ndarray | None,
+                crop: tuple | None) -> np.ndarray:
+    if crop is not None:
+        (x0, x1), (y0, y1), zr = crop
+        # comparisons with NaN are False, so the box also drops non-finite x/y
+        keep = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        keep &= np.isfinite(z) if zr is None else (z >= zr[0]) & (z < zr[1])
+    else:
+        keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    keep &= (x != 0) | (y != 0) | (z != 0)
+    if inten is not None and inten.dtype.kind == "f":
+        keep &= np.isfinite(inten)
+    return keep
 
 
 def filter_points(points: np.ndarray) -> np.ndarray:
     """Drop non-finite points and the all-zero points that stand for lost returns."""
-    finite = np.isfinite(points).all(axis=1)
-    xyz = points[:, :3]
-    nonzero = (xyz != 0).any(axis=1)
-    keep = finite & nonzero
+    keep = _valid_mask(points[:, 0], points[:, 1], points[:, 2], points[:, 3], None)
     return points if keep.all() else points[keep]
 
 
