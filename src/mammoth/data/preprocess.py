@@ -608,6 +608,10 @@ def preprocess_bags(
 
     bar = tqdm(total=len(bags), initial=len(bags) - len(todo), desc=f"preprocess {src.name}", unit="bag",
                disable=not progress)
+    for res in results.values():
+        log.info("%s: complete and verified, skipped", res.bag)
+        if on_result is not None:
+            on_result(res)
 
     def record(res: _BagResult) -> None:
         results[res.bag] = res

@@ -56,7 +56,8 @@ class BagWriter:
         compression: ROS1 chunk compression ``"lz4"``/``"bz2"``; ``None`` for plain chunks. ROS2
             bags are written uncompressed.
 
-    Connections are added lazily the first time a topic is written.
+    Connections are added lazily the first time a topic is written. ``stamp_ns`` is the header stamp
+    and, unless ``log_ns`` is given, also the bag's log (receive) time.
     """
 
     def __init__(self, path: Path, fmt: BagFormat, compression: Compression = None) -> None:
@@ -179,7 +180,8 @@ class BagWriter:
 
     # ------------------------------------------------------------------ sensors
     def write_image(
-        self, topic: str, stamp_ns: int, array: np.ndarray, encoding: str, frame_id: str = "camera"
+        self, topic: str, stamp_ns: int, array: np.ndarray, encoding: str, frame_id: str = "camera",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``sensor_msgs/Image``: HxWx3 uint8 (rgb8/bgr8), HxW uint8 (mono8), HxW uint16 (mono16)."""
         if encoding not in _IMAGE_LAYOUT:
@@ -203,7 +205,7 @@ class BagWriter:
             step=width * channels * dtype.itemsize,
             data=arr.view(np.uint8).reshape(-1),
         )
-        self.write_message(topic, "sensor_msgs/msg/Image", msg, stamp_ns)
+        self.write_message(topic, "sensor_msgs/msg/Image", msg, stamp_ns if log_ns is None else log_ns)
 
     def write_compressed_image(
         self,
@@ -212,6 +214,7 @@ class BagWriter:
         array: np.ndarray,
         fmt: Literal["jpeg", "png"] = "jpeg",
         frame_id: str = "camera",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``sensor_msgs/CompressedImage``; ``array`` is RGB HxWx3 or mono HxW (encoded by OpenCV)."""
         if fmt not in ("jpeg", "png"):
@@ -230,7 +233,7 @@ class BagWriter:
             format=f"{enc}; {fmt} compressed {'bgr8' if enc == 'rgb8' else enc}",
             data=np.frombuffer(buf.tobytes(), dtype=np.uint8),
         )
-        self.write_message(topic, "sensor_msgs/msg/CompressedImage", msg, stamp_ns)
+        self.write_message(topic, "sensor_msgs/msg/CompressedImage", msg, stamp_ns if log_ns is None else log_ns)
 
     def _point_field(self, name: str, offset: int, datatype: int) -> Any:
         return self.make("sensor_msgs/msg/PointField", name=name, offset=offset, datatype=datatype, count=1)
@@ -242,6 +245,7 @@ class BagWriter:
         points: np.ndarray,
         frame_id: str = "lidar",
         layout: Literal["xyzi", "livox_xyzrtl"] = "xyzi",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``sensor_msgs/PointCloud2`` from (N,4) float32 x, y, z, intensity.
 
@@ -271,7 +275,7 @@ class BagWriter:
         if layout == "livox_xyzrtl":
             rec["line"] = np.arange(n) % 6  # Livox Horizon/Avia have six laser lines
         self.write_pointcloud_raw(topic, stamp_ns, fields, dtype.itemsize, rec.view(np.uint8).reshape(-1),
-                                  width=n, frame_id=frame_id)
+                                  width=n, frame_id=frame_id, log_ns=log_ns)
 
     def write_pointcloud_raw(
         self,
@@ -286,6 +290,7 @@ class BagWriter:
         is_bigendian: bool = False,
         is_dense: bool = False,
         frame_id: str = "lidar",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``sensor_msgs/PointCloud2`` with an arbitrary field layout (for decoder tests)."""
         msg = self.make(
@@ -300,10 +305,11 @@ class BagWriter:
             data=np.ascontiguousarray(data, dtype=np.uint8).reshape(-1),
             is_dense=is_dense,
         )
-        self.write_message(topic, "sensor_msgs/msg/PointCloud2", msg, stamp_ns)
+        self.write_message(topic, "sensor_msgs/msg/PointCloud2", msg, stamp_ns if log_ns is None else log_ns)
 
     def write_livox_custom(
-        self, topic: str, stamp_ns: int, points: np.ndarray, frame_id: str = "livox_frame"
+        self, topic: str, stamp_ns: int, points: np.ndarray, frame_id: str = "livox_frame",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``livox_ros_driver/msg/CustomMsg`` from (N,4) x, y, z, reflectivity (0..255)."""
         pts = np.asarray(points, dtype=np.float32)
@@ -323,7 +329,7 @@ class BagWriter:
             rsvd=np.zeros(3, dtype=np.uint8),
             points=custom_points,
         )
-        self.write_message(topic, LIVOX_CUSTOM_MSG, msg, stamp_ns)
+        self.write_message(topic, LIVOX_CUSTOM_MSG, msg, stamp_ns if log_ns is None else log_ns)
 
     def write_imu(
         self,
@@ -333,6 +339,7 @@ class BagWriter:
         angular_velocity: Sequence[float],
         orientation_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
         frame_id: str = "imu",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``sensor_msgs/Imu`` (covariances zero = unknown)."""
         msg = self.make(
@@ -345,7 +352,7 @@ class BagWriter:
             linear_acceleration=self._vec3(linear_acceleration),
             linear_acceleration_covariance=np.zeros(9),
         )
-        self.write_message(topic, "sensor_msgs/msg/Imu", msg, stamp_ns)
+        self.write_message(topic, "sensor_msgs/msg/Imu", msg, stamp_ns if log_ns is None else log_ns)
 
     def write_odometry(
         self,
@@ -357,6 +364,7 @@ class BagWriter:
         angular_velocity: Sequence[float],
         frame_id: str = "odom",
         child_frame_id: str = "base_link",
+        log_ns: int | None = None,
     ) -> None:
         """Write a ``nav_msgs/Odometry`` (twist in ``child_frame_id``, as REP 105 specifies)."""
         t = self.typestore.types
@@ -380,7 +388,7 @@ class BagWriter:
             pose=pose,
             twist=twist,
         )
-        self.write_message(topic, "nav_msgs/msg/Odometry", msg, stamp_ns)
+        self.write_message(topic, "nav_msgs/msg/Odometry", msg, stamp_ns if log_ns is None else log_ns)
 
     def _vec3(self, v: Sequence[float]) -> Any:
         return self.typestore.types["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
