@@ -115,7 +115,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         tick = 1.0 / float(rc.control_rate)
         t0 = sim.t
         last_p = t0
-        while sim.t - t0 < total:
+        for _ in range(int(round(total / tick))):
             v, w = expert.act()
             sim.set_command(v, w)
             events = sim.advance(tick, callback=write, sample=wanted)

@@ -234,7 +234,17 @@ def generate_world(seed: int, biome: str | None = None, cfg: DictConfig | None =
 
     obstacles = _place_obstacles(cfg, rng, h, L, res, start, trail_dist)
 
-    # Clearance map from obstacle footprints.
+    clearance = clearance_map(obstacles, n, L, res)
+
+    temps = np.array([cfg.materials[m].temperature for m in GROUND_MATERIALS])
+    ground_temp = temps[material] + cfg.materials.thermal_noise * _smooth_noise(rng, n, 0.5 / res)
+    return World(cfg=cfg, seed=int(seed), biome=str(wc.biome), L=L, res=res, height=h, roughness=roughness,
+                 ditch=ditch, trail_dist=trail_dist, trail_path=trail_path, material=material,
+                 ground_temp=ground_temp, obstacles=obstacles, start=start, clearance=clearance)
+
+
+def clearance_map(obstacles: list[Obstacle], n: int, L: float, res: float) -> np.ndarray:
+    """Distance (m) from every grid vertex to the nearest obstacle footprint disc."""
     occ = np.zeros((n, n), bool)
     disc_r = np.zeros((n, n))
     for o in obstacles:
@@ -243,17 +253,54 @@ def generate_world(seed: int, biome: str | None = None, cfg: DictConfig | None =
             if 0 <= iy < n and 0 <= ix < n:
                 occ[iy, ix] = True
                 disc_r[iy, ix] = max(disc_r[iy, ix], fr)
-    if occ.any():
-        dist, (iiy, iix) = ndimage.distance_transform_edt(~occ, return_indices=True)
-        clearance = np.maximum(dist * res - disc_r[iiy, iix], 0.0)
-    else:
-        clearance = np.full((n, n), np.inf)
+    if not occ.any():
+        return np.full((n, n), 1e6)
+    dist, (iiy, iix) = ndimage.distance_transform_edt(~occ, return_indices=True)
+    return np.maximum(dist * res - disc_r[iiy, iix], 0.0)
 
+
+def custom_world(cfg: DictConfig | None = None, start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 trunks: list[tuple[float, float, float]] = (), rough_patches: list[tuple[float, float, float]] = (),
+                 trail: np.ndarray | None = None, seed: int = 0, half_extent: float | None = None) -> World:
+    """A flat, hand-made world for tests and demos: trunks (x, y, radius), round rough patches
+    (x, y, radius) and an optional trail centreline (K, 2)."""
+    cfg = cfg if cfg is not None else load_config("clear_trail" if trail is not None else "cluttered_forest")
+    wc = cfg.world
+    rng = np.random.default_rng(seed)
+    L = float(half_extent or wc.half_extent)
+    res = float(wc.resolution)
+    n = int(round(2 * L / res)) + 1
+    coords = -L + np.arange(n) * res
+    xx, yy = np.meshgrid(coords, coords)
+    h = np.zeros((n, n))
+    material = np.full((n, n), GRASS, dtype=np.int8)
+    trail_dist = None
+    if trail is not None:
+        centre = np.zeros((n, n), bool)
+        tp = np.asarray(trail, float)
+        seg = np.concatenate([np.linspace(tp[i], tp[i + 1], 50) for i in range(len(tp) - 1)])
+        iy = np.clip(np.rint((seg[:, 1] + L) / res).astype(int), 0, n - 1)
+        ix = np.clip(np.rint((seg[:, 0] + L) / res).astype(int), 0, n - 1)
+        centre[iy, ix] = True
+        trail_dist = ndimage.distance_transform_edt(~centre) * res
+        material[trail_dist <= wc.trail.width / 2] = TRAIL
+        trail = seg
+    roughness = np.zeros((n, n))
+    bumps = _smooth_noise(rng, n, wc.rough.correlation / res)
+    for (cx, cy, r) in rough_patches:
+        q = ((xx - cx) ** 2 + (yy - cy) ** 2) / r**2
+        roughness = np.maximum(roughness, np.clip(1.5 * (1 - q), 0, 1))
+    h += roughness * wc.rough.amplitude * bumps
+    material[roughness > wc.rough.threshold] = GRAVEL
+    obstacles = []
+    for (x, y, r) in trunks:
+        hh = 3.0
+        obstacles.append(Obstacle("trunk", np.array([x, y, hh - 0.1]), (r, hh), footprint=[(x, y, r)]))
     temps = np.array([cfg.materials[m].temperature for m in GROUND_MATERIALS])
-    ground_temp = temps[material] + cfg.materials.thermal_noise * _smooth_noise(rng, n, 0.5 / res)
     return World(cfg=cfg, seed=int(seed), biome=str(wc.biome), L=L, res=res, height=h, roughness=roughness,
-                 ditch=ditch, trail_dist=trail_dist, trail_path=trail_path, material=material,
-                 ground_temp=ground_temp, obstacles=obstacles, start=start, clearance=clearance)
+                 ditch=np.zeros((n, n), bool), trail_dist=trail_dist, trail_path=trail, material=material,
+                 ground_temp=temps[material].astype(float), obstacles=obstacles, start=np.asarray(start, float),
+                 clearance=clearance_map(obstacles, n, L, res))
 
 
 def _place_obstacles(cfg: DictConfig, rng: np.random.Generator, h: np.ndarray, L: float, res: float,
