@@ -659,7 +659,8 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
     raw = np.concatenate([np.asarray(r).reshape(-1) for r in raws]) if raws else np.zeros(0)
     stats = cost_statistics(raw, cfg.labels)
     block = max(1, int(round(cfg.split_block_s * cfg.rate_hz)))
-    val_blocks = compute_split([m["num_frames"] for m in shard_metas], cfg.split_seed, cfg.val_fraction, block)
+    anchors = [np.load(out_dir / "shards" / m["name"] / "waypoint_valid.npy") for m in shard_metas]
+    val_blocks = compute_split(anchors, cfg.split_seed, cfg.val_fraction, block)
     manifest = {
         "schema_version": SCHEMA_VERSION,
         "kind": kind,

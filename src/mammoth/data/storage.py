@@ -232,19 +232,34 @@ def open_dataset(root: Path | str, verify: bool = True) -> StoredDataset:
 
 
 # ----------------------------------------------------------------------------------------- split
-def compute_split(frames_per_shard: Iterable[int], seed: int, val_fraction: float, block_frames: int) -> list[list[int]]:
+def compute_split(anchors_per_shard: Iterable[np.ndarray], seed: int, val_fraction: float,
+                  block_frames: int) -> list[list[int]]:
     """Validation blocks ``[[shard, block], ...]``: contiguous ``block_frames`` chunks drawn by ``seed``.
 
-    Splitting by blocks (not single frames) keeps neighbouring, nearly identical frames on one side.
-    At least one block goes to validation whenever there are two or more blocks.
+    ``anchors_per_shard`` holds, per shard, a bool array of the frames that can anchor a sample.
+    Blocks (not single frames) keep neighbouring, nearly identical frames on one side. Blocks are
+    visited in a seeded random order and taken while they bring validation closer to ``val_fraction``
+    of all anchors; each side gets at least one block whenever two or more blocks have anchors.
     """
-    blocks = [(s, b) for s, n in enumerate(frames_per_shard) for b in range(int(np.ceil(n / block_frames)))]
+    blocks, weights = [], []
+    for s, mask in enumerate(anchors_per_shard):
+        mask = np.asarray(mask, bool)
+        for b in range(int(np.ceil(len(mask) / block_frames))):
+            n = int(mask[b * block_frames:(b + 1) * block_frames].sum())
+            if n:
+                blocks.append([s, b])
+                weights.append(n)
     if len(blocks) < 2 or val_fraction <= 0:
         return []
-    rng = np.random.default_rng(seed)
-    order = rng.permutation(len(blocks))
-    n_val = min(len(blocks) - 1, max(1, int(round(val_fraction * len(blocks)))))
-    return sorted([list(blocks[i]) for i in order[:n_val]])
+    order = np.random.default_rng(seed).permutation(len(blocks))
+    target = val_fraction * sum(weights)
+    chosen, total = [], 0
+    for i in order[:-1]:  # the last block in the order always stays in training
+        # take a block when it brings the validation share closer to the target (always the first)
+        if not chosen or abs(total + weights[i] - target) < abs(total - target):
+            chosen.append(blocks[i])
+            total += weights[i]
+    return sorted(chosen)
 
 
 def split_masks(ds: StoredDataset, val_blocks: list[list[int]], block_frames: int) -> list[np.ndarray]:
@@ -266,7 +281,7 @@ def load_or_make_split(ds: StoredDataset, seed: int, val_fraction: float) -> lis
     path = ds.root / "splits" / f"seed{seed}_val{val_fraction:g}.json"
     if path.is_file():
         return json.loads(path.read_text())["val_blocks"]
-    val = compute_split([s.num_frames for s in ds.shards], seed, val_fraction, block)
+    val = compute_split([np.asarray(s.array("waypoint_valid")) for s in ds.shards], seed, val_fraction, block)
     try:
         atomic_write_json(path, {"seed": seed, "val_fraction": val_fraction, "block_frames": block,
                                  "val_blocks": val})

@@ -94,14 +94,18 @@ def decode_image(msg: Any) -> np.ndarray:
     pixels = rows.view(dtype)
     pixels = pixels.reshape(h, w, ch) if ch > 1 else pixels.reshape(h, w)
     pixels = pixels.astype(native, copy=False)
-    if enc in _BAYER_TO_RGB:
-        return cv2.cvtColor(pixels, _BAYER_TO_RGB[enc])
-    if ch == 2:
-        code = cv2.COLOR_YUV2RGB_UYVY if enc in ("yuv422", "uyvy") else cv2.COLOR_YUV2RGB_YUY2
-        return cv2.cvtColor(pixels, code)
+    try:
+        if enc in _BAYER_TO_RGB:
+            return cv2.cvtColor(pixels, _BAYER_TO_RGB[enc])
+        if ch == 2:
+            code = cv2.COLOR_YUV2RGB_UYVY if enc in ("yuv422", "uyvy") else cv2.COLOR_YUV2RGB_YUY2
+            return cv2.cvtColor(pixels, code)
+    except cv2.error as err:
+        raise DecodeError(f"cannot convert {enc} {w}x{h}: {err.msg if hasattr(err, 'msg') else err}") from None
     if ch == 1:
         if pixels.dtype.kind == "f":
-            return pixels.astype(np.float32, copy=False)
+            with np.errstate(over="ignore"):
+                return pixels.astype(np.float32, copy=False)
         return pixels
     if pixels.dtype.itemsize == 2:
         pixels = (pixels >> 8).astype(np.uint8)
@@ -194,10 +198,14 @@ def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
     inten = rec["intensity"] if has_intensity else None
     keep = _valid_mask(x, y, z, inten, crop)
     out = np.empty((int(np.count_nonzero(keep)), 4), np.float32)
-    out[:, 0] = x[keep]
-    out[:, 1] = y[keep]
-    out[:, 2] = z[keep]
-    out[:, 3] = inten[keep] if inten is not None else 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        out[:, 0] = x[keep]
+        out[:, 1] = y[keep]
+        out[:, 2] = z[keep]
+        out[:, 3] = inten[keep] if inten is not None else 0.0
+    if any(rec.dtype[c].itemsize == 8 for c in rec.dtype.names):
+        # float64 values beyond float32's range became inf (or tiny ones 0) in the cast above
+        out = out[np.isfinite(out).all(axis=1) & (out[:, :3] != 0).any(axis=1)]
     return out
 
 
@@ -269,10 +277,12 @@ def decode_odometry(msg: Any) -> np.ndarray:
     )
     if not np.isfinite(out).all():
         raise DecodeError("Odometry has non-finite pose or twist")
-    norm = float(np.linalg.norm(out[3:7]))
-    if norm < 1e-6:
+    q = out[3:7]
+    scale = float(np.abs(q).max())
+    if scale < 1e-9:
         raise DecodeError("Odometry orientation quaternion has zero norm")
-    out[3:7] /= norm
+    q = q / scale  # scale first so huge components cannot overflow the norm
+    out[3:7] = q / np.linalg.norm(q)
     return out
 
 

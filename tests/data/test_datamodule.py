@@ -1,0 +1,167 @@
+"""Dataset + DataModule: the batch contract, run boundaries, weights, stored splits, Hydra configs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from conftest import BagSpec, write_bag
+from mammoth.data.batch import MODALITIES, validate_batch
+from mammoth.data.datamodule import MammothDataModule
+from mammoth.data.dataset import GoalConfig, MammothDataset, collate
+from mammoth.data.preprocess import preprocess_bags
+from mammoth.data.storage import load_or_make_split, open_dataset
+
+CONF = Path(__file__).resolve().parents[2] / "conf" / "data"
+
+
+def test_batches_follow_the_contract(dataset_dir: Path) -> None:
+    dm = MammothDataModule(datasets=[{"path": str(dataset_dir), "weight": 1.0}], batch_size=6, num_workers=0,
+                           max_points=50)
+    dm.prepare_data()
+    dm.setup("fit")
+    n = 0
+    for batch in dm.train_dataloader():
+        validate_batch(batch, 4, 8)
+        assert batch["lidar_points"].shape[0] <= 6 * 4 * 50
+        assert torch.isfinite(batch["lidar_points"]).all() and torch.isfinite(batch["waypoints"]).all()
+        assert ((batch["cost"] >= 0) & (batch["cost"] <= 1)).all()
+        assert (batch["distance"] >= 0).all() and (batch["distance"] <= 20).all()
+        # negatives carry no action label and the maximum distance
+        assert (batch["distance"][~batch["action_valid"]] == 20).all()
+        n += 1
+    assert n > 0
+    for batch in dm.val_dataloader():
+        validate_batch(batch, 4, 8)
+
+
+def test_lidar_frames_and_availability_come_from_the_data(dataset_dir: Path) -> None:
+    stored = open_dataset(dataset_dir)
+    ds = MammothDataset(stored, "train", [], context=4, horizon=8, max_points=10**6)
+    items = [ds[i] for i in range(3)]
+    batch = collate(items)
+    counts = torch.bincount(batch["lidar_frame"], minlength=12)
+    expect = [len(p) for it in items for p in it["lidar"]]
+    assert counts.tolist() == expect
+    # the first anchor of a run has no past frames: marked unavailable for every modality, zero-filled
+    first = items[0]
+    assert not first["available"][:, 0].any() and (first["rgb"][0] == 0).all()
+    assert first["available"][:, -1].all()
+    np.testing.assert_allclose(first["velocity"][-1], 1.0)
+
+
+def test_context_never_crosses_a_run_boundary(tmp_path: Path, test_source) -> None:
+    # forward 6 s, reverse 2 s, forward again: two runs in one bag
+    def back(t: float) -> float:
+        return t if t < 6 else (6 - (t - 6) if t < 8 else 4 + (t - 8))
+
+    bag = write_bag(tmp_path / "r.bag", spec=BagSpec(duration_s=14.0, speed=1.0))
+    # rewrite odometry positions through the hook is awkward; build the bag directly instead
+    from mammoth.data.bags.writer import BagWriter
+
+    bag2 = tmp_path / "r2.bag"
+    with BagWriter(bag2, "ros1") as bw:
+        for i in range(14 * 20 + 1):
+            t = i / 20
+            ns = int((100 + t) * 1e9)
+            bw.write_odometry("/odom", ns, (back(t), 0, 0), (0, 0, 0, 1), (1, 0, 0), (0, 0, 0))
+            if i % 2 == 0:
+                bw.write_image("/camera/rgb/image_raw", ns, np.full((8, 8, 3), 50, np.uint8), "rgb8")
+    ds_dir = preprocess_bags([bag2], test_source, tmp_path / "ds", workers=1, progress=False)
+    stored = open_dataset(ds_dir)
+    run = stored.shards[0].array("run_id")
+    assert len(set(run[run >= 0].tolist())) == 2
+    ds = MammothDataset(stored, "train", [], context=4, horizon=8)
+    for i in range(len(ds)):
+        si, k = ds.anchors[i]
+        item = ds[i]
+        for j in range(4):
+            f = k - (3 - j)
+            same = f >= 0 and run[f] == run[k]
+            assert item["available"][0, j] == same
+    assert bag.exists()
+
+
+def test_weights_mix_datasets(tmp_path: Path, test_source) -> None:
+    a = preprocess_bags([write_bag(tmp_path / "a.bag", spec=BagSpec(duration_s=12))], test_source, tmp_path / "A",
+                        workers=1, progress=False)
+    b = preprocess_bags([write_bag(tmp_path / "b.bag", spec=BagSpec(duration_s=4))], test_source, tmp_path / "B",
+                        workers=1, progress=False)
+    dm = MammothDataModule(datasets=[{"path": str(a), "weight": 1.0}, {"path": str(b), "weight": 3.0}],
+                           batch_size=4, num_workers=0, samples_per_epoch=4000, val_fraction=0.0)
+    dm.setup()
+    idx = torch.tensor(list(iter(dm.train_dataloader().sampler)))
+    n_a = len(dm.train_set.datasets[0])
+    share_b = (idx >= n_a).float().mean().item()
+    assert share_b == pytest.approx(0.75, abs=0.04)  # 3:1 by weight although B is much smaller
+
+
+def test_split_is_fixed_by_seed_and_stored(tmp_path: Path, test_source) -> None:
+    ds_dir = preprocess_bags([write_bag(tmp_path / f"{i}.bag", spec=BagSpec(duration_s=20)) for i in range(2)],
+                             test_source, tmp_path / "ds", workers=1, progress=False)
+    stored = open_dataset(ds_dir)
+    manifest_split = json.loads((ds_dir / "manifest.json").read_text())["split"]
+    assert load_or_make_split(stored, 0, 0.2) == manifest_split["val_blocks"]
+    other = load_or_make_split(stored, 7, 0.3)
+    assert (ds_dir / "splits" / "seed7_val0.3.json").is_file()
+    assert load_or_make_split(open_dataset(ds_dir), 7, 0.3) == other
+    tr = MammothDataset(stored, "train", other)
+    va = MammothDataset(stored, "val", other)
+    train_keys = {tuple(a) for a in tr.anchors.tolist()}
+    val_keys = {tuple(a) for a in va.anchors.tolist()}
+    assert train_keys.isdisjoint(val_keys) and len(va) > 0 and len(tr) > len(va)
+
+
+def test_goal_sampling_is_nomad_like(dataset_dir: Path) -> None:
+    stored = open_dataset(dataset_dir)
+    torch.manual_seed(0)
+    ds = MammothDataset(stored, "train", [], goal=GoalConfig(0, 20, True))
+    seen = [ds[i] for i in range(len(ds))]
+    dist = np.array([s["distance"] for s in seen])
+    neg = np.array([not s["action_valid"] for s in seen])
+    assert neg.any() and (~neg).any()
+    assert dist[~neg].max() <= 20 and (dist[neg] == 20).all()
+    assert all(s["goal_available"] for s in seen)
+    ds_nomine = MammothDataset(stored, "train", [], goal=GoalConfig(0, 5, False))
+    assert all(ds_nomine[i]["action_valid"] for i in range(len(ds_nomine)))
+
+
+def test_prepare_hook_supplies_paths(dataset_dir: Path) -> None:
+    dm = MammothDataModule(prepare=lambda: [str(dataset_dir)], batch_size=4, num_workers=0)
+    dm.prepare_data()
+    dm.setup()
+    validate_batch(next(iter(dm.train_dataloader())), 4, 8)
+
+
+@pytest.mark.parametrize("name", ["bags", "gnm", "sim"])
+def test_data_configs_instantiate(name: str, dataset_dir: Path, tmp_path: Path) -> None:
+    from hydra.utils import instantiate
+
+    cfg = OmegaConf.create({"model": {"context": 4, "horizon": 8},
+                            "paths": {"data_dir": str(tmp_path), "cache_dir": str(tmp_path / "cache")},
+                            "data": OmegaConf.load(CONF / f"{name}.yaml")})
+    for key in ("batch_size", "num_workers", "context", "horizon"):
+        assert key in cfg.data
+    node = cfg.data
+    if name == "sim":  # the simulator's hook is someone else's module: swap in a stand-in
+        node.prepare._target_ = "builtins.list"
+        node.prepare.pop("cache_dir")
+        node.datasets = [str(dataset_dir)]
+    else:
+        node.datasets = [{"path": str(dataset_dir), "weight": 1.0}]
+    node.num_workers = 0
+    node.batch_size = 4
+    dm = instantiate(node)
+    assert isinstance(dm, MammothDataModule) and dm.context == 4 and dm.horizon == 8
+    dm.prepare_data()
+    dm.setup()
+    validate_batch(next(iter(dm.train_dataloader())), 4, 8)
+
+
+def test_modalities_order_matches_contract() -> None:
+    assert MODALITIES == ("rgb", "thermal", "lidar", "velocity")
