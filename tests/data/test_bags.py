@@ -65,10 +65,32 @@ def test_every_kind_and_type_round_trips(tmp_path: Path, fmt: str, compression: 
         np.testing.assert_array_equal(dec.decode_pointcloud2(msgs[topic][0][2]), want)
     assert msgs["/livox_custom"][0][0] == "livox_ros_driver/msg/CustomMsg"
     np.testing.assert_array_equal(dec.decode_livox_custom(msgs["/livox_custom"][0][2]), want)
+    with open_bag(path) as reader:
+        raw = next(r for c, _t, r in reader.messages() if c.topic == "/livox_custom")
+    np.testing.assert_array_equal(dec.decode_livox_custom_raw(raw, 1 if fmt == "ros1" else 2), want)
     np.testing.assert_allclose(dec.decode_imu(msgs["/imu"][0][2]), [0.1, 0.2, 9.8, 0.01, 0.02, 0.03])
     odo = dec.decode_odometry(msgs["/odom"][0][2])
     np.testing.assert_allclose(odo, [1, 2, 3, 0, 0, 0, 1, 1.5, 0, 0, 0, 0, 0.1])
     assert dec.stamp_ns(msgs["/odom"][0][2]) == 4_000
+
+
+@pytest.mark.parametrize("fmt,name", [("ros1", "a.bag"), ("mcap", "a.mcap")])
+def test_livox_custom_raw_decoder_matches_deserialisation(tmp_path: Path, fmt: str, name: str) -> None:
+    rng = np.random.default_rng(1)
+    with BagWriter(tmp_path / name, fmt) as w:  # type: ignore[arg-type]
+        for frame_id in ("a", "ab", "abc", "abcd", "livox_frame", "x" * 13):  # every CDR alignment
+            pts = rng.uniform(-5, 5, (int(rng.integers(0, 40)), 4)).astype(np.float32)
+            pts[:, 3] = np.abs(pts[:, 3]) * 20
+            w.write_livox_custom("/lv", 1000, pts, frame_id=frame_id)
+    with open_bag(tmp_path / name) as reader:
+        for conn, _t, raw in reader.messages():
+            slow = dec.decode_livox_custom(reader.deserialize(raw, conn.msgtype))
+            np.testing.assert_array_equal(dec.decode_livox_custom_raw(raw, 1 if fmt == "ros1" else 2), slow)
+            with pytest.raises(dec.DecodeError):
+                if len(slow):
+                    dec.decode_livox_custom_raw(bytes(raw)[:-25], 1 if fmt == "ros1" else 2)
+                else:
+                    raise dec.DecodeError("empty scans have nothing to truncate")
 
 
 def test_writer_leaves_nothing_when_an_exception_escapes(tmp_path: Path) -> None:

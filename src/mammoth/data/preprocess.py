@@ -366,6 +366,15 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> None:
             modality = modality_of[topic]
             try:
+                if modality == "lidar" and msgtype.endswith("CustomMsg"):
+                    pts = dec.decode_livox_custom_raw(raw, version)  # no per-point Python objects
+                    if len(pts) == 0:
+                        empty_scans[topic] += 1
+                        return
+                    pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
+                    if len(pts):
+                        spool.add(k, pts)
+                    return
                 msg = reader.deserialize(raw, msgtype)
                 if modality == "lidar":
                     if msgtype.endswith("PointCloud2"):

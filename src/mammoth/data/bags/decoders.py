@@ -242,6 +242,52 @@ def decode_livox_custom(msg: Any) -> np.ndarray:
     return filter_points(out)
 
 
+_LIVOX_FIELDS = {"names": ["x", "y", "z", "reflectivity"], "formats": ["<f4", "<f4", "<f4", "u1"],
+                 "offsets": [4, 8, 12, 16]}
+
+
+def decode_livox_custom_raw(raw: bytes | memoryview, ros_version: int) -> np.ndarray:
+    """Decode serialised ``livox_ros_driver(2)/CustomMsg`` bytes straight into float32 ``[N,4]``.
+
+    Deserialising a CustomMsg builds one Python object per point (tens of thousands per scan); this
+    reads the packed array with a structured dtype instead. ROS1 packs each ``CustomPoint`` in 19
+    bytes; CDR aligns every element's leading uint32 to 4 bytes, giving a 20-byte stride.
+    """
+    buf = memoryview(raw).cast("B")
+    try:
+        if ros_version == 1:
+            (flen,) = struct.unpack_from("<I", buf, 12)
+            pos = 16 + flen + 8 + 4 + 1 + 3
+            (count,) = struct.unpack_from("<I", buf, pos)
+            start, stride, endian = pos + 4, 19, "<"
+        else:
+            endian = "<" if buf[1] & 1 else ">"
+            body = buf[4:]
+            (flen,) = struct.unpack_from(endian + "I", body, 8)
+            pos = 12 + flen
+            pos = (pos + 7) // 8 * 8 + 8      # timebase: uint64, 8-aligned
+            pos = (pos + 3) // 4 * 4 + 4      # point_num
+            pos += 1 + 3                      # lidar_id, rsvd[3]
+            pos = (pos + 3) // 4 * 4
+            (count,) = struct.unpack_from(endian + "I", body, pos)
+            start, stride = 4 + pos + 4, 20
+    except struct.error:
+        raise DecodeError(f"CustomMsg of {len(buf)} bytes is truncated") from None
+    if count == 0:
+        return np.zeros((0, 4), np.float32)
+    need = start + (count - 1) * stride + 19
+    if len(buf) < need:
+        raise DecodeError(f"CustomMsg has {len(buf)} bytes, {count} points need {need}")
+    data = bytes(buf[start:need]) + b"\0" * (stride - 19)
+    fields = dict(_LIVOX_FIELDS, itemsize=stride)
+    if endian == ">":
+        fields["formats"] = [">f4", ">f4", ">f4", "u1"]
+    rec = np.frombuffer(data, dtype=np.dtype(fields), count=count)
+    out = np.empty((count, 4), np.float32)
+    out[:, 0], out[:, 1], out[:, 2], out[:, 3] = rec["x"], rec["y"], rec["z"], rec["reflectivity"]
+    return filter_points(out)
+
+
 def crop_points(points: np.ndarray, x_range: tuple[float, float], y_range: tuple[float, float],
                 z_range: tuple[float, float] | None = None) -> np.ndarray:
     """Keep points inside the (PointPillars) range; bounds are inclusive at the lower, exclusive at the upper end."""
