@@ -40,7 +40,8 @@ world:
     depth: 0.3
     threshold: 0.12          # depth below the local ground that counts as ditch
   obstacles:
-    trunks: {density: 0.035, radius: [0.1, 0.26], height: [4.0, 8.0], canopy: true}
+    trunks: {density: 0.035, radius: [0.1, 0.26], height: [4.0, 8.0], canopy: true, canopy_radius: [1.3, 5.0],
+             canopy_min_height: 2.5}
     rocks: {density: 0.006, radius: [0.18, 0.45]}
     logs: {density: 0.003, radius: [0.1, 0.18], length: [1.5, 3.0]}
     bushes: {density: 0.006, radius: [0.35, 0.6]}
@@ -80,10 +81,10 @@ vehicle:
   actuator: {kv: 6.0, max_torque: 12.0, max_wheel_speed: 20.0}
   start_height: 0.25         # drop height above the terrain at reset
 controller:
-  speed: 0.8                 # cruise speed (paper: robot averages 0.8 m/s)
+  speed: 1.0                 # cruise speed; with slow-downs in turns the average is ~0.8 m/s (paper)
   max_yaw_rate: 1.2
   lookahead: 0.9
-  slow_heading_error: 0.8    # slow down above this heading error to the lookahead point
+  slow_heading_error: 1.5    # slow down above this heading error to the lookahead point
   yaw_rate_kp: 0.8           # feedback on measured yaw rate (skid steer slips)
   yaw_rate_ki: 1.5
   speed_kp: 0.5
@@ -106,8 +107,8 @@ lighting:
   day: {sun_dir: [0.35, 0.25, -1.0], diffuse: 0.75, ambient: 0.35, specular: 0.05, castshadow: false,
         headlight: 0.15}
   night: {sun_dir: [0.35, 0.25, -1.0], diffuse: 0.01, ambient: 0.02, specular: 0.0, castshadow: false,
-          headlight: 0.0, vehicle_headlight: true, headlight_diffuse: 0.55, headlight_cutoff: 35.0,
-          headlight_attenuation: [1.0, 0.05, 0.06],
+          headlight: 0.0, vehicle_headlight: true, headlight_diffuse: 1.0, headlight_cutoff: 40.0,
+          headlight_attenuation: [1.0, 0.02, 0.02],
           read_noise: 3.0, shot_noise: 0.6, gain: 2.0}
   shadowsize: 1024
   numslices: 14             # primitive tessellation: CPU rendering cost is mostly vertices
@@ -116,7 +117,7 @@ lighting:
 
 expert:
   grid_res: 0.2
-  inflation: 0.45            # obstacle inflation (robot half width + margin)
+  inflation: 0.5             # obstacle inflation (robot half diagonal ~0.46 m + margin)
   clearance_cost: 3.0
   clearance_scale: 0.6
   rough_cost: 12.0

@@ -4,5 +4,5 @@ world:
   trail: {enabled: false}
   leaf_litter: 0.25
   obstacles:
-    trunks: {density: 0.045}
+    trunks: {density: 0.065}
     bushes: {density: 0.006}

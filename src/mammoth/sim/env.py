@@ -148,7 +148,7 @@ class OffRoadEnv(gym.Env):
             cfg = load_config(biome, self.cfg)
             world = generate_world(world_seed, cfg=cfg)
             self.sim = Simulator(world, night=self._night, sensors=["rgb", "thermal", "lidar", "imu", "odom"],
-                                 lidar_points=int(self.cfg.sensors.lidar.points_per_scan))
+                                 lidar_points=self.n_lidar)  # scan exactly the observed point count
             self._sim_key = key
         return self.sim
 

@@ -56,11 +56,20 @@ def build_model(world: World) -> tuple[mujoco.MjModel, SceneInfo]:
             geoms.append(f'<geom name="obs{i}_trunk" type="cylinder" size="{r:.3f} {hh:.3f}" '
                          f'pos="{o.pos[0]:.3f} {o.pos[1]:.3f} {o.pos[2]:.3f}" rgba="{_rgba(cfg, "trunk")}" '
                          f'group="{G_OBSTACLE}"/>')
-            if cfg.world.obstacles.trunks.canopy:
-                cr = 0.8 + 4.0 * r
-                geoms.append(f'<geom name="can{i}_canopy" type="ellipsoid" size="{cr:.2f} {cr:.2f} {0.6 * cr:.2f}" '
-                             f'pos="{o.pos[0]:.3f} {o.pos[1]:.3f} {o.pos[2] + hh:.3f}" contype="0" '
-                             f'conaffinity="0" rgba="{_rgba(cfg, "canopy")}" group="{G_CANOPY}"/>')
+            tc = cfg.world.obstacles.trunks
+            if tc.canopy:
+                # Two overlapping crowns per tree, sized with the trunk: a closed canopy overhead.
+                cr = tc.canopy_radius[0] + tc.canopy_radius[1] * r
+                top = o.pos[2] + hh
+                base = o.pos[2] - hh
+                for j, (dx, dy, dz, f) in enumerate(((0, 0, -0.1, 1.0), (0.35, -0.25, -0.9, 0.75))):
+                    # Crowns never hang below canopy_min_height: they are not solid, so they must not
+                    # look like obstacles to the cameras or the LiDAR.
+                    zc = max(top + dz * cr, base + tc.canopy_min_height + 0.55 * f * cr)
+                    geoms.append(f'<geom name="can{i}x{j}_canopy" type="ellipsoid" '
+                                 f'size="{f * cr:.2f} {f * cr:.2f} {0.55 * f * cr:.2f}" '
+                                 f'pos="{o.pos[0] + dx * cr:.3f} {o.pos[1] + dy * cr:.3f} {zc:.3f}" '
+                                 f'contype="0" conaffinity="0" rgba="{_rgba(cfg, "canopy")}" group="{G_CANOPY}"/>')
         elif o.kind in ("rock", "bush"):
             rx, ry, rz = o.size
             geoms.append(f'<geom name="obs{i}_{o.kind}" type="ellipsoid" size="{rx:.3f} {ry:.3f} {rz:.3f}" '
