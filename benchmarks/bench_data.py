@@ -92,11 +92,13 @@ def main() -> None:
         with open(bag, "rb") as fh:
             while fh.read(1 << 24):
                 pass
-        t = time.perf_counter()
+        load_before = os.getloadavg()[0]
+        t, c = time.perf_counter(), time.process_time()
         preprocess_bags([bag], source, ds_dir, workers=args.workers, progress=False)
-        pre_s = time.perf_counter() - t
+        pre_s, cpu_s = time.perf_counter() - t, time.process_time() - c
         rt = args.seconds / pre_s
-        print(f"preprocess: {pre_s:.2f} s for {args.seconds:.0f} s of data = {rt:.1f}x real time")
+        print(f"preprocess: {pre_s:.2f} s wall ({cpu_s:.2f} s CPU, all threads) for {args.seconds:.0f} s of data "
+              f"= {rt:.1f}x real time (1-min load average before: {load_before:.1f} on {os.cpu_count()} cores)")
 
         results_loader = {}
         for nw in (0, args.workers):
@@ -121,6 +123,9 @@ def main() -> None:
             "streams": "RGB 1024x544 rgb8 10 Hz, LiDAR 48000 pts Livox XYZRTL 10 Hz, IMU 200 Hz, odom 50 Hz",
             "preprocess_seconds": round(pre_s, 3),
             "preprocess_x_realtime": round(rt, 2),
+            "preprocess_cpu_seconds": round(cpu_s, 3),
+            "preprocess_x_realtime_per_cpu_second": round(args.seconds / cpu_s, 2),
+            "load_average_before": round(load_before, 2),
             "preprocess_workers": args.workers,
             "loader_samples_per_s": {k: round(v, 1) for k, v in results_loader.items()},
             "loader_batch_size": args.batch_size,

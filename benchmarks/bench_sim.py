@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 
 from mammoth.sim.config import load_config  # noqa: E402
 from mammoth.sim.expert import Expert  # noqa: E402
-from mammoth.sim.sim import MODALITIES, Simulator, is_intervention  # noqa: E402
+from mammoth.sim.sim import MODALITIES, Simulator, reset_reason  # noqa: E402
 from mammoth.sim.world import generate_world, split_seed  # noqa: E402
 
 
@@ -38,8 +38,8 @@ def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> d
         v, w = ex.act()
         sim.set_command(v, w)
         evs = sim.advance(tick, callback=cb, sample=sample)
-        if any(e.kind == "collision" or is_intervention(e) for e in evs):
-            sim.reset_to_safe_pose()
+        if (reason := reset_reason(evs)) is not None:
+            sim.reset_to_safe_pose(reason)
             ex.replan()
     wall = time.perf_counter() - t0
     return {"sim_seconds": seconds, "wall_seconds": wall, "sim_s_per_wall_s": seconds / wall, "counts": counts,

@@ -93,6 +93,29 @@ def test_livox_custom_raw_decoder_matches_deserialisation(tmp_path: Path, fmt: s
                     raise dec.DecodeError("empty scans have nothing to truncate")
 
 
+@pytest.mark.parametrize("fmt,name", [("ros1", "a.bag"), ("mcap", "a.mcap"), ("db3", "a.db3")])
+def test_raw_imu_and_odometry_decoders_match_deserialisation(tmp_path: Path, fmt: str, name: str) -> None:
+    rng = np.random.default_rng(2)
+    with BagWriter(tmp_path / name, fmt) as w:  # type: ignore[arg-type]
+        for frame_id in ("", "a", "ab", "abc", "abcd", "abcde", "imu_link_long"):  # every CDR alignment
+            for child in ("", "b", "base_link", "xyzwvut"):
+                v = rng.normal(size=19)
+                w.write_imu("/imu", 123_456_789_012, v[:3], v[3:6], frame_id=frame_id)
+                w.write_odometry("/odom", 987_654_321, v[10:13], v[6:10] / np.linalg.norm(v[6:10]), v[13:16],
+                                 v[16:19], frame_id=frame_id, child_frame_id=child)
+    version = 1 if fmt == "ros1" else 2
+    with open_bag(tmp_path / name) as reader:
+        for conn, _t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            fast, slow = (dec.decode_imu_raw, dec.decode_imu) if conn.topic == "/imu" else \
+                (dec.decode_odometry_raw, dec.decode_odometry)
+            stamp, vec = fast(raw, version)
+            assert stamp == dec.stamp_ns(msg)
+            np.testing.assert_allclose(vec, slow(msg))
+            with pytest.raises(dec.DecodeError, match="truncated"):
+                fast(bytes(raw)[:40], version)
+
+
 def test_writer_leaves_nothing_when_an_exception_escapes(tmp_path: Path) -> None:
     for fmt, name in (("ros1", "a.bag"), ("mcap", "b.mcap"), ("db3", "c")):
         with pytest.raises(RuntimeError):

@@ -230,3 +230,52 @@ def test_settings_are_validated(tmp_path, test_source) -> None:
     with pytest.raises(PreprocessError, match="depth_model .*missing.pt: file not found"):
         preprocess_bags([tmp_path / "x.bag"], test_source, tmp_path / "ds",
                         cfg=PreprocessConfig(depth_model=str(tmp_path / "missing.pt")))
+
+
+def test_depth_topic_and_low_availability_warning(tmp_path, test_source) -> None:
+    from mammoth.data.sources import parse_source
+
+    src = parse_source({**{k: v for k, v in test_source.to_dict().items() if k not in ("path",)},
+                        "topics": {**test_source.topics, "depth": "/camera/depth"}})
+
+    def depth(bw: BagWriter, ts: float) -> None:
+        if round(ts * 20) % 2 == 0:
+            bw.write_image("/camera/depth", int(ts * 1e9), np.full((6, 8), 10.0, np.float32), "32FC1")
+
+    def late_thermal(bw: BagWriter, ts: float) -> None:
+        if round(ts * 20) % 20 == 0:  # 1 Hz: at most a quarter of the 4 Hz samples
+            bw.write_image("/thermal/image_raw", int(ts * 1e9), np.full((6, 8), 29315, np.uint16), "mono16")
+
+    bag = write_bag(tmp_path / "d.bag", spec=BagSpec(thermal=None, extra=lambda bw, ts: (depth(bw, ts),
+                                                                                       late_thermal(bw, ts))))
+    ds, m, _ = _run([bag], src, tmp_path / "ds")
+    shard = _shard(ds, m)
+    d = np.load(shard / "depth.npy")
+    assert d.shape[1:] == (96, 96, 1) and int(d[5, 0, 0, 0]) == 128  # 10 m of 20 m
+    assert np.load(shard / "depth_available.npy").all()
+    assert "topic /thermal/image_raw (thermal): only 2" in "\n".join(m["warnings"])
+
+    from mammoth.data.batch import validate_batch
+    from mammoth.data.datamodule import MammothDataModule
+
+    dm = MammothDataModule(datasets=[str(ds)], batch_size=4, num_workers=0, include_depth=True)
+    dm.setup()
+    batch = next(iter(dm.train_dataloader()))
+    validate_batch(batch, 4, 8)
+    assert batch["depth"].shape[2:] == (1, 96, 96) and batch["depth"].max() == 128
+
+
+def test_depth_model_hook(tmp_path, test_source) -> None:
+    import torch
+
+    class Flat(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return torch.full_like(x[:, :1], 5.0)
+
+    model = tmp_path / "depth.pt2"
+    torch.export.save(torch.export.export(Flat(), (torch.zeros(2, 3, 96, 96),),
+                                          dynamic_shapes=({0: torch.export.Dim("batch")},)), str(model))
+    ds, m, _ = _run([write_bag(tmp_path / "a.bag", spec=BagSpec(duration_s=3.0))], test_source, tmp_path / "ds",
+                    cfg=PreprocessConfig(depth_model=str(model)))
+    d = np.load(_shard(ds, m) / "depth.npy")
+    assert (d == 64).all()  # 5 m of 20 m

@@ -99,7 +99,10 @@ class PreprocessConfig:
     use_header_stamps: bool = True
     #: how late (s) an out-of-order message may arrive and still compete for its sample
     reorder_slack_s: float = 0.5
-    #: optional TorchScript depth model (RGB [B,3,S,S] in 0..1 -> metric depth [B,1,S,S]) for FlowNav
+    #: warn when a present camera/LiDAR topic fills fewer than this share of the samples
+    low_availability_warning: float = 0.5
+    #: optional depth model file for FlowNav: torch.export ``.pt2`` or TorchScript, RGB [B,3,S,S] in 0..1 ->
+    #: metric depth [B,1,S,S]
     depth_model: str | None = None
     #: waypoint and cost label settings
     labels: LabelConfig = field(default_factory=LabelConfig)
@@ -360,6 +363,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         empty_scans: Counter[str] = Counter()
         last_stamp: dict[str, int] = {}
         disorder: Counter[str] = Counter()
+        msg_count: Counter[str] = Counter()
 
         box = (cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
 
@@ -406,6 +410,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
 
         for topic, msgtype, log_t, raw in iter_raw(reader, bag, list(modality_of)):
             modality = modality_of[topic]
+            msg_count[topic] += 1
             if modality in FRAME_MODALITIES:
                 stamp = log_t
                 if cfg.use_header_stamps:
@@ -421,13 +426,14 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                     decode_frame(topic, k, mt, r)
                 continue
             try:
-                msg = reader.deserialize(raw, msgtype)
-                stamp = (dec.stamp_ns(msg) or log_t) if cfg.use_header_stamps else log_t
+                # fixed layouts: read with struct instead of generic deserialisation (thousands per bag)
+                hs, vec = (dec.decode_odometry_raw if modality == "odom" else dec.decode_imu_raw)(raw, version)
+                stamp = (hs or log_t) if cfg.use_header_stamps else log_t
                 if modality == "odom":
-                    odom_v.append(dec.decode_odometry(msg))
+                    odom_v.append(vec)
                     odom_t.append(stamp)
                 else:
-                    imu_v.append(dec.decode_imu(msg))
+                    imu_v.append(vec)
                     imu_t.append(stamp)
             except dec.DecodeError as err:
                 problems[topic][str(err)] += 1
@@ -505,6 +511,14 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     lidar_have = np.diff(offsets) > 0
     available[:, 2] = lidar_have
     available[:, 3] = odo.speed_valid
+    for col, modality in enumerate(("rgb", "thermal", "lidar")):
+        topic = source.topics.get(modality)
+        seen = msg_count.get(topic, 0) if topic else 0
+        frac = float(available[:, col].mean()) if n else 0.0
+        if seen and frac < cfg.low_availability_warning:
+            # typical causes: a sensor clock in another time base, a low rate, or undecodable messages
+            warns.append(f"{bag}: topic {topic} ({modality}): only {frac:.0%} of {n} samples got a message "
+                         f"within tolerance ({seen} messages in the bag); check stamps and rate")
     if cfg.depth_model is not None and "depth" not in stored and "rgb" in stored:
         _run_depth_model(Path(cfg.depth_model), tmp, available[:, 0], source.depth_max_m)
         stored.append("depth")
@@ -533,17 +547,21 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
 
 
 def _run_depth_model(model_path: Path, tmp: Path, rgb_ok: np.ndarray, max_m: float) -> None:
-    """FlowNav depth prior from a local TorchScript model (``[B,3,S,S]`` 0..1 -> metres ``[B,1,S,S]``)."""
+    """FlowNav depth prior from a local model file (``[B,3,S,S]`` RGB in 0..1 -> metres ``[B,1,S,S]``):
+    a ``torch.export`` program (``.pt2``) or TorchScript (any other suffix)."""
     import torch  # only needed for this optional path
 
     if not model_path.is_file():
         raise PreprocessError(f"depth_model {model_path}: file not found")
-    model = torch.jit.load(str(model_path), map_location="cpu").eval()
+    if model_path.suffix == ".pt2":  # torch.export program
+        model = torch.export.load(str(model_path)).module()
+    else:  # TorchScript
+        model = torch.jit.load(str(model_path), map_location="cpu").eval()
     rgb = np.load(tmp / "rgb.npy", mmap_mode="r")
     out = np.zeros(rgb.shape[:3] + (1,), np.uint8)
     with torch.no_grad():
         for s in range(0, len(rgb), 64):
-            x = torch.from_numpy(np.ascontiguousarray(rgb[s:s + 64])).permute(0, 3, 1, 2).float() / 255.0
+            x = torch.from_numpy(np.array(rgb[s:s + 64])).permute(0, 3, 1, 2).float() / 255.0
             d = model(x).reshape(len(x), 1, rgb.shape[1], rgb.shape[2]).permute(0, 2, 3, 1).numpy()
             out[s:s + 64] = (np.clip(np.nan_to_num(d) / max_m, 0, 1) * 255 + 0.5).astype(np.uint8)
     write_array(tmp / "depth.npy", out)

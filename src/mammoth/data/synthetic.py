@@ -14,6 +14,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from mammoth.data.batch import MODALITIES, collate
+from mammoth.training.resume import EpochSeededSampler
 
 
 class SyntheticNavigationDataset(Dataset):
@@ -93,10 +94,11 @@ class SyntheticDataModule(L.LightningDataModule):
                   thermal_available=thermal_available, with_depth=with_depth)
         self.train_set = SyntheticNavigationDataset(train_size, seed=seed, **kw)
         self.val_set = SyntheticNavigationDataset(val_size, seed=seed + 1, **kw)
-        self.batch_size, self.num_workers = batch_size, num_workers
+        self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
 
     def train_dataloader(self) -> DataLoader:
-        return DataLoader(self.train_set, self.batch_size, shuffle=True, num_workers=self.num_workers, collate_fn=collate)
+        sampler = EpochSeededSampler(len(self.train_set), self.seed)  # resumable mid-epoch
+        return DataLoader(self.train_set, self.batch_size, sampler=sampler, num_workers=self.num_workers, collate_fn=collate)
 
     def val_dataloader(self) -> DataLoader:
         return DataLoader(self.val_set, self.batch_size, shuffle=False, num_workers=self.num_workers, collate_fn=collate)

@@ -321,6 +321,61 @@ def decode_odometry(msg: Any) -> np.ndarray:
     out = np.array(
         (p.x, p.y, p.z, q.x, q.y, q.z, q.w) + _vec(t.linear) + _vec(t.angular), dtype=np.float64
     )
+    return _check_odometry(out)
+
+
+def _after_header(buf: memoryview, ros_version: int) -> tuple[str, memoryview, int, int]:
+    """(endian, body, stamp_ns, offset just after the header's frame_id) of a serialised message."""
+    if ros_version == 1:
+        sec, nsec, flen = struct.unpack_from("<III", buf, 4)
+        return "<", buf, sec * 1_000_000_000 + nsec, 16 + flen
+    endian = "<" if buf[1] & 1 else ">"
+    body = buf[4:]
+    sec, nsec, flen = struct.unpack_from(endian + "iII", body, 0)
+    return endian, body, sec * 1_000_000_000 + nsec, 12 + flen
+
+
+def _align8(pos: int, ros_version: int) -> int:
+    return pos if ros_version == 1 else (pos + 7) // 8 * 8
+
+
+def decode_imu_raw(raw: bytes | memoryview, ros_version: int) -> tuple[int, np.ndarray]:
+    """``sensor_msgs/Imu`` straight from serialised bytes: ``(header stamp ns, [6])`` as :func:`decode_imu`.
+
+    Decoding thousands of IMU messages through generic deserialisation dominates small-message
+    cost; the layout is fixed after the header's frame_id, so ``struct`` reads it directly.
+    """
+    buf = memoryview(raw).cast("B")
+    try:
+        endian, body, stamp, pos = _after_header(buf, ros_version)
+        p = _align8(pos, ros_version)
+        ang = struct.unpack_from(endian + "3d", body, p + 104)
+        lin = struct.unpack_from(endian + "3d", body, p + 200)
+    except struct.error:
+        raise DecodeError(f"Imu message of {len(buf)} bytes is truncated") from None
+    out = np.array(lin + ang, dtype=np.float64)
+    if not np.isfinite(out).all():
+        raise DecodeError("Imu has non-finite acceleration or angular velocity")
+    return stamp, out
+
+
+def decode_odometry_raw(raw: bytes | memoryview, ros_version: int) -> tuple[int, np.ndarray]:
+    """``nav_msgs/Odometry`` straight from serialised bytes: ``(header stamp ns, [13])`` as :func:`decode_odometry`."""
+    buf = memoryview(raw).cast("B")
+    try:
+        endian, body, stamp, pos = _after_header(buf, ros_version)
+        if ros_version != 1:
+            pos = (pos + 3) // 4 * 4
+        (clen,) = struct.unpack_from(endian + "I", body, pos)
+        q = _align8(pos + 4 + clen, ros_version)
+        pose = struct.unpack_from(endian + "7d", body, q)
+        twist = struct.unpack_from(endian + "6d", body, q + 56 + 288)
+    except struct.error:
+        raise DecodeError(f"Odometry message of {len(buf)} bytes is truncated") from None
+    return stamp, _check_odometry(np.array(pose + twist, dtype=np.float64))
+
+
+def _check_odometry(out: np.ndarray) -> np.ndarray:
     if not np.isfinite(out).all():
         raise DecodeError("Odometry has non-finite pose or twist")
     q = out[3:7]
