@@ -140,8 +140,9 @@ metrics:
   flip_cos: 0.35             # chassis up-vector z below this = flipped (about 70 deg tilt)
   rough_exit_distance: 1.0   # must leave rough ground this far before a new entry counts
   alt_radius: 3.0            # a safer alternative counts as available if smooth free ground lies within this
-  safe_pose_clearance: 0.7   # poses kept for resets must be this far from obstacles
-  safe_pose_backoff: 1.5     # reset this many seconds back along the driven path
+  safe_pose_clearance: 0.9   # reset poses must be this far (centre to obstacle surface) from obstacles
+  safe_pose_backoff: 2.0     # reset at least this many metres back along the driven path
+  repeat_window: 10.0        # resets within this many autonomous seconds at the same spot back off further
   goal_radius: 1.0
 
 env:

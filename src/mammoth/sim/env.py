@@ -38,8 +38,7 @@ from gymnasium import spaces  # noqa: E402
 from mammoth.sim.config import load_config  # noqa: E402
 from mammoth.sim.expert import Expert, Planner  # noqa: E402
 from mammoth.sim.faults import Fault, apply_fault, parse_faults  # noqa: E402
-from mammoth.sim.metrics import INTERVENTIONS  # noqa: E402
-from mammoth.sim.sim import Simulator  # noqa: E402
+from mammoth.sim.sim import Simulator, reset_reason  # noqa: E402
 from mammoth.sim.vehicle import pure_pursuit  # noqa: E402
 from mammoth.sim.world import generate_world, split_seed  # noqa: E402
 
@@ -241,10 +240,9 @@ class OffRoadEnv(gym.Env):
             sim.set_command(v, w)
             evs = sim.advance(min(tick, t_end - sim.t + 1e-9), callback=on_sample, sample=("imu",))
             events.extend(evs)
-            needs_reset = any(e.kind in INTERVENTIONS for e in evs) or (
-                bool(ec.reset_on_collision) and any(e.kind == "collision" for e in evs))
-            if needs_reset:
-                sim.reset_to_safe_pose()
+            reason = reset_reason(evs, bool(ec.reset_on_collision))
+            if reason is not None:
+                sim.reset_to_safe_pose(reason)
                 reset_happened = True
                 break
         if imu:

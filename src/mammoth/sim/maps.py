@@ -140,3 +140,14 @@ def thermal_colormap(mono8: np.ndarray) -> np.ndarray:
     import cv2
 
     return cv2.applyColorMap(mono8, cv2.COLORMAP_INFERNO)[..., ::-1].copy()
+
+
+def plot_run(sim: Any, out_png: str | Path, title: str | None = None, goal: np.ndarray | None = None,
+             route: np.ndarray | None = None) -> Path:
+    """Map of the current run of a :class:`~mammoth.sim.sim.Simulator` (or an env's ``unwrapped.sim``):
+    the driven path (resets break it) with every metric event marked, and the metric summary in the title."""
+    path = np.array([(x, y) for _, x, y in sim.tracker.path]) if sim.tracker.path else np.zeros((0, 2))
+    s = sim.tracker.summary()
+    t = title or (f"{sim.world.biome} seed {sim.world.seed}: {s['autonomous_minutes']:.1f} min, CR {s['CR']:.2f}/min, "
+                  f"UB {s['UB']}")
+    return plot_map(sim.world, out_png, [path], sim.tracker.events_as_dicts(), title=t, goal=goal, route=route)

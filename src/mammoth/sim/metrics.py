@@ -7,8 +7,8 @@ Definitions (all from simulator ground truth, never from the policy's sensors):
 * **Collision**: a contact between any vehicle geom (chassis, mast, wheels) and a solid obstacle geom
   (trunk, rock, log, bush) that starts after at least ``sensors.contact_debounce`` s without such
   contact. One continuous or bouncing contact is one collision. After a collision the vehicle is reset
-  to a safe pose (``metrics.safe_pose_backoff`` s back along its path, at least
-  ``metrics.safe_pose_clearance`` m from obstacles).
+  to a safe pose (at least ``metrics.safe_pose_backoff`` m back along its path, at least
+  ``metrics.safe_pose_clearance`` m from obstacles, heading along the path).
 * **CR** = collisions / autonomous minutes.
 * **Undesirable behaviour (UB)**, counted as events:
   - ``trail_departure``: in a trail world, the vehicle centre goes farther than half the trail width +

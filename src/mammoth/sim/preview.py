@@ -11,7 +11,7 @@ from mammoth.sim.config import load_config
 from mammoth.sim.expert import Expert
 from mammoth.sim.maps import plot_map, save_strip, thermal_colormap
 from mammoth.sim.sensors import thermal_to_uint8
-from mammoth.sim.sim import Simulator, is_intervention
+from mammoth.sim.sim import Simulator, reset_reason
 from mammoth.sim.world import generate_world
 
 
@@ -38,8 +38,8 @@ def render_preview(seed: int, biome: str, out_dir: str | Path, seconds: float = 
             v, w = ex.act()
             sim.set_command(v, w)
             evs = sim.advance(tick)
-            if any(e.kind == "collision" or is_intervention(e) for e in evs):
-                sim.reset_to_safe_pose()
+            if (reason := reset_reason(evs)) is not None:
+                sim.reset_to_safe_pose(reason)
                 ex.replan()
             if i in snap:
                 for night in (False, True):

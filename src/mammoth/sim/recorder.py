@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 
 from mammoth.sim.config import load_config
 from mammoth.sim.expert import Expert
-from mammoth.sim.sim import Simulator, is_intervention
+from mammoth.sim.sim import Simulator, reset_reason
 from mammoth.sim.world import generate_world, split_seed
 
 #: bag stamps start here (ns) so that they look like wall-clock ROS time, not 0
@@ -119,8 +119,8 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
             v, w = expert.act()
             sim.set_command(v, w)
             events = sim.advance(tick, callback=write, sample=wanted)
-            if any(e.kind == "collision" or is_intervention(e) for e in events):
-                sim.reset_to_safe_pose()
+            if (reason := reset_reason(events)) is not None:
+                sim.reset_to_safe_pose(reason)
                 expert.replan()
             if progress is not None and sim.t - last_p >= 1.0:
                 progress(sim.t - last_p)

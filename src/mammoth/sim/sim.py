@@ -73,6 +73,8 @@ class Simulator:
         self._vehicle = np.zeros(self.model.ngeom, bool)
         self._vehicle[self.info.vehicle_geoms] = True
         self._debounce = float(cfg.sensors.contact_debounce)
+        self._last_reset: tuple[float, np.ndarray] | None = None
+        self._repeat = 0
         self._metric_every = max(1, int(round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt))))
         self.reset()
 
@@ -231,26 +233,48 @@ class Simulator:
             return odometry(self.model, self.data, self.info.base_body)
         raise ValueError(modality)
 
-    def reset_to_safe_pose(self) -> np.ndarray:
-        """Reset after a collision or intervention: back along the driven path to a pose at least
-        ``metrics.safe_pose_backoff`` s old and ``metrics.safe_pose_clearance`` m from obstacles."""
+    def reset_to_safe_pose(self, reason: str = "collision") -> np.ndarray:
+        """Reset after a collision or intervention, as an operator would: back along the driven path by at
+        least ``metrics.safe_pose_backoff`` m to a pose at least ``metrics.safe_pose_clearance`` m from
+        obstacles (and not in a ditch), heading along the path there (towards the world centre after
+        ``reason="out_of_bounds"``). Falls back to the world start."""
         mc = self.cfg.metrics
         w = self.world
+        path = self.tracker.path
         pose = None
-        now = self.t
-        for (t, x, y) in reversed(self.tracker.path):
-            if now - t < mc.safe_pose_backoff:
-                continue
-            xy = np.array([x, y])
-            if w.inside(xy, 1.0) and w.sample(w.clearance, xy) > mc.safe_pose_clearance and not w.sample(w.ditch, xy):
-                pose = xy
-                break
-        if pose is None:
-            p = w.start.copy()
+        back = 0.0
+        # Repeated resets at the same spot (a policy that keeps driving into the same tree) back off
+        # further each time, so the run cannot loop on one obstacle.
+        here = self.pose()[:2]
+        lr = self._last_reset
+        if lr is not None and np.hypot(*(here - lr[1])) < mc.safe_pose_backoff * 2 and \
+                self.tracker.autonomous_time - lr[0] < mc.repeat_window:
+            self._repeat += 1
         else:
-            yaw = self.pose()[2]
-            p = np.array([pose[0], pose[1], yaw])
-        self.reset(p, settle=float(mc.get("recovery_settle", 0.5)))
+            self._repeat = 0
+        self._last_reset = (self.tracker.autonomous_time, here.copy())
+        need = mc.safe_pose_backoff * (1 + self._repeat)
+        for i in range(len(path) - 1, 0, -1):
+            _, x, y = path[i]
+            _, px, py = path[i - 1]
+            step = float(np.hypot(x - px, y - py))
+            if step > 1.0:  # an earlier reset: the path jumps here
+                continue
+            back += step
+            if back < need:
+                continue
+            xy = np.array([px, py])
+            if w.inside(xy, 1.0) and w.sample(w.clearance, xy) > mc.safe_pose_clearance and not w.sample(w.ditch, xy):
+                j = i
+                while j < len(path) - 1 and np.hypot(path[j][1] - px, path[j][2] - py) < 0.3:
+                    j += 1
+                yaw = float(np.arctan2(path[j][2] - py, path[j][1] - px)) if j > i - 1 else self.pose()[2]
+                pose = np.array([px, py, yaw])
+                break
+        p = w.start.copy() if pose is None else pose
+        if reason == "out_of_bounds":
+            p[2] = float(np.arctan2(-p[1], -p[0]))
+        self.reset(p, settle=float(mc.recovery_settle))
         return p
 
     def privileged(self) -> dict[str, Any]:
@@ -279,3 +303,13 @@ class Simulator:
 
 def is_intervention(ev: Event) -> bool:
     return ev.kind in INTERVENTIONS
+
+
+def reset_reason(events: list[Event], reset_on_collision: bool = True) -> str | None:
+    """The event kind that requires a reset to a safe pose (interventions first), or None."""
+    for e in events:
+        if e.kind in INTERVENTIONS:
+            return e.kind
+    if reset_on_collision and any(e.kind == "collision" for e in events):
+        return "collision"
+    return None
