@@ -1,0 +1,268 @@
+"""Export a policy as frozen TorchScript components for a robot computer (and a faster CPU backend here).
+
+The policy is cut where the runtime caches: one module per frame encoder (``[1, C, 96, 96]`` uint8 image,
+``[P, 4]`` scan or ``[1, 1]`` speed -> token), the goal encoder (current + goal image -> token), ``fuse``
+(frame tokens ``[B, M, K, D]`` + masks + goal token -> context ``[B, D]``), ``sample`` (context ``[1, D]`` +
+explicit noise -> trajectories, costs, chosen index) and ``distance``. Each is traced and frozen, saved to
+a folder with a ``manifest.json``; :class:`TracedBackend` loads them and plugs into the
+:class:`~mammoth.navigation.navigator.Navigator`, so a robot needs torch and this package only.
+
+Tracing bakes Python integers into the graph. The only data-dependent integer on the policy's path is the
+MoE's padded capacity (``int(counts.max())`` in ``SparseMoE._experts_sparse``), so ``fuse`` is traced from
+:class:`StaticFusion`, which computes the same function with a loop over experts whose token selection
+is a traced ``nonzero`` (every shape follows the data at run time; per token the expert contributions are
+accumulated in the same order as the original). Everything else is traced from the policy's own modules.
+The round trip is tested: same context and noise -> same trajectories (1e-4 m) as ``policy.predict``.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from mammoth.models.fusion.moe import SparseMoE
+from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer, masked_mean
+from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
+
+COMPONENTS = ("fuse", "sample", "distance")
+
+
+# ------------------------------------------------------------------------------------------ traceable pieces
+class StaticMoE(nn.Module):
+    """``SparseMoE`` inference with a per-expert loop instead of sort-and-pad (no baked capacity)."""
+
+    def __init__(self, moe: SparseMoE) -> None:
+        super().__init__()
+        self.moe = moe
+
+    def forward(self, x: torch.Tensor, router_ids: torch.Tensor) -> torch.Tensor:
+        moe = self.moe
+        if moe.num_routers == 1:
+            router_ids = torch.zeros_like(router_ids)
+        topk_idx, gates, _, _ = moe.route(x, router_ids)
+        y = torch.zeros_like(x)
+        for e in range(moe.num_experts):
+            tok, slot = (topk_idx == e).nonzero(as_tuple=True)
+            h = nn.functional.gelu(torch.addmm(moe.b1[e], x[tok], moe.w1[e]))
+            out = torch.addmm(moe.b2[e], h, moe.w2[e]) * gates[tok, slot].unsqueeze(1).to(x.dtype)
+            y = y.index_add(0, tok, out)
+        return y
+
+
+class StaticFusion(nn.Module):
+    """``policy.assemble`` + ``policy.fusion`` on ``[B, M, K, D]`` frame tokens, traceable."""
+
+    def __init__(self, policy: MammothPolicy) -> None:
+        super().__init__()
+        self.policy = policy
+        f = policy.fusion
+        self.moes = nn.ModuleList(
+            [StaticMoE(layer.ffn) for layer in f.layers if isinstance(layer.ffn, SparseMoE)]
+        ) if isinstance(f, FusionTransformer) else nn.ModuleList()
+
+    def forward(self, frame_tokens: torch.Tensor, keep: torch.Tensor, goal_tok: torch.Tensor, goal_keep: torch.Tensor) -> torch.Tensor:
+        p = self.policy
+        tokens, valid = p.assemble([frame_tokens[:, i] for i in range(frame_tokens.shape[1])], goal_tok, keep, goal_keep)
+        f = p.fusion
+        if isinstance(f, ConcatFusion):
+            return f(tokens, valid, p.router_ids).context
+        x = tokens * valid.unsqueeze(-1)
+        moe_i = 0
+        for layer in f.layers:
+            h = layer.norm1(x)
+            attn, _ = layer.attn(h, h, h, key_padding_mask=~valid, need_weights=False)
+            x = (x + attn) * valid.unsqueeze(-1)
+            h = layer.norm2(x)
+            idx = valid.nonzero(as_tuple=True)
+            if isinstance(layer.ffn, SparseMoE):
+                y_valid = self.moes[moe_i](h[idx], p.router_ids.expand_as(valid)[idx])
+                moe_i += 1
+            else:
+                y_valid = layer.ffn(h[idx])
+            y = torch.zeros_like(x)
+            y[idx] = y_valid.to(y.dtype)
+            x = x + y
+        return masked_mean(f.norm(x), valid)
+
+
+class _Sampler(nn.Module):
+    """``predict_from_context`` without the distance: context ``[1, D]`` + noise -> (traj, costs, index)."""
+
+    def __init__(self, policy: MammothPolicy, num_samples: int) -> None:
+        super().__init__()
+        self.policy, self.num_samples = policy, num_samples
+
+    def forward(self, context: torch.Tensor, noise: torch.Tensor):
+        p = self.policy
+        z = p.head.sample(context, self.num_samples, noise=noise)
+        waypoints, costs = p.codec.decode(z)
+        if costs is None:
+            costs = torch.zeros_like(waypoints[..., 0])
+            idx = torch.zeros(1, dtype=torch.long)
+        else:
+            idx = costs.mean(-1).argmin(-1) if p.ranking == "cost" else torch.zeros(1, dtype=torch.long)
+        return waypoints, costs, idx
+
+
+class _Distance(nn.Module):
+    def __init__(self, policy: MammothPolicy) -> None:
+        super().__init__()
+        self.head = policy.distance_head
+
+    def forward(self, context: torch.Tensor) -> torch.Tensor:
+        return self.head(context).squeeze(-1)
+
+
+class _Lidar(nn.Module):
+    def __init__(self, enc: nn.Module) -> None:
+        super().__init__()
+        self.enc = enc
+
+    def forward(self, points: torch.Tensor) -> torch.Tensor:
+        return self.enc(points, torch.zeros(points.shape[0], dtype=torch.long), 1)
+
+
+class _Goal(nn.Module):
+    def __init__(self, enc: nn.Module) -> None:
+        super().__init__()
+        self.enc = enc
+
+    def forward(self, current: torch.Tensor, goal: torch.Tensor, current_keep: torch.Tensor) -> torch.Tensor:
+        current = current * current_keep.view(-1, 1, 1, 1).to(current.dtype)
+        return self.enc(torch.cat([current, goal], dim=1))
+
+
+def _freeze(module: nn.Module, example: tuple) -> torch.jit.ScriptModule:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tracer and deprecation chatter; the round-trip test is the check
+        traced = torch.jit.trace(module.eval(), example, check_trace=False)
+        return torch.jit.freeze(traced)
+
+
+def _example_points(n: int = 512) -> torch.Tensor:
+    g = torch.Generator().manual_seed(0)
+    pts = torch.rand(n, 4, generator=g)
+    return pts * torch.tensor([20.0, 30.0, 3.0, 1.0]) - torch.tensor([0.0, 15.0, 1.5, 0.0])
+
+
+def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 96) -> tuple[dict[str, Any], dict]:
+    """Trace and freeze every component; returns ``(modules, manifest)``."""
+    policy = policy.eval()
+    s, d, k = image_size, policy.embed_dim, policy.context
+    mods: dict[str, Any] = {}
+    with torch.no_grad():
+        for m in policy.modalities:
+            enc = policy.encoders[m]
+            if m in IMAGE_MODALITIES:
+                ch = 3 if m == "rgb" else 1
+                mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
+            elif m == "lidar":
+                mods["enc_lidar"] = _freeze(_Lidar(enc), (_example_points(),))
+            else:
+                mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, 1),))
+        if policy.goal_encoder is not None:
+            img = torch.zeros(1, 3, s, s, dtype=torch.uint8)
+            mods["goal"] = _freeze(_Goal(policy.goal_encoder), (img, img, torch.ones(1, dtype=torch.bool)))
+        n = len(policy.modalities)
+        ex = (torch.randn(2, n, k, d), torch.ones(2, n, k, dtype=torch.bool), torch.randn(2, d), torch.ones(2, dtype=torch.bool))
+        mods["fuse"] = _freeze(StaticFusion(policy), ex)
+        noise = torch.randn(policy.head.noise_shape_steps, num_samples, policy.horizon, policy.codec.dim)
+        mods["sample"] = _freeze(_Sampler(policy, num_samples), (torch.randn(1, d), noise))
+        mods["distance"] = _freeze(_Distance(policy), (torch.randn(2, d),))
+    manifest = {
+        "format": "mammoth-torchscript-v1", "modalities": list(policy.modalities), "context": k, "embed_dim": d,
+        "horizon": policy.horizon, "action_dim": policy.codec.dim, "noise_steps": policy.head.noise_shape_steps,
+        "num_samples": num_samples, "image_size": s, "has_goal_encoder": policy.goal_encoder is not None,
+        "heuristic": policy.codec.heuristic, "ranking": policy.ranking,
+        "lidar_range": _lidar_range(policy),
+        "empty_lidar_token": _empty_lidar_token(policy),
+    }
+    return mods, manifest
+
+
+def _empty_lidar_token(policy: MammothPolicy) -> list | None:
+    """Token of a scan with no point in range (the traced encoder assumes at least one)."""
+    if "lidar" not in policy.modalities:
+        return None
+    with torch.no_grad():
+        tok = policy.encoders["lidar"](torch.zeros(0, 4), torch.zeros(0, dtype=torch.long), 1)[0]
+    return [float(v) for v in tok]
+
+
+def _lidar_range(policy: MammothPolicy) -> list | None:
+    enc = policy.encoders["lidar"] if "lidar" in policy.modalities else None
+    return [list(enc.x_range), list(enc.y_range), list(enc.z_range)] if enc is not None else None
+
+
+def export_policy(policy: MammothPolicy, out_dir: str | Path, num_samples: int = 8, image_size: int = 96) -> Path:
+    """Write the frozen TorchScript components and ``manifest.json`` to ``out_dir``; returns the folder."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mods, manifest = trace_policy(policy, num_samples, image_size)
+    for name, mod in mods.items():
+        torch.jit.save(mod, str(out / f"{name}.pt"))
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return out
+
+
+class TracedBackend:
+    """A :class:`~mammoth.navigation.navigator.PolicyBackend` over the frozen TorchScript components."""
+
+    def __init__(self, modules: dict[str, Any], manifest: dict) -> None:
+        self.m, self.manifest = modules, manifest
+        self.modalities = list(manifest["modalities"])
+        for key in ("context", "embed_dim", "horizon", "action_dim", "noise_steps", "num_samples"):
+            setattr(self, key, int(manifest[key]))
+        self.has_goal_encoder, self.heuristic = bool(manifest["has_goal_encoder"]), bool(manifest["heuristic"])
+        self.lidar_range = manifest.get("lidar_range")
+        empty = manifest.get("empty_lidar_token")
+        self.empty_lidar_token = torch.tensor(empty, dtype=torch.float32) if empty is not None else None
+
+    @classmethod
+    def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96) -> "TracedBackend":
+        mods, manifest = trace_policy(policy, num_samples, image_size)
+        return cls(mods, manifest)
+
+    @classmethod
+    def load(cls, folder: str | Path) -> "TracedBackend":
+        folder = Path(folder)
+        manifest = json.loads((folder / "manifest.json").read_text())
+        mods = {p.stem: torch.jit.load(str(p), map_location="cpu") for p in folder.glob("*.pt")}
+        return cls(mods, manifest)
+
+    def _points_in_range(self, points: torch.Tensor) -> int:
+        (x0, x1), (y0, y1), (z0, z1) = self.lidar_range
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        return int(((x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)).sum())
+
+    def encode_frame(self, modality: str, frame: torch.Tensor) -> torch.Tensor:
+        if modality == "lidar":
+            if self._points_in_range(frame) == 0:  # traced with points present: an empty canvas is a constant
+                return self.empty_lidar_token.clone()
+            return self.m["enc_lidar"](frame)[0]
+        if modality == "velocity":
+            return self.m["enc_velocity"](frame.reshape(1, 1))[0]
+        return self.m[f"enc_{modality}"](frame[None])[0]
+
+    def encode_goal(self, current: torch.Tensor, goal: torch.Tensor, current_keep: bool) -> torch.Tensor:
+        return self.encode_goals(current, goal[None], current_keep)[0]
+
+    def encode_goals(self, current: torch.Tensor, goals: torch.Tensor, current_keep: bool) -> torch.Tensor:
+        n = goals.shape[0]
+        keep = torch.full((n,), bool(current_keep))
+        return self.m["goal"](current[None].expand(n, -1, -1, -1), goals, keep)
+
+    def fuse(self, frame_tokens, keep, goal_tok, goal_keep) -> torch.Tensor:
+        return self.m["fuse"](frame_tokens, keep, goal_tok, goal_keep)
+
+    def sample(self, context, noise):
+        traj, costs, idx = self.m["sample"](context, noise)
+        return traj, costs if self.heuristic else None, idx
+
+    def distance(self, context) -> torch.Tensor:
+        return self.m["distance"](context)

@@ -1,0 +1,506 @@
+"""The navigation runtime: timestamped sensor data in, ranked candidate trajectories out.
+
+Every step (:meth:`Navigator.step`) the newest healthy observation of every modality becomes the newest of
+its ``K`` context frames (oldest first, as in training). With ``cache: true`` each observation is encoded
+once, by the policy's own per-frame encoder (``encode_frames`` on a one-frame batch), and its token reused
+while it stays in the context (the next ``K - 1`` steps). The result equals the uncached computation
+(``policy.predict`` on the same context; tested to 1e-5 with explicit noise).
+
+The goal token is NoMaD-style: the goal image stacked with the *current* RGB frame, so it is cached under
+the key ``(goal id, current RGB observation id, current frame kept)`` and recomputed whenever the current
+RGB frame changes; the goal image itself is resized once per goal.
+
+With no usable perception modality (rgb, thermal, lidar) the runtime returns a safe stop (zero
+trajectories, maximum cost, flagged) instead of asking the policy, and any non-finite policy output is
+replaced by the same safe stop and reported.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any, Mapping, Protocol, Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from mammoth.data.batch import MODALITIES
+from mammoth.data.preprocess import thermal_to_u8
+from mammoth.data.sources import ThermalNormalisation
+from mammoth.models.fusion.transformer import FusionOutput
+from mammoth.models.policy import MammothPolicy
+from mammoth.navigation.config import as_plain
+from mammoth.navigation.health import OK, HealthReport, SensorHealth, validate_raw
+
+PERCEPTION = ("rgb", "thermal", "lidar")
+RUNTIME_MODALITIES = MODALITIES  # rgb, thermal, lidar, velocity: what the runtime accepts
+
+
+# ------------------------------------------------------------------------------------------ preprocessing
+def resize_image(img: np.ndarray, size: int) -> np.ndarray:
+    """Area-average resize to ``size`` x ``size`` (cv2.INTER_AREA), any input size."""
+    if img.shape[0] == size and img.shape[1] == size:
+        return np.ascontiguousarray(img)
+    return cv2.resize(np.ascontiguousarray(img), (size, size), interpolation=cv2.INTER_AREA)
+
+
+def prepare_rgb(img: np.ndarray, size: int) -> np.ndarray:
+    """HxWx3 uint8 RGB -> ``[3, size, size]`` uint8."""
+    return np.ascontiguousarray(resize_image(img, size).transpose(2, 0, 1))
+
+
+def prepare_thermal(img: np.ndarray, size: int, norm: ThermalNormalisation) -> np.ndarray:
+    """HxW uint8 (passed through) / uint16 counts / float32 kelvin -> ``[1, size, size]`` uint8, normalised
+    exactly as the data pipeline does (:func:`mammoth.data.preprocess.thermal_to_u8`) before resizing."""
+    if img.ndim == 3:
+        img = img[:, :, 0]
+    u8 = thermal_to_u8(img, SimpleNamespace(thermal=norm))  # type: ignore[arg-type]
+    return resize_image(u8, size)[None]
+
+
+# ------------------------------------------------------------------------------------------ outputs
+@dataclass
+class NavigatorOutput:
+    """What one step proposes (numpy, robot frame: x forward, y left, metres)."""
+
+    stamp: float
+    trajectories: np.ndarray  # [S, T, 2]
+    costs: np.ndarray | None  # [S, T] predicted traversability cost in [0, 1]; None without the heuristic
+    chosen_index: int
+    chosen: np.ndarray  # [T, 2]
+    distance: float | None  # predicted temporal distance to the goal (goal mode only)
+    keep: np.ndarray  # [M, K] bool: which context frames of each policy modality were used
+    modalities: list[str]  # row names of ``keep``
+    goal_used: bool
+    health: HealthReport
+    safe_stop: bool = False
+    reasons: list[str] = field(default_factory=list)
+    goal_reached: bool = False
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def mask(self) -> dict[str, bool]:
+        """Per modality: was its current frame used."""
+        return {m: bool(self.keep[i, -1]) for i, m in enumerate(self.modalities)}
+
+
+# ------------------------------------------------------------------------------------------ backends
+class PolicyBackend(Protocol):
+    """What the Navigator needs from a policy; implemented eagerly here and by the traced export."""
+
+    modalities: list[str]
+    context: int
+    embed_dim: int
+    horizon: int
+    action_dim: int
+    noise_steps: int
+    has_goal_encoder: bool
+    heuristic: bool
+
+    def encode_frame(self, modality: str, frame: torch.Tensor) -> torch.Tensor: ...
+    def encode_goals(self, current: torch.Tensor, goals: torch.Tensor, current_keep: bool) -> torch.Tensor: ...
+    def fuse(self, frame_tokens: torch.Tensor, keep: torch.Tensor, goal_tok: torch.Tensor, goal_keep: torch.Tensor) -> torch.Tensor: ...
+    def sample(self, context: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]: ...
+    def distance(self, context: torch.Tensor) -> torch.Tensor: ...
+
+
+def frame_batch(modality: str, frame: torch.Tensor) -> dict[str, torch.Tensor]:
+    """A one-frame (B=1, K=1) batch holding ``frame`` for ``encode_frames``."""
+    if modality == "lidar":
+        return {"lidar_points": frame, "lidar_frame": torch.zeros(frame.shape[0], dtype=torch.long)}
+    if modality == "velocity":
+        return {"velocity": frame.reshape(1, 1, 1)}
+    return {modality: frame.unsqueeze(0).unsqueeze(0)}
+
+
+class EagerBackend:
+    """The policy's own modules, called piece by piece (the reference the cache is tested against)."""
+
+    def __init__(self, policy: MammothPolicy, bf16: bool = False) -> None:
+        self.policy = policy.eval()
+        self.modalities = list(policy.modalities)
+        self.context, self.embed_dim, self.horizon = policy.context, policy.embed_dim, policy.horizon
+        self.action_dim = policy.codec.dim
+        self.noise_steps = policy.head.noise_shape_steps
+        self.has_goal_encoder = policy.goal_encoder is not None
+        self.heuristic = policy.codec.heuristic
+        self.bf16 = bf16
+        self._one = torch.ones(1, 1, dtype=torch.bool)
+
+    def _autocast(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+
+    def encode_frame(self, modality: str, frame: torch.Tensor) -> torch.Tensor:
+        with self._autocast():
+            return self.policy.encode_frames(modality, frame_batch(modality, frame), self._one)[0, 0].float()
+
+    def encode_goals(self, current: torch.Tensor, goals: torch.Tensor, current_keep: bool) -> torch.Tensor:
+        """Goal tokens ``[N, D]`` of ``N`` goal images with the same current frame, in one forward."""
+        n = goals.shape[0]
+        keep = torch.full((n,), bool(current_keep))
+        with self._autocast():
+            cur = current[None].expand(n, -1, -1, -1)
+            return self.policy.encode_goal(cur, goals, keep, torch.ones(n, dtype=torch.bool)).float()
+
+    def fuse(self, frame_tokens, keep, goal_tok, goal_keep) -> torch.Tensor:
+        p = self.policy
+        tokens, valid = p.assemble([frame_tokens[:, i] for i in range(len(self.modalities))], goal_tok, keep, goal_keep)
+        with self._autocast():
+            return p.fusion(tokens, valid, p.router_ids).context.float()
+
+    def sample(self, context, noise):
+        p = self.policy
+        with self._autocast():
+            pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0], noise)
+        return pred.trajectories.float(), None if pred.costs is None else pred.costs.float(), pred.chosen_index
+
+    def distance(self, context) -> torch.Tensor:
+        with self._autocast():
+            return self.policy.distance_head(context).squeeze(-1).float()
+
+
+# ------------------------------------------------------------------------------------------ runtime
+@dataclass
+class _Obs:
+    obs_id: int
+    stamp: float
+    tensor: torch.Tensor | None  # prepared frame (None when the arrival check failed)
+    reason: str
+    detail: str
+
+
+class Navigator:
+    """Multi-modal navigation runtime around a :class:`MammothPolicy` (or any :class:`PolicyBackend`).
+
+    Args:
+        policy: the policy (EMA weights for deployment: ``MammothModule.eval_policy``) or a backend.
+        cfg: the navigation config (``conf/navigation/default.yaml``), a DictConfig or plain mapping.
+        seed: seed of the noise generator used when ``step`` gets no explicit noise.
+
+    Feed data with :meth:`observe` (``rgb`` HxWx3 uint8, ``thermal`` HxW uint8/uint16, ``lidar`` (N, 4)
+    float32 in the vehicle frame, ``velocity`` m/s) and the goal with :meth:`set_goal`; then call
+    :meth:`step` at the policy rate.
+    """
+
+    def __init__(self, policy: MammothPolicy | PolicyBackend, cfg: Mapping[str, Any] | Any, seed: int = 0) -> None:
+        cfg = as_plain(cfg)
+        self.cfg = cfg
+        inf = cfg.get("inference", {}) or {}
+        if inf.get("threads"):
+            torch.set_num_threads(int(inf["threads"]))
+        if isinstance(policy, MammothPolicy):
+            if inf.get("backend", "eager") == "traced":
+                from mammoth.navigation.export import TracedBackend
+
+                self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]))
+            else:
+                self.backend = EagerBackend(policy, bf16=bool(inf.get("bf16", False)))
+            self.policy: MammothPolicy | None = policy
+        else:
+            self.backend, self.policy = policy, None
+        b = self.backend
+        self.modalities: list[str] = list(b.modalities)
+        unknown = [m for m in self.modalities if m not in RUNTIME_MODALITIES]
+        if unknown:
+            raise ValueError(f"the runtime feeds {list(RUNTIME_MODALITIES)}; policy also wants {unknown}")
+        self.K = int(b.context)
+        self.num_samples = int(cfg["num_samples"])
+        self.image_size = int(cfg["image_size"])
+        self.use_cache = bool(cfg["cache"])
+        self.mask_history = bool(cfg["mask_history_on_fault"])
+        h = cfg["health"]
+        self.health = SensorHealth(h["max_age_s"], h["frozen_count"], int(h.get("min_lidar_points", 1)))
+        self.thermal_norm = ThermalNormalisation(**{k: float(v) for k, v in cfg["thermal"].items()})
+        self.safe_cost = float(cfg["safe_stop"]["cost"])
+        self.generator = torch.Generator().manual_seed(seed)
+        self.reset()
+
+    # ------------------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget every observation, the context, the caches and the goal."""
+        self._next_id = 0
+        self._latest: dict[str, _Obs] = {}
+        self._frames: dict[int, torch.Tensor] = {}  # obs id -> prepared tensor (only ids in a context ring)
+        self._rings: dict[str, deque] = {m: deque([None] * self.K, maxlen=self.K) for m in self.modalities}
+        self._tokens: OrderedDict[int, torch.Tensor] = OrderedDict()
+        self._goal_tokens_cache: OrderedDict[tuple, torch.Tensor] = OrderedDict()
+        self._goal: tuple[int, torch.Tensor] | None = None
+        self._goal_ids: dict[int, int] = {}
+        self.health.reset()
+        self.stats = {"frames_encoded": 0, "goals_encoded": 0}
+
+    def _new_id(self) -> int:
+        self._next_id += 1
+        return self._next_id
+
+    def observe(self, modality: str, stamp: float, data: Any) -> str:
+        """Add an observation; returns the arrival verdict (``ok`` or why it will be masked)."""
+        if modality not in RUNTIME_MODALITIES:
+            raise KeyError(f"unknown modality {modality!r}; expected one of {list(RUNTIME_MODALITIES)}")
+        reason, detail = validate_raw(modality, data, self.health.min_lidar_points)
+        tensor, hash_src = None, None
+        if reason == OK:
+            tensor, hash_src = self._prepare(modality, data)
+            reason, detail = self.health.check(modality, data, hash_src)
+        self._latest[modality] = _Obs(self._new_id(), float(stamp), tensor, reason, detail)
+        return reason
+
+    def _prepare(self, modality: str, data: Any) -> tuple[torch.Tensor, np.ndarray]:
+        s = self.image_size
+        if modality == "rgb":
+            arr = prepare_rgb(data, s)
+            return torch.from_numpy(arr), arr
+        if modality == "thermal":
+            arr = prepare_thermal(np.asarray(data), s, self.thermal_norm)
+            return torch.from_numpy(arr), arr
+        if modality == "lidar":
+            arr = np.ascontiguousarray(data, dtype=np.float32)
+            return torch.from_numpy(arr), arr
+        arr = np.asarray(data, dtype=np.float32).reshape(1)
+        return torch.from_numpy(arr.copy()), arr
+
+    def set_goal(self, image: np.ndarray | None, goal_id: int | None = None) -> int | None:
+        """Set (HxWx3 uint8 RGB) or clear (None) the goal image; returns its id (reuse it to keep the cache)."""
+        if image is None:
+            self._goal = None
+            return None
+        gid = self._new_id() if goal_id is None else int(goal_id)
+        self._goal = (gid, torch.from_numpy(prepare_rgb(image, self.image_size)))
+        return gid
+
+    # ------------------------------------------------------------------------------ context
+    def _advance_context(self, now: float) -> tuple[HealthReport, np.ndarray]:
+        """Push the newest healthy observation of every policy modality into its ring; build ``keep``."""
+        report = HealthReport()
+        for m in self.modalities:
+            obs = self._latest.get(m)
+            verdict = self.health.assess(m, obs.stamp if obs else None, obs.reason if obs else OK,
+                                         obs.detail if obs else "", now)
+            report.modalities[m] = verdict
+            ring = self._rings[m]
+            if verdict.ok and obs is not None:
+                ring.append(obs.obs_id)
+                self._frames[obs.obs_id] = obs.tensor  # type: ignore[assignment]
+            else:
+                ring.append(None)
+        for m in RUNTIME_MODALITIES:  # health of modalities the policy does not use, for the report
+            if m not in report.modalities and m in self._latest:
+                obs = self._latest[m]
+                report.modalities[m] = self.health.assess(m, obs.stamp, obs.reason, obs.detail, now)
+        live = {i for r in self._rings.values() for i in r if i is not None}
+        for i in [i for i in self._frames if i not in live]:
+            del self._frames[i]
+        for i in [i for i in self._tokens if i not in live]:
+            del self._tokens[i]
+        keep = np.array([[i is not None for i in self._rings[m]] for m in self.modalities], dtype=bool)
+        if self.mask_history:
+            for r, m in enumerate(self.modalities):
+                if not report.modalities[m].ok:
+                    keep[r] = False
+        return report, keep
+
+    def _frame_tokens(self, keep: np.ndarray) -> torch.Tensor:
+        """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere), encoding only new frames."""
+        out = torch.zeros(1, len(self.modalities), self.K, self.backend.embed_dim)
+        for r, m in enumerate(self.modalities):
+            for k, oid in enumerate(self._rings[m]):
+                if not keep[r, k]:
+                    continue
+                tok = self._tokens.get(oid)
+                if tok is None:
+                    tok = self.backend.encode_frame(m, self._frames[oid])
+                    self.stats["frames_encoded"] += 1
+                    self._tokens[oid] = tok
+                out[0, r, k] = tok
+        return out
+
+    def _current_rgb(self, keep: np.ndarray) -> tuple[torch.Tensor, bool, int]:
+        """The current RGB frame stacked into the goal encoder, whether it is kept, and its observation id."""
+        if "rgb" in self.modalities:
+            r = self.modalities.index("rgb")
+            oid = self._rings["rgb"][-1]
+            if keep[r, -1] and oid is not None:
+                return self._frames[oid], True, oid
+            return torch.zeros(3, self.image_size, self.image_size, dtype=torch.uint8), False, -1
+        obs = self._latest.get("rgb")
+        if obs is not None and obs.tensor is not None:
+            return obs.tensor, True, obs.obs_id
+        return torch.zeros(3, self.image_size, self.image_size, dtype=torch.uint8), True, -1
+
+    def _goal_tokens(self, goals: Sequence[tuple[int, torch.Tensor]], keep: np.ndarray) -> torch.Tensor:
+        """Goal tokens ``[N, D]``; the ones not cached for this current frame are encoded in one batch."""
+        current, ckeep, cid = self._current_rgb(keep)
+        keys = [(gid, cid, ckeep) for gid, _ in goals]
+        toks: list[torch.Tensor | None] = [self._goal_tokens_cache.get(k) if self.use_cache else None for k in keys]
+        miss = [i for i, t in enumerate(toks) if t is None]
+        if miss:
+            new = self.backend.encode_goals(current, torch.stack([goals[i][1] for i in miss]), ckeep)
+            self.stats["goals_encoded"] += len(miss)
+            for j, i in enumerate(miss):
+                toks[i] = new[j]
+                if self.use_cache:
+                    self._goal_tokens_cache[keys[i]] = new[j]
+            while len(self._goal_tokens_cache) > 64:  # bounded: topological maps query a window of goals
+                self._goal_tokens_cache.popitem(last=False)
+        return torch.stack(toks)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------------------ step
+    def noise_shape(self, batch: int = 1) -> tuple[int, int, int, int]:
+        """Shape of the explicit noise :meth:`step` accepts."""
+        b = self.backend
+        return (b.noise_steps, batch * self.num_samples, b.horizon, b.action_dim)
+
+    def context_batch(self, keep: np.ndarray | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """The current context as a contract batch plus ``(keep [1,M,K], goal_keep [1])`` for ``policy.predict``.
+
+        Used by the uncached path and by the tests that compare the cached runtime with ``policy.predict``.
+        """
+        s, K = self.image_size, self.K
+        if keep is None:
+            keep = self._last_keep
+        batch: dict[str, torch.Tensor] = {
+            "rgb": torch.zeros(1, K, 3, s, s, dtype=torch.uint8),
+            "thermal": torch.zeros(1, K, 1, s, s, dtype=torch.uint8),
+            "velocity": torch.zeros(1, K, 1),
+            "available": torch.zeros(1, len(MODALITIES), K, dtype=torch.bool),
+        }
+        pts, frames = [torch.zeros(0, 4)], [torch.zeros(0, dtype=torch.long)]
+        for r, m in enumerate(self.modalities):
+            for k, oid in enumerate(self._rings[m]):
+                if oid is None or not keep[r, k]:
+                    continue
+                t = self._frames[oid]
+                batch["available"][0, MODALITIES.index(m), k] = True
+                if m == "lidar":
+                    pts.append(t)
+                    frames.append(torch.full((t.shape[0],), k, dtype=torch.long))
+                elif m == "velocity":
+                    batch["velocity"][0, k, 0] = t[0]
+                else:
+                    batch[m][0, k] = t
+        if "rgb" not in self.modalities:
+            batch["rgb"][0, -1] = self._current_rgb(keep)[0]
+        batch["lidar_points"], batch["lidar_frame"] = torch.cat(pts), torch.cat(frames)
+        goal = self._goal
+        batch["goal_rgb"] = goal[1][None] if goal else torch.zeros(1, 3, s, s, dtype=torch.uint8)
+        batch["goal_available"] = torch.tensor([goal is not None and self.backend.has_goal_encoder])
+        return batch, torch.from_numpy(keep)[None], batch["goal_available"].clone()
+
+    def step(self, now: float, noise: torch.Tensor | None = None) -> NavigatorOutput:
+        """Advance the context to time ``now`` (s, same clock as the stamps) and propose trajectories."""
+        t0 = time.perf_counter()
+        report, keep = self._advance_context(now)
+        self._last_keep = keep
+        if not self._perception_left(keep):
+            return self._safe_stop(now, keep, report, ["no usable perception modality (rgb, thermal, lidar)"])
+        if noise is None:
+            noise = torch.randn(self.noise_shape(), generator=self.generator)
+        goal_used = self._goal is not None and self.backend.has_goal_encoder
+        timings: dict[str, float] = {}
+        with torch.inference_mode():
+            if self.use_cache or self.policy is None:
+                tokens = self._frame_tokens(keep)
+                t1 = time.perf_counter()
+                if goal_used:
+                    goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
+                else:
+                    goal_tok = torch.zeros(1, self.backend.embed_dim)
+                t2 = time.perf_counter()
+                context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([goal_used]))
+                t3 = time.perf_counter()
+                traj, costs, idx = self.backend.sample(context, noise)
+                dist = self.backend.distance(context)
+                t4 = time.perf_counter()
+                timings = {"encode": (t1 - t0) * 1e3, "goal": (t2 - t1) * 1e3, "fusion": (t3 - t2) * 1e3,
+                           "head": (t4 - t3) * 1e3}
+            else:
+                batch, k, gk = self.context_batch(keep)
+                pred = self.policy.predict(batch, k, gk, num_samples=self.num_samples, noise=noise)
+                traj, costs, idx, dist = pred.trajectories, pred.costs, pred.chosen_index, pred.distance
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return self._output(now, keep, report, traj, costs, idx, dist, goal_used, timings)
+
+    # ------------------------------------------------------------------------------ topological goals
+    def goal_distances(self, goals: Sequence[tuple[int, np.ndarray | torch.Tensor]], now: float | None = None) -> np.ndarray:
+        """Predicted distance from the current context to each ``(goal id, image)``: one batched forward.
+
+        Call after :meth:`step` (uses its context) or pass ``now`` to advance the context first.
+        """
+        if now is not None:
+            self._last_report, self._last_keep = self._advance_context(now)
+        keep = self._last_keep
+        if not self.backend.has_goal_encoder:
+            raise ValueError("this policy has no goal encoder, so it cannot localise against goal images")
+        with torch.inference_mode():
+            tokens = self._frame_tokens(keep)
+            goal_toks = self._goal_tokens([(gid, self._goal_tensor(gid, img)) for gid, img in goals], keep)
+            b = goal_toks.shape[0]
+            context = self.backend.fuse(tokens.expand(b, -1, -1, -1), torch.from_numpy(keep)[None].expand(b, -1, -1),
+                                        goal_toks, torch.ones(b, dtype=torch.bool))
+            return self.backend.distance(context).numpy().astype(np.float64)
+
+    def _goal_tensor(self, gid: int, img: np.ndarray | torch.Tensor) -> torch.Tensor:
+        if isinstance(img, torch.Tensor):
+            return img
+        return torch.from_numpy(prepare_rgb(img, self.image_size))
+
+    def step_topological(self, now: float, planner: Any, noise: torch.Tensor | None = None) -> tuple[NavigatorOutput, Any]:
+        """One step of topological navigation: localise over the planner's window (one batched forward),
+        pick the subgoal, and propose trajectories towards it. Returns ``(output, plan)``."""
+        report, keep = self._advance_context(now)
+        self._last_keep = keep
+        if not self._perception_left(keep):
+            out = self._safe_stop(now, keep, report, ["no usable perception modality (rgb, thermal, lidar)"])
+            return out, None
+        window = planner.candidates()
+        dists = self.goal_distances([(planner.node_id(i), planner.topomap.images[i]) for i in window])
+        plan = planner.update(dists)
+        sub = plan.subgoal
+        self._goal = (planner.node_id(sub), self._goal_tensor(planner.node_id(sub), planner.topomap.images[sub]))
+        # the subgoal's goal token is cached by goal_distances, so this step re-encodes nothing
+        out = self._step_prepared(now, keep, report, noise)
+        out.goal_reached = plan.reached
+        return out, plan
+
+    def _step_prepared(self, now, keep, report, noise) -> NavigatorOutput:
+        t0 = time.perf_counter()
+        if noise is None:
+            noise = torch.randn(self.noise_shape(), generator=self.generator)
+        with torch.inference_mode():
+            tokens = self._frame_tokens(keep)
+            goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
+            context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([True]))
+            traj, costs, idx = self.backend.sample(context, noise)
+            dist = self.backend.distance(context)
+        return self._output(now, keep, report, traj, costs, idx, dist, True, {"total": (time.perf_counter() - t0) * 1e3})
+
+    # ------------------------------------------------------------------------------ outputs
+    def _perception_left(self, keep: np.ndarray) -> bool:
+        return any(keep[r].any() for r, m in enumerate(self.modalities) if m in PERCEPTION)
+
+    def _output(self, now, keep, report, traj, costs, idx, dist, goal_used, timings) -> NavigatorOutput:
+        traj_np = traj[0].numpy().astype(np.float32)
+        costs_np = None if costs is None else costs[0].numpy().astype(np.float32)
+        dist_v = float(dist[0]) if goal_used else None
+        bad = []
+        if not np.isfinite(traj_np).all():
+            bad.append("trajectories")
+        if costs_np is not None and not np.isfinite(costs_np).all():
+            bad.append("costs")
+        if dist_v is not None and not np.isfinite(dist_v):
+            bad.append("distance")
+        if bad:
+            return self._safe_stop(now, keep, report, [f"non-finite policy output ({', '.join(bad)})"], goal_used)
+        i = int(idx[0])
+        return NavigatorOutput(now, traj_np, costs_np, i, traj_np[i].copy(), dist_v, keep, list(self.modalities),
+                               goal_used, report, timings_ms=timings)
+
+    def _safe_stop(self, now, keep, report, reasons, goal_used: bool = False) -> NavigatorOutput:
+        T = self.backend.horizon
+        traj = np.zeros((self.num_samples, T, 2), np.float32)
+        costs = np.full((self.num_samples, T), self.safe_cost, np.float32) if self.backend.heuristic else None
+        return NavigatorOutput(now, traj, costs, 0, traj[0].copy(), None, keep, list(self.modalities), goal_used,
+                               report, safe_stop=True, reasons=list(reasons))
