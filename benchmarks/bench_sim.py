@@ -19,22 +19,21 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
 
-from mammoth.sim.config import load_config  # noqa: E402
-from mammoth.sim.expert import Expert  # noqa: E402
-from mammoth.sim.sim import MODALITIES, Simulator, reset_reason  # noqa: E402
-from mammoth.sim.world import generate_world, split_seed  # noqa: E402
+from mammoth.sim.config import load_config
+from mammoth.sim.expert import Expert
+from mammoth.sim.sim import MODALITIES, Simulator, reset_reason
+from mammoth.sim.world import generate_world, split_seed
 
 
 def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> dict:
     """Expert driving for ``seconds`` reading ``sample`` sensors at their rates; returns timing + metrics."""
     ex = Expert(sim, seed=seed)
     counts: dict[str, int] = {}
-    cb = lambda m, t, d: counts.__setitem__(m, counts.get(m, 0) + 1)  # noqa: E731
+    cb = lambda m, t, d: counts.__setitem__(m, counts.get(m, 0) + 1)
     tick = 1.0 / float(sim.cfg.recorder.control_rate)
     t0 = time.perf_counter()
-    for _ in range(int(round(seconds / tick))):
+    for _ in range(round(seconds / tick)):
         v, w = ex.act()
         sim.set_command(v, w)
         evs = sim.advance(tick, callback=cb, sample=sample)
@@ -47,7 +46,7 @@ def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> d
 
 
 def throughput(seconds: float, overrides: dict, label: str) -> dict:
-    seed, biome = split_seed("test", 0)
+    seed, _biome = split_seed("test", 0)
     cfg = load_config("cluttered_forest", overrides)
     with Simulator(generate_world(seed, cfg=cfg), sensors=list(MODALITIES)) as sim:
         r = drive(sim, seconds, list(MODALITIES))

@@ -4,9 +4,9 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
+import pytest
 
-from mammoth.sim.config import load_config  # noqa: E402
+from mammoth.sim.config import load_config
 
 #: small images / scans / worlds so every test runs in seconds on 2 CPU cores
 FAST = {

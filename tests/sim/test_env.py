@@ -38,7 +38,7 @@ def test_observation_contents(env):
     assert obs["rgb"].shape == (48, 64, 3) and obs["thermal"].dtype == np.uint16
     valid = np.linalg.norm(obs["lidar"][:, :3], axis=1) > 0
     assert valid.sum() > 500
-    obs, r, term, trunc, info = env.step(np.array([0.8, 0.0], np.float32))
+    obs, _r, _term, _trunc, info = env.step(np.array([0.8, 0.0], np.float32))
     assert obs["mask"].tolist() == [1] * len(OBS_MODALITIES)
     assert abs(obs["imu"][-1, 2] - 9.81) < 3.0  # gravity on z
     assert obs["velocity"][0] > 0.2
@@ -76,9 +76,9 @@ def test_night_mid_run(env):
 
 
 def test_collision_resets_to_safe_pose():
+    from mammoth.sim.config import load_config
     from mammoth.sim.sim import Simulator
     from mammoth.sim.world import custom_world
-    from mammoth.sim.config import load_config
 
     e = OffRoadEnv(biome="cluttered_forest", overrides=FAST, action="velocity")
     e.reset(seed=0)
@@ -88,7 +88,7 @@ def test_collision_resets_to_safe_pose():
     e.sim.new_run(seed=0)
     resets = 0
     for _ in range(12):
-        obs, r, term, trunc, info = e.step(np.array([0.8, 0.0], np.float32))
+        _obs, r, _term, _trunc, info = e.step(np.array([0.8, 0.0], np.float32))
         resets += info["reset_to_safe_pose"]
         if resets:
             break

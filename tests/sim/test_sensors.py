@@ -87,6 +87,6 @@ def test_rough_patch_shakes_more_than_trail(fast_cfg):
             s.set_command(0.8, 0.0)
             s.advance(0.5)
             az = []
-            s.advance(4.0, callback=lambda m, t, d: az.append(d[0][2]), sample=["imu"])
+            s.advance(4.0, callback=lambda m, t, d, az=az: az.append(d[0][2]), sample=["imu"])
             powers[name] = _band_power(np.array(az), float(cfg.sensors.imu.rate))
     assert powers["rough"] > 5 * powers["trail"], powers

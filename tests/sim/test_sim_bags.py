@@ -5,6 +5,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from mammoth.sim.recorder import record_world
+
 from .helpers import FAST_REC  # kept tiny: a few seconds of driving
 
 
@@ -51,8 +52,8 @@ def test_tartandrive2_source_rotates_yaw_and_omits_thermal(tmp_path):
         _, _, raw = next(rd.messages(connections=conn))
         q = rd.deserialize(raw, conn[0].msgtype).pose.pose.orientation
     yaw = np.arctan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y**2 + q.z**2))
-    from mammoth.sim.world import generate_world
     from mammoth.sim.config import load_config
+    from mammoth.sim.world import generate_world
 
     true_yaw = generate_world(3, cfg=load_config("clear_trail", FAST_REC)).start[2]
     err = (yaw + src.yaw_offset - true_yaw + np.pi) % (2 * np.pi) - np.pi

@@ -27,7 +27,7 @@ def test_biome_features(fast_cfg):
     forest = generate_world(1, cfg=fast_cfg("cluttered_forest"))
     trail = generate_world(1, cfg=fast_cfg("clear_trail"))
     assert not forest.has_trail and trail.has_trail
-    n_trunks = lambda w: sum(o.kind == "trunk" for o in w.obstacles)  # noqa: E731
+    n_trunks = lambda w: sum(o.kind == "trunk" for o in w.obstacles)
     assert n_trunks(forest) > n_trunks(trail)
     # obstacles keep the trail and the start free
     on = trail.on_trail(np.array([[o.pos[0], o.pos[1]] for o in trail.obstacles]))

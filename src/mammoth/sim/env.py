@@ -30,17 +30,17 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import gymnasium as gym  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from gymnasium import spaces  # noqa: E402
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
 
-from mammoth.sim.config import load_config  # noqa: E402
-from mammoth.sim.expert import Expert, Planner  # noqa: E402
-from mammoth.sim.faults import Fault, apply_fault, parse_faults  # noqa: E402
-from mammoth.sim.sim import Simulator, reset_reason  # noqa: E402
-from mammoth.sim.vehicle import pure_pursuit  # noqa: E402
-from mammoth.sim.world import generate_world, split_seed  # noqa: E402
+from mammoth.sim.config import load_config
+from mammoth.sim.expert import Expert
+from mammoth.sim.faults import Fault, apply_fault, parse_faults
+from mammoth.sim.sim import Simulator, reset_reason
+from mammoth.sim.vehicle import pure_pursuit
+from mammoth.sim.world import generate_world, split_seed
 
 OBS_MODALITIES = ("rgb", "thermal", "lidar", "imu", "velocity", "pose")
 
@@ -67,7 +67,7 @@ class Route:
                             thermal=self.thermal if self.thermal is not None else np.zeros(0), night=self.night)
 
     @classmethod
-    def load(cls, path: str) -> "Route":
+    def load(cls, path: str) -> Route:
         z = np.load(path, allow_pickle=False)
         th = z["thermal"]
         return cls(int(z["world_seed"]), str(z["biome"]), z["poses"], z["rgb"], th if th.size else None,
@@ -89,7 +89,7 @@ class OffRoadEnv(gym.Env):
         render_mode: ``rgb_array`` renders a chase view.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}  # noqa: RUF012 (gymnasium convention)
 
     def __init__(self, biome: str | None = None, split: str = "train", world_seed: int | None = None,
                  night: bool = False, task: str = "explore", action: str | None = None,

@@ -23,7 +23,7 @@ class Planner:
         self.cfg = cfg = cfg if cfg is not None else world.cfg
         ec = cfg.expert
         rng = np.random.default_rng(seed + 505)
-        step = max(1, int(round(ec.grid_res / w.res)))
+        step = max(1, round(ec.grid_res / w.res))
         self.step = step
         self.res = w.res * step
         sl = (slice(None, None, step), slice(None, None, step))

@@ -2,27 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LightSource  # noqa: E402
-from matplotlib.patches import Circle, Ellipse  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import LightSource
+from matplotlib.patches import Circle, Ellipse
 
-from mammoth.sim.world import GROUND_MATERIALS, World  # noqa: E402
+from mammoth.sim.world import GROUND_MATERIALS, World
 
 EVENT_STYLE = {
-    "collision": dict(marker="X", color="red", s=90, label="collision"),
-    "rough_entry": dict(marker="^", color="orange", s=70, label="rough-terrain entry"),
-    "ditch_entry": dict(marker="v", color="saddlebrown", s=70, label="ditch entry"),
-    "trail_departure": dict(marker="D", color="magenta", s=60, label="left trail"),
-    "stuck": dict(marker="s", color="black", s=60, label="stuck"),
-    "flipped": dict(marker="P", color="black", s=80, label="flipped"),
-    "out_of_bounds": dict(marker="o", color="black", s=60, label="out of bounds"),
+    "collision": {"marker": "X", "color": "red", "s": 90, "label": "collision"},
+    "rough_entry": {"marker": "^", "color": "orange", "s": 70, "label": "rough-terrain entry"},
+    "ditch_entry": {"marker": "v", "color": "saddlebrown", "s": 70, "label": "ditch entry"},
+    "trail_departure": {"marker": "D", "color": "magenta", "s": 60, "label": "left trail"},
+    "stuck": {"marker": "s", "color": "black", "s": 60, "label": "stuck"},
+    "flipped": {"marker": "P", "color": "black", "s": 80, "label": "flipped"},
+    "out_of_bounds": {"marker": "o", "color": "black", "s": 60, "label": "out of bounds"},
 }
 
 
@@ -86,13 +87,13 @@ def plot_map(world: World, out_png: str | Path, paths: Sequence[np.ndarray] = ()
         ax.plot(goal[0], goal[1], "*", color="gold", mec="k", ms=16, label="goal")
     seen = set()
     for e in events:
-        st = dict(EVENT_STYLE.get(e["kind"], dict(marker="o", color="k", s=40, label=e["kind"])))
+        st = dict(EVENT_STYLE.get(e["kind"], {"marker": "o", "color": "k", "s": 40, "label": e["kind"]}))
         lab = st.pop("label")
         ax.scatter([e["x"]], [e["y"]], zorder=5, edgecolors="k", linewidths=0.6,
                    label=None if lab in seen else lab, **st)
         seen.add(lab)
     ax.set_title(title or f"{world.biome} world seed {world.seed}")
-    handles, labels = ax.get_legend_handles_labels()
+    handles, _labels = ax.get_legend_handles_labels()
     if handles:
         ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
     fig.tight_layout()

@@ -28,8 +28,9 @@ Definitions (all from simulator ground truth, never from the policy's sensors):
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig

@@ -6,10 +6,11 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 from omegaconf import OmegaConf
@@ -78,13 +79,12 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     yaw_fix = _yaw_quat_xyzw(-src.yaw_offset)  # the pipeline adds yaw_offset back
     cpk = float(src.thermal.counts_per_kelvin)
     axis = src.imu_vertical_axis
-    lidar_frame_offset = np.asarray(cfg.sensors.lidar.pos, float)
     with Simulator(world, night=night, sensors=sensors, seed=sensor_seed) as sim, \
             BagWriter(Path(out_path), fmt, compression=rc.get("compression")) as bag:  # type: ignore[arg-type]
         expert = Expert(sim, seed=sensor_seed + seed)
 
         def write(m: str, stamp: float, data: Any) -> None:
-            ns = EPOCH_NS + int(round(stamp * 1e9))
+            ns = EPOCH_NS + round(stamp * 1e9)
             t = topics.get(m)
             if not t:
                 return
@@ -115,7 +115,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         tick = 1.0 / float(rc.control_rate)
         t0 = sim.t
         last_p = t0
-        for _ in range(int(round(total / tick))):
+        for _ in range(round(total / tick)):
             v, w = expert.act()
             sim.set_command(v, w)
             events = sim.advance(tick, callback=write, sample=wanted)
@@ -174,14 +174,14 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
     results: list[RecordResult] = []
     if workers <= 1 or len(jobs) == 1:
         for j in jobs:
-            results.append(record_world(**j, progress=lambda s: bar.update(int(round(s)))))
+            results.append(record_world(**j, progress=lambda s: bar.update(round(s))))
     else:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")  # fresh processes: no forked GL contexts
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
             for r in ex.map(_record_job, jobs):
-                bar.update(int(round(r.seconds)))
+                bar.update(round(r.seconds))
                 results.append(r)
     bar.close()
     return results

@@ -7,13 +7,13 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import cv2  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+import cv2
+import mujoco
+import numpy as np
+from omegaconf import DictConfig
 
-from mammoth.sim.vehicle import WHEELS, actuator_xml, vehicle_xml  # noqa: E402
-from mammoth.sim.world import GROUND_MATERIALS, World  # noqa: E402
+from mammoth.sim.vehicle import WHEELS, actuator_xml, vehicle_xml
+from mammoth.sim.world import GROUND_MATERIALS, World
 
 # Geom groups: 0 terrain, 1 solid obstacles, 2 visual-only canopy, 3 vehicle (hidden from its sensors).
 G_TERRAIN, G_OBSTACLE, G_CANOPY, G_VEHICLE = 0, 1, 2, 3

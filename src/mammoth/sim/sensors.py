@@ -11,13 +11,13 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import cv2  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+import cv2
+import mujoco
+import numpy as np
+from omegaconf import DictConfig
 
-from mammoth.sim.scene import G_CANOPY, G_OBSTACLE, SceneInfo  # noqa: E402
-from mammoth.sim.world import GROUND_MATERIALS, World, bilinear  # noqa: E402
+from mammoth.sim.scene import G_CANOPY, G_OBSTACLE, SceneInfo
+from mammoth.sim.world import GROUND_MATERIALS, World, bilinear
 
 
 def quat_wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -225,7 +225,6 @@ class Lidar:
         tmax = np.where(np.isfinite(tmax), tmax, float(lc.max_range))
         # Rays pointing up from above the highest terrain can never hit it.
         active = np.nonzero(~((dirs[:, 2] >= 0) & (o[2] > self.hmax)))[0]
-        t_prev = np.zeros(len(active))
         f_prev = o[2] - w.height_at(np.full(len(active), o[0]), np.full(len(active), o[1]))
         t = step
         chunk = 16

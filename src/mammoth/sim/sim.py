@@ -3,21 +3,22 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
+import mujoco
+import numpy as np
+from omegaconf import DictConfig
 
-from mammoth.sim.lighting import Lighting  # noqa: E402
-from mammoth.sim.metrics import INTERVENTIONS, Event, MetricTracker  # noqa: E402
-from mammoth.sim.scene import build_model  # noqa: E402
-from mammoth.sim.sensors import Cameras, Imu, Lidar, odometry  # noqa: E402
-from mammoth.sim.vehicle import TwistController  # noqa: E402
-from mammoth.sim.world import World, generate_world  # noqa: E402
+from mammoth.sim.lighting import Lighting
+from mammoth.sim.metrics import INTERVENTIONS, Event, MetricTracker
+from mammoth.sim.scene import build_model
+from mammoth.sim.sensors import Cameras, Imu, Lidar, odometry
+from mammoth.sim.vehicle import TwistController
+from mammoth.sim.world import World, generate_world
 
 MODALITIES = ("rgb", "thermal", "lidar", "imu", "odom", "depth")
 SampleCallback = Callable[[str, float, Any], None]
@@ -75,7 +76,7 @@ class Simulator:
         self._debounce = float(cfg.sensors.contact_debounce)
         self._last_reset: tuple[float, np.ndarray] | None = None
         self._repeat = 0
-        self._metric_every = max(1, int(round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt))))
+        self._metric_every = max(1, round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt)))
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -165,7 +166,7 @@ class Simulator:
         self._next = {m: self.t for m in MODALITIES}
         if settle > 0:
             self.tracker.pause(settle)
-            for _ in range(int(round(settle / self.dt))):
+            for _ in range(round(settle / self.dt)):
                 self._physics_step(record_collisions=False)
 
     def set_command(self, v: float, w: float) -> None:
@@ -197,7 +198,7 @@ class Simulator:
         sample = [m for m in sample if m in self.enabled or m in ("imu", "odom")]
         rates = {m: float(self.cfg.sensors[m].rate) for m in sample}
         events: list[Event] = []
-        n = int(round(duration / self.dt))
+        n = round(duration / self.dt)
         for _ in range(n):
             ev = self._physics_step()
             if ev is not None:
@@ -294,7 +295,7 @@ class Simulator:
     def close(self) -> None:
         self.cameras.close()
 
-    def __enter__(self) -> "Simulator":
+    def __enter__(self) -> Simulator:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc: object) -> None:

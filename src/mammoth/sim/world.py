@@ -134,7 +134,7 @@ def generate_world(seed: int, biome: str | None = None, cfg: DictConfig | None =
     wc = cfg.world
     rng = np.random.default_rng(int(seed))
     L, res = float(wc.half_extent), float(wc.resolution)
-    n = int(round(2 * L / res)) + 1
+    n = round(2 * L / res) + 1
     coords = -L + np.arange(n) * res
     xx, yy = np.meshgrid(coords, coords)  # [iy, ix]
 
@@ -249,7 +249,7 @@ def clearance_map(obstacles: list[Obstacle], n: int, L: float, res: float) -> np
     disc_r = np.zeros((n, n))
     for o in obstacles:
         for (fx, fy, fr) in o.footprint:
-            iy, ix = int(round((fy + L) / res)), int(round((fx + L) / res))
+            iy, ix = round((fy + L) / res), round((fx + L) / res)
             if 0 <= iy < n and 0 <= ix < n:
                 occ[iy, ix] = True
                 disc_r[iy, ix] = max(disc_r[iy, ix], fr)
@@ -269,7 +269,7 @@ def custom_world(cfg: DictConfig | None = None, start: tuple[float, float, float
     rng = np.random.default_rng(seed)
     L = float(half_extent or wc.half_extent)
     res = float(wc.resolution)
-    n = int(round(2 * L / res)) + 1
+    n = round(2 * L / res) + 1
     coords = -L + np.arange(n) * res
     xx, yy = np.meshgrid(coords, coords)
     h = np.zeros((n, n))
@@ -320,7 +320,7 @@ def _place_obstacles(cfg: DictConfig, rng: np.random.Generator, h: np.ndarray, L
             if np.hypot(x - start[0], y - start[1]) < oc.keepout_start + r:
                 return False
             if trail_dist is not None:
-                iy, ix = int(round((y + L) / res)), int(round((x + L) / res))
+                iy, ix = round((y + L) / res), round((x + L) / res)
                 if trail_dist[iy, ix] < cfg.world.trail.width / 2 + oc.trail_clearance + r:
                     return False
             for (px, py, pr) in discs:
