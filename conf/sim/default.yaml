@@ -156,6 +156,7 @@ env:
   reset_on_collision: true
   imu_window: 100            # IMU samples per observation (0.5 s at 200 Hz)
   route_spacing: 2.0         # goal image spacing along expert routes (topological maps)
+  route_max_seconds: 60.0    # the nav task's automatic expert route is at most this long
   lidar_points: 6000         # fixed observation size; rays without a return are zeros
   reward: {progress: 1.0, success: 10.0, speed: 1.0, collision: -5.0, ub: -1.0}
 

@@ -110,3 +110,14 @@ def test_route_and_goal(tmp_path, env):
     obs, info = env.reset(seed=0, options={"route": route})
     assert np.array_equal(obs["goal_rgb"], route.rgb[-1])
     assert info["goal_distance"] > 4.0
+
+
+def test_nav_task_records_a_route_and_depth_obs():
+    e = OffRoadEnv(biome="leafy_no_trail", world_seed=5, task="nav", overrides={**FAST, "env.route_max_seconds": 20.0},
+                   depth=True)
+    obs, info = e.reset(seed=0)
+    assert e.route is not None and len(e.route.poses) >= 2
+    assert np.array_equal(obs["goal_rgb"], e.route.rgb[-1]) and info["goal"] is not None
+    assert obs["depth"].shape == (48, 64) and obs["depth"].max() > 0
+    assert e.observation_space.contains(obs)
+    e.close()

@@ -12,6 +12,7 @@ Observation (``gymnasium.spaces.Dict``):
 * ``velocity``: (1,) float32 forward ego speed (m/s) from odometry.
 * ``pose``: (3,) float32 odometry x, y, yaw in the world frame.
 * ``goal_rgb``: (H, W, 3) uint8 image of the navigation goal (zeros in exploration).
+* ``depth`` (only with ``depth=True``): (H, W) float32 metres from the RGB camera, 0 beyond range.
 * ``mask``: (6,) int8 availability of [rgb, thermal, lidar, imu, velocity, pose] this step (0 when the
   modality is missing or dropped by fault injection).
 
@@ -94,7 +95,8 @@ class OffRoadEnv(gym.Env):
     def __init__(self, biome: str | None = None, split: str = "train", world_seed: int | None = None,
                  night: bool = False, task: str = "explore", action: str | None = None,
                  faults: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None,
-                 render_mode: str | None = None, episode_seconds: float | None = None) -> None:
+                 render_mode: str | None = None, episode_seconds: float | None = None,
+                 depth: bool = False) -> None:
         super().__init__()
         self.cfg = load_config(biome, overrides)
         ec = self.cfg.env
@@ -119,6 +121,10 @@ class OffRoadEnv(gym.Env):
             "goal_rgb": spaces.Box(0, 255, (s.rgb.height, s.rgb.width, 3), np.uint8),
             "mask": spaces.MultiBinary(len(OBS_MODALITIES)),
         })
+        self.depth = bool(depth)
+        if self.depth:  # optional depth from the RGB camera (metres, 0 = beyond range), e.g. for FlowNav
+            self.observation_space["depth"] = spaces.Box(0.0, float(s.depth.max_range), (s.rgb.height, s.rgb.width),
+                                                         np.float32)
         if self.action_mode == "velocity":
             self.action_space = spaces.Box(np.array([-0.5, -ec.max_yaw_rate], np.float32),
                                            np.array([ec.max_speed, ec.max_yaw_rate], np.float32), dtype=np.float32)
@@ -146,7 +152,8 @@ class OffRoadEnv(gym.Env):
                 self._chase = None
             cfg = load_config(biome, self.cfg)
             world = generate_world(world_seed, cfg=cfg)
-            self.sim = Simulator(world, night=self._night, sensors=["rgb", "thermal", "lidar", "imu", "odom"],
+            mods = ["rgb", "thermal", "lidar", "imu", "odom"] + (["depth"] if self.depth else [])
+            self.sim = Simulator(world, night=self._night, sensors=mods,
                                  lidar_points=self.n_lidar)  # scan exactly the observed point count
             self._sim_key = key
         return self.sim
@@ -198,7 +205,13 @@ class OffRoadEnv(gym.Env):
         if opts.get("goal") is not None:
             self.goal = np.asarray(opts["goal"], float)[:2]
         if self.task == "nav" and self.goal is None:
-            self.goal = Expert(sim, seed=run_seed).next_goal()
+            # Visual-goal navigation needs a route: let the expert drive one (goal images every
+            # env.route_spacing m) from the start to a goal, then start the run at its beginning.
+            sim.new_run(seed=run_seed, pose=start)
+            route = record_route(self, seed=run_seed, max_seconds=float(self.cfg.env.route_max_seconds))
+            self.route = route
+            self.goal = np.asarray(route.goal[:2], float)
+            start = route.poses[0]
         sim.new_run(seed=run_seed, pose=start)
         self._imu_buf[:] = 0
         self._episode += 1
@@ -315,6 +328,10 @@ class OffRoadEnv(gym.Env):
         else:
             obs["goal_rgb"] = np.zeros(sp["goal_rgb"].shape, np.uint8)
         obs["mask"] = mask
+        if self.depth:
+            f = self.faults.get("rgb")
+            obs["depth"] = np.zeros(sp["depth"].shape, np.float32) if (f is not None and f.mode == "missing") \
+                else sim.read("depth")
         return obs
 
     def _lidar_obs(self, pc: np.ndarray) -> np.ndarray:
