@@ -101,9 +101,9 @@ def main() -> None:
               f"= {rt:.1f}x real time (1-min load average before: {load_before:.1f} on {os.cpu_count()} cores)")
 
         results_loader = {}
-        for nw in (0, args.workers):
+        for nw, max_points in ((0, 16384), (args.workers, 16384), (args.workers, 4096)):
             dm = MammothDataModule(datasets=[{"path": str(ds_dir), "weight": 1.0}], batch_size=args.batch_size,
-                                   num_workers=nw, samples_per_epoch=args.loader_samples, max_points=16384,
+                                   num_workers=nw, samples_per_epoch=args.loader_samples, max_points=max_points,
                                    val_fraction=0.2)
             dm.setup()
             loader = dm.train_dataloader()
@@ -115,8 +115,9 @@ def main() -> None:
             for batch in it:
                 n += batch["waypoints"].shape[0]
             dt = time.perf_counter() - t
-            results_loader[f"workers_{nw}"] = n / dt
-            print(f"loader ({nw} workers, batch {args.batch_size}): {n / dt:.0f} samples/s")
+            results_loader[f"workers_{nw}_max_points_{max_points}"] = n / dt
+            print(f"loader ({nw} workers, batch {args.batch_size}, <= {max_points} points/scan): "
+                  f"{n / dt:.0f} samples/s")
         result = {
             "bag_seconds": args.seconds,
             "bag_mb": round(bag.stat().st_size / 1e6, 1),

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
@@ -71,7 +71,7 @@ def write_bag(path: Path, fmt: str = "ros1", compression: str | None = None, spe
                            rng.uniform(-1, 2, spec.n_points), rng.uniform(0, 100, spec.n_points)]).astype(np.float32)
     with BagWriter(path, fmt, compression) as bw:
         for ts, kind in events:
-            ns = int(round(ts * 1e9))
+            ns = round(ts * 1e9)
             rel = ts - spec.t0_s
             if kind == "odom":
                 d = spec.speed * rel

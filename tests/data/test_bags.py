@@ -118,10 +118,9 @@ def test_raw_imu_and_odometry_decoders_match_deserialisation(tmp_path: Path, fmt
 
 def test_writer_leaves_nothing_when_an_exception_escapes(tmp_path: Path) -> None:
     for fmt, name in (("ros1", "a.bag"), ("mcap", "b.mcap"), ("db3", "c")):
-        with pytest.raises(RuntimeError):
-            with BagWriter(tmp_path / name, fmt) as w:  # type: ignore[arg-type]
-                w.write_imu("/imu", 1, (0, 0, 9.8), (0, 0, 0))
-                raise RuntimeError("boom")
+        with pytest.raises(RuntimeError), BagWriter(tmp_path / name, fmt) as w:  # type: ignore[arg-type]
+            w.write_imu("/imu", 1, (0, 0, 9.8), (0, 0, 0))
+            raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -160,6 +159,5 @@ def test_summary_and_find_bags(tmp_path: Path) -> None:
 def test_unreadable_bag_names_the_file(tmp_path: Path) -> None:
     bad = tmp_path / "garbage.bag"
     bad.write_bytes(b"not a bag at all")
-    with pytest.raises(BagReadError, match="garbage.bag"):
-        with open_bag(bad):
-            pass
+    with pytest.raises(BagReadError, match="garbage.bag"), open_bag(bad):
+        pass

@@ -60,8 +60,6 @@ def test_context_never_crosses_a_run_boundary(tmp_path: Path, test_source) -> No
     def back(t: float) -> float:
         return t if t < 6 else (6 - (t - 6) if t < 8 else 4 + (t - 8))
 
-    bag = write_bag(tmp_path / "r.bag", spec=BagSpec(duration_s=14.0, speed=1.0))
-    # rewrite odometry positions through the hook is awkward; build the bag directly instead
     from mammoth.data.bags.writer import BagWriter
 
     bag2 = tmp_path / "r2.bag"
@@ -78,13 +76,12 @@ def test_context_never_crosses_a_run_boundary(tmp_path: Path, test_source) -> No
     assert len(set(run[run >= 0].tolist())) == 2
     ds = MammothDataset(stored, "train", [], context=4, horizon=8)
     for i in range(len(ds)):
-        si, k = ds.anchors[i]
+        k = int(ds.anchors[i][1])
         item = ds[i]
         for j in range(4):
             f = k - (3 - j)
             same = f >= 0 and run[f] == run[k]
             assert item["available"][0, j] == same
-    assert bag.exists()
 
 
 def test_weights_mix_datasets(tmp_path: Path, test_source) -> None:

@@ -64,8 +64,6 @@ def test_pointcloud2_decodes_or_fails_clearly(msg, crop) -> None:
     st.integers(0, 2**32 - 1),
 )
 def test_image_decodes_or_fails_clearly(encoding, w, h, step_extra, size_extra, bigendian, seed) -> None:
-    kind, ch = {"32SC4": ("u1", 4), "weird": ("u1", 1), "": ("u1", 1)}.get(encoding, (None, None)) if encoding in (
-        "32SC4", "weird", "") else (None, None)
     bpp = 4 if encoding in ("32FC1",) else 8 if encoding == "64FC1" else 2 if "16" in encoding else 1
     chans = 3 if "rgb" in encoding or "bgr" in encoding or encoding == "8UC3" else 4 if "a" in encoding[-3:] else 1
     step = max(0, w * chans * bpp + step_extra)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -159,7 +158,7 @@ def test_resume_skips_verified_shards_and_redoes_broken_ones(tmp_path, test_sour
     assert m2["shards"][1]["files"] == m1["shards"][1]["files"]  # deterministic output
     open_dataset(ds)
     # a bag dropped from the list leaves no stale shard
-    ds, m3, _ = _run(bags[:1], test_source, tmp_path / "ds")
+    ds, _, _ = _run(bags[:1], test_source, tmp_path / "ds")
     assert len(list((ds / "shards").iterdir())) == 1
 
 
@@ -185,7 +184,7 @@ def test_resume_after_a_killed_worker(tmp_path, test_source) -> None:
         pp.preprocess_bags([Path(p) for p in {[str(b) for b in bags]!r}], src, Path({str(tmp_path / "ds")!r}),
                            workers=1, progress=False)
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120, check=False)
     assert proc.returncode == -9, proc.stderr.decode()[-2000:]
     assert list((tmp_path / "ds" / "shards").glob(".tmp-*"))  # the kill left a temporary folder
     assert not (tmp_path / "ds" / "manifest.json").exists()
@@ -198,7 +197,7 @@ def test_resume_after_a_killed_worker(tmp_path, test_source) -> None:
 def test_checksum_mismatch_on_open_names_the_file(tmp_path, test_source, monkeypatch) -> None:
     ds, m, _ = _run([write_bag(tmp_path / "a.bag")], test_source, tmp_path / "ds")
     open_dataset(ds)
-    import mammoth.data.storage as storage
+    from mammoth.data import storage
 
     calls = []
     real = storage.sha256_file

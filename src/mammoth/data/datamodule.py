@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import lightning as L
 import torch
@@ -150,9 +151,9 @@ class MammothDataModule(L.LightningDataModule):
                 raise FileNotFoundError(f"dataset {path} does not exist; run `mammoth-data preprocess` first")
             stored = open_dataset(path, verify=self.verify)
             val_blocks = load_or_make_split(stored, self.split_seed, self.val_fraction)
-            kw = dict(context=self.context, horizon=self.horizon, context_spacing=self.context_spacing,
-                      goal=self.goal, max_points=self.max_points, include_depth=self.include_depth,
-                      seed=self.split_seed)
+            kw = {"context": self.context, "horizon": self.horizon, "context_spacing": self.context_spacing,
+                  "goal": self.goal, "max_points": self.max_points, "include_depth": self.include_depth,
+                  "seed": self.split_seed}
             tr = MammothDataset(stored, "train", val_blocks, **kw)
             va = MammothDataset(stored, "val", val_blocks, **kw)
             log.info("dataset %s: %d train / %d val samples (weight %g)", path, len(tr), len(va), e["weight"])

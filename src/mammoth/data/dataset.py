@@ -13,8 +13,9 @@ one extra outcome "negative": a goal frame from another run, with ``action_valid
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -38,7 +39,7 @@ class GoalConfig:
     negative_mining: bool = True
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any] | None) -> "GoalConfig":
+    def from_dict(cls, data: Mapping[str, Any] | None) -> GoalConfig:
         return cls(**dict(data or {}))
 
 
@@ -89,7 +90,7 @@ class MammothDataset(Dataset):
                                            for si, rk in enumerate(run_keys)]) if run_keys else np.zeros((0, 2))
         self._all_runs = np.concatenate([rk[rk >= 0] for rk in run_keys]) if run_keys else np.zeros(0)
         self._run_keys = run_keys
-        self._n_runs = int(len(np.unique(self._all_runs)))
+        self._n_runs = len(np.unique(self._all_runs))
 
     def __len__(self) -> int:
         return len(self.anchors)
@@ -119,7 +120,10 @@ class MammothDataset(Dataset):
             # reads one contiguous range and costs no sort, unlike a random choice without replacement
             phase = float(rng.random()) if self.split == "train" else 0.0
             sel = ((np.arange(self.max_points) + phase) * (n / self.max_points)).astype(np.int64)
-            return pts[a:b][np.minimum(sel, n - 1)]
+            # gather whole 16-byte points as one complex128 each: ~15x faster than 2-D fancy indexing
+            rows = np.ascontiguousarray(pts[a:b]).view(np.complex128).reshape(-1) if not pts.flags.c_contiguous \
+                else pts[a:b].view(np.complex128).reshape(-1)
+            return rows[np.minimum(sel, n - 1)].view(np.float32).reshape(-1, 4)
         return np.array(pts[a:b], np.float32)
 
     # ------------------------------------------------------------------------------------------ item

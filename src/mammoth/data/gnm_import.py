@@ -38,7 +38,7 @@ def find_gnm_trajectories(root: Path) -> list[Path]:
 
 def _load_traj(folder: Path) -> tuple[np.ndarray, np.ndarray]:
     with open(folder / "traj_data.pkl", "rb") as fh:
-        data = pickle.load(fh)  # noqa: S301 - GNM's own format; only import data you trust
+        data = pickle.load(fh)
     try:
         pos = np.asarray(data["position"], np.float64).reshape(-1, 2)
         yaw = np.asarray(data["yaw"], np.float64).reshape(-1)
@@ -82,7 +82,7 @@ def import_gnm(
                            val_fraction=val_fraction)
     metas: list[dict[str, Any]] = []
     errors: list[str] = []
-    period = int(round(1e9 / rate_hz))
+    period = round(1e9 / rate_hz)
     for folder in trajs:
         shard = re.sub(r"[^A-Za-z0-9_.-]+", "_", folder.name) + "-" + \
             hashlib.sha1(str(folder.resolve()).encode()).hexdigest()[:8]

@@ -5,8 +5,9 @@ All functions work on whole arrays of resampled samples (no per-sample Python lo
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -39,7 +40,7 @@ class LabelConfig:
     cost_percentiles: tuple[float, float] = (5.0, 95.0)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any] | None) -> "LabelConfig":
+    def from_dict(cls, data: Mapping[str, Any] | None) -> LabelConfig:
         """Build from a (Hydra/YAML) mapping; tuples may come as lists."""
         data = dict(data or {})
         for key in ("cost_band_hz", "cost_percentiles"):
@@ -159,7 +160,7 @@ def band_power(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarray, cfg:
     fs = 1.0 / float(np.median(dts))
     grid = np.arange(0.0, t[-1] + 0.5 / fs, 1.0 / fs)
     sig = np.interp(grid, t, acc_v)
-    win = int(round(cfg.cost_window_s * fs))
+    win = round(cfg.cost_window_s * fs)
     if win < 4 or win > len(sig):
         return out
     c = (centres_t - imu_t[0]) * 1e-9

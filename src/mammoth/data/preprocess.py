@@ -22,11 +22,12 @@ import re
 import shutil
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -112,7 +113,7 @@ class PreprocessConfig:
     split_block_s: float = 10.0
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any] | None) -> "PreprocessConfig":
+    def from_dict(cls, data: Mapping[str, Any] | None) -> PreprocessConfig:
         """Build from a (Hydra/YAML) mapping."""
         data = dict(data or {})
         if "labels" in data:
@@ -187,7 +188,7 @@ class _PointSpool:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.fh = open(path, "wb")
+        self.fh = open(path, "wb")  # noqa: SIM115 - closed in gather()
         self.rows = 0
         self.index: dict[int, tuple[int, int]] = {}
 
@@ -324,7 +325,7 @@ def process_bag(bag: Path, source: SourceConfig, cfg: PreprocessConfig, shards_d
 
 def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Path, warns: list[str]) -> dict[str, Any]:
     version = ros_version(bag)
-    period = int(round(1e9 / cfg.rate_hz))
+    period = round(1e9 / cfg.rate_hz)
     slack = int(cfg.reorder_slack_s * 1e9)
     size = cfg.image_size
     # hashing a multi-GB bag costs as much as decoding it; hashlib and file reads release the GIL,
@@ -685,7 +686,7 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
     raws = [np.load(out_dir / "shards" / m["name"] / "cost_raw.npy", mmap_mode="r") for m in shard_metas]
     raw = np.concatenate([np.asarray(r).reshape(-1) for r in raws]) if raws else np.zeros(0)
     stats = cost_statistics(raw, cfg.labels)
-    block = max(1, int(round(cfg.split_block_s * cfg.rate_hz)))
+    block = max(1, round(cfg.split_block_s * cfg.rate_hz))
     anchors = [np.load(out_dir / "shards" / m["name"] / "waypoint_valid.npy") for m in shard_metas]
     val_blocks = compute_split(anchors, cfg.split_seed, cfg.val_fraction, block)
     manifest = {

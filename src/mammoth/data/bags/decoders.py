@@ -109,7 +109,7 @@ def decode_image(msg: Any) -> np.ndarray:
         return pixels
     if pixels.dtype.itemsize == 2:
         pixels = (pixels >> 8).astype(np.uint8)
-    bgr_order = enc.startswith("bgr") or enc.startswith("8UC") or enc.startswith("bgra")
+    bgr_order = enc.startswith(("bgr", "8UC"))
     rgb = pixels[:, :, 2::-1] if bgr_order else pixels[:, :, :3]
     return np.ascontiguousarray(rgb)
 

@@ -7,10 +7,10 @@ bag (custom types such as Livox's ``CustomMsg``) are registered by ``AnyReader``
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence
 
 from rosbags.highlevel import AnyReader
 
@@ -67,7 +67,7 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
     finally:
         try:
             reader.close()
-        except Exception:  # noqa: BLE001
+        except Exception:  # noqa: BLE001, S110 - closing a damaged bag may fail; the error was reported
             pass
 
 

@@ -7,7 +7,7 @@ register it from the ``.msg`` text below (the layout of ``livox_ros_driver/msg/C
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -43,7 +43,7 @@ def _with_livox(store: Typestore) -> Typestore:
     return store
 
 
-@lru_cache(maxsize=None)
+@cache
 def typestore_for(ros_version: int) -> Typestore:
     """A type store with the standard messages of ROS1 Noetic (1) or ROS2 Humble (2) plus Livox types."""
     if ros_version == 1:

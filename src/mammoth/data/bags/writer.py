@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal, Sequence
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -30,7 +31,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from mammoth.data.bags.types import LIVOX_CUSTOM_MSG, LIVOX_CUSTOM_POINT, typestore_for
 
 BagFormat = Literal["ros1", "mcap", "db3"]
-Compression = Literal[None, "lz4", "bz2"]
+Compression = Literal["lz4", "bz2"] | None
 
 # sensor_msgs/PointField datatypes
 _FLOAT32 = 7
@@ -79,7 +80,7 @@ class BagWriter:
         self._seq: dict[str, int] = {}
 
     # ------------------------------------------------------------------ lifecycle
-    def open(self) -> "BagWriter":
+    def open(self) -> BagWriter:
         """Create the temporary bag; prefer using the writer as a context manager."""
         if self.path.exists():
             raise FileExistsError(f"BagWriter: {self.path} exists already, not overwriting")
@@ -121,14 +122,14 @@ class BagWriter:
         if self._writer is not None:
             try:
                 self._writer.abort()
-            except Exception:  # noqa: BLE001 - cleanup must not mask the original error
+            except Exception:  # noqa: BLE001, S110 - cleanup must not mask the original error
                 pass
             self._writer = None
         if self._tmp_dir is not None:
             shutil.rmtree(self._tmp_dir, ignore_errors=True)
             self._tmp_dir = None
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:  # noqa: PYI034 - Self needs Python 3.11
         return self.open()
 
     def __exit__(
