@@ -33,6 +33,7 @@ def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> d
     cb = lambda m, t, d: counts.__setitem__(m, counts.get(m, 0) + 1)
     tick = 1.0 / float(sim.cfg.recorder.control_rate)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for _ in range(round(seconds / tick)):
         v, w = ex.act()
         sim.set_command(v, w)
@@ -41,7 +42,10 @@ def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> d
             sim.reset_to_safe_pose(reason)
             ex.replan()
     wall = time.perf_counter() - t0
-    return {"sim_seconds": seconds, "wall_seconds": wall, "sim_s_per_wall_s": seconds / wall, "counts": counts,
+    cpu = time.process_time() - c0
+    # CPU time (all threads, incl. llvmpipe's) is reported too: wall time depends on what else runs.
+    return {"sim_seconds": seconds, "wall_seconds": wall, "sim_s_per_wall_s": seconds / wall, "cpu_seconds": cpu,
+            "sim_s_per_cpu_s": seconds / cpu, "load_avg_1min": os.getloadavg()[0], "counts": counts,
             "metrics": sim.tracker.summary(), "events": sim.tracker.events_as_dicts()}
 
 
@@ -56,7 +60,8 @@ def throughput(seconds: float, overrides: dict, label: str) -> dict:
               "sensors": {"rgb": [s.rgb.width, s.rgb.height, s.rgb.rate], "thermal": [s.thermal.width, s.thermal.height,
                           s.thermal.rate], "depth": s.depth.rate, "lidar_points_per_scan": s.lidar.points_per_scan,
                           "lidar_rate": s.lidar.rate, "imu_rate": s.imu.rate, "odom_rate": s.odom.rate}})
-    print(f"[{label}] {r['sim_s_per_wall_s']:.2f} sim s / wall s")
+    print(f"[{label}] {r['sim_s_per_wall_s']:.2f} sim s / wall s, {r['sim_s_per_cpu_s']:.2f} sim s / CPU s "
+          f"(load {r['load_avg_1min']:.1f})")
     return r
 
 

@@ -160,6 +160,10 @@ class Lidar:
         self.geom_refl = np.where(info.geom_material >= 0, refl[np.maximum(info.geom_material, 0)], 0.0)
         self.ground_refl = np.array([cfg.materials[m].reflectivity for m in GROUND_MATERIALS])
         self.hmax = float(world.height.max())
+        self.cand = np.nonzero(np.isin(model.geom_group, [G_OBSTACLE, G_CANOPY]))[0]
+        lc_ = cfg.sensors.lidar
+        # Cone that contains the whole (elliptic) FOV, with a small margin.
+        self.half_cone = float(np.radians(max(lc_.fov_h, lc_.fov_v) / 2 + 2.0))
 
     def pattern(self, n: int | None = None) -> np.ndarray:
         """Next ``n`` unit ray directions (sensor frame) of the rosette; advances the pattern."""
@@ -186,12 +190,26 @@ class Lidar:
         o = data.site_xpos[self.site].copy()
         dirs = dirs_s @ R.T
         rmax = float(lc.max_range)
-        # Obstacles (groups 1, 2) with MuJoCo's analytic ray tests.
+        # Obstacles (groups 1, 2) with MuJoCo's analytic ray tests. mj_multiRay tests every geom for every
+        # ray, so geoms outside the FOV cone or range are parked in an unused group for this call.
         gid = np.full(self.n, -1, np.int32)
         dist = np.full(self.n, -1.0)
         nrm = np.zeros(3 * self.n)
-        mujoco.mj_multiRay(self.model, data, o, np.ascontiguousarray(dirs).ravel(), self.geomgroup, 1, -1,
-                           gid, dist, nrm, self.n, rmax)
+        m = self.model
+        rel = data.geom_xpos[self.cand] - o
+        dc = np.linalg.norm(rel, axis=1)
+        rb = m.geom_rbound[self.cand]
+        cosang = (rel @ R[:, 0]) / np.maximum(dc, 1e-9)
+        ang = np.arccos(np.clip(cosang, -1, 1)) - np.arcsin(np.clip(rb / np.maximum(dc, 1e-9), 0, 1))
+        visible = (dc - rb < rmax) & ((ang < self.half_cone) | (dc < rb))
+        hidden = self.cand[~visible]
+        saved = m.geom_group[hidden].copy()
+        m.geom_group[hidden] = 5
+        try:
+            mujoco.mj_multiRay(m, data, o, np.ascontiguousarray(dirs).ravel(), self.geomgroup, 1, -1,
+                               gid, dist, nrm, self.n, rmax)
+        finally:
+            m.geom_group[hidden] = saved
         dist[(dist < 0) | (gid < 0)] = np.inf
         # Terrain by ray marching.
         tg = self._march(o, dirs, np.minimum(dist, rmax))
