@@ -130,3 +130,40 @@ def test_depth_nan_maps_to_zero() -> None:
 
     img = np.array([[np.nan, np.inf], [10.0, 40.0]], np.float32)
     np.testing.assert_array_equal(depth_to_u8(img, "32FC1", 20.0), [[0, 0], [128, 255]])
+
+
+@FUZZ
+@given(st.binary(min_size=0, max_size=600), st.sampled_from([1, 2]),
+       st.sampled_from(["imu", "odom", "livox"]))
+def test_raw_decoders_never_return_non_finite(blob, version, kind) -> None:
+    fn = {"imu": dec.decode_imu_raw, "odom": dec.decode_odometry_raw,
+          "livox": lambda b, v: (0, dec.decode_livox_custom_raw(b, v))}[kind]
+    try:
+        _stamp, out = fn(blob, version)
+    except dec.DecodeError as err:
+        assert str(err)
+        return
+    assert np.isfinite(out).all()
+
+
+@FUZZ
+@given(st.lists(_float, min_size=6, max_size=6), st.sampled_from(["ros1", "mcap"]), st.text(max_size=9))
+def test_raw_imu_nan_from_real_bags(vals, fmt, frame_id) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from mammoth.data.bags.reader import open_bag
+    from mammoth.data.bags.writer import BagWriter
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / ("a.bag" if fmt == "ros1" else "a.mcap")
+        with BagWriter(path, fmt) as w:  # type: ignore[arg-type]
+            w.write_imu("/imu", 5, vals[:3], vals[3:], frame_id=frame_id)
+        with open_bag(path) as reader:
+            raw = next(r for _c, _t, r in reader.messages())
+    try:
+        _stamp, out = dec.decode_imu_raw(raw, 1 if fmt == "ros1" else 2)
+    except dec.DecodeError as err:
+        assert "non-finite" in str(err) and not np.isfinite(vals).all()
+        return
+    np.testing.assert_array_equal(out, vals)

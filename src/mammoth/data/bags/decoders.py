@@ -271,7 +271,7 @@ def decode_livox_custom_raw(raw: bytes | memoryview, ros_version: int) -> np.nda
             pos = (pos + 3) // 4 * 4
             (count,) = struct.unpack_from(endian + "I", body, pos)
             start, stride = 4 + pos + 4, 20
-    except struct.error:
+    except (struct.error, IndexError):
         raise DecodeError(f"CustomMsg of {len(buf)} bytes is truncated") from None
     if count == 0:
         return np.zeros((0, 4), np.float32)
@@ -351,7 +351,7 @@ def decode_imu_raw(raw: bytes | memoryview, ros_version: int) -> tuple[int, np.n
         p = _align8(pos, ros_version)
         ang = struct.unpack_from(endian + "3d", body, p + 104)
         lin = struct.unpack_from(endian + "3d", body, p + 200)
-    except struct.error:
+    except (struct.error, IndexError):
         raise DecodeError(f"Imu message of {len(buf)} bytes is truncated") from None
     out = np.array(lin + ang, dtype=np.float64)
     if not np.isfinite(out).all():
@@ -370,7 +370,7 @@ def decode_odometry_raw(raw: bytes | memoryview, ros_version: int) -> tuple[int,
         q = _align8(pos + 4 + clen, ros_version)
         pose = struct.unpack_from(endian + "7d", body, q)
         twist = struct.unpack_from(endian + "6d", body, q + 56 + 288)
-    except struct.error:
+    except (struct.error, IndexError):
         raise DecodeError(f"Odometry message of {len(buf)} bytes is truncated") from None
     return stamp, _check_odometry(np.array(pose + twist, dtype=np.float64))
 
