@@ -98,10 +98,8 @@ class Cameras:
         and looked up in the world's ground temperature map. Lighting does not enter at all."""
         assert self.th_r is not None, "thermal camera disabled"
         s = self.cfg.sensors.thermal
-        seg = self._render(self.th_r, data, "thermal", "seg")
-        depth = self._render(self.th_r, data, "thermal", "depth")
-        gid = seg[..., 0]
-        is_geom = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+        gid, objtype, depth = seg_depth(self.th_r, data, "thermal")
+        is_geom = objtype == int(mujoco.mjtObj.mjOBJ_GEOM)
         T = np.full(gid.shape, self.cfg.materials.sky.temperature, dtype=np.float64)
         valid = is_geom & (gid >= 0)
         T[valid] = self.geom_temp[gid[valid]]
@@ -127,6 +125,45 @@ class Cameras:
     def close(self) -> None:
         for r in self.renderers():
             r.close()
+
+
+def seg_depth(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One segmentation render read back with its depth buffer: (object id, object type, metric depth).
+
+    Same decoding as :meth:`mujoco.Renderer.render` in segmentation and depth mode, but one render
+    pass instead of two (the thermal camera needs both)."""
+    r.update_scene(data, camera=camera)
+    scene = r._scene
+    flags = scene.flags.copy()
+    try:
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        if r._gl_context:
+            r._gl_context.make_current()
+        h, w = r.height, r.width
+        rgb = np.empty((h, w, 3), np.uint8)
+        z = np.empty((h, w), np.float32)
+        mujoco.mjr_render(r._rect, scene, r._mjr_context)
+        mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
+    finally:
+        np.copyto(scene.flags, flags)
+    m = r._model
+    zfar = np.float32(m.vis.map.zfar * m.stat.extent)
+    znear = np.float32(m.vis.map.znear * m.stat.extent)
+    c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
+    d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+    depth = (d / (z.astype(np.float64) + c)).astype(np.float32)  # reversed-Z perspective (MuJoCo >= 3.3)
+    im = rgb.astype(np.uint32)
+    segimage = im[..., 0] + im[..., 1] * 256 + im[..., 2] * 65536
+    n = scene.ngeom
+    lut = np.full((n + 1, 2), -1, np.int32)
+    for g in scene.geoms[:n]:
+        if g.segid != -1:
+            lut[g.segid + 1] = (g.objid, g.objtype)
+    out = lut[np.minimum(segimage, n)]
+    if r._gl_context:  # EGL / OSMesa images come out upside down
+        out, depth = out[::-1], depth[::-1]
+    return out[..., 0], out[..., 1], np.ascontiguousarray(depth)
 
 
 def thermal_to_uint8(mono16: np.ndarray, scale: float = 100.0, t_min: float = 280.0, t_max: float = 305.0) -> np.ndarray:
