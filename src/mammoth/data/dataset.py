@@ -216,28 +216,58 @@ class MammothDataset(Dataset):
         return img, ok, distance, action_valid
 
 
+def _stack(arrays: Sequence[np.ndarray], shared: bool) -> torch.Tensor:
+    """Stack equally shaped arrays into one tensor, allocated in shared memory inside loader workers
+    (as torch's default collate does) so handing the batch to the main process copies nothing."""
+    first = np.asarray(arrays[0])
+    shape = (len(arrays), *first.shape)
+    out = torch.empty(shape, dtype=_TORCH_DTYPES[first.dtype])
+    if shared:
+        out.share_memory_()
+    np.stack(arrays, out=out.numpy())
+    return out
+
+
+def _cat(arrays: Sequence[np.ndarray], shared: bool) -> torch.Tensor:
+    total = sum(len(a) for a in arrays)
+    out = torch.empty((total, 4), dtype=torch.float32)
+    if shared:
+        out.share_memory_()
+    if total:
+        np.concatenate(arrays, out=out.numpy())
+    return out
+
+
+_TORCH_DTYPES = {np.dtype(np.uint8): torch.uint8, np.dtype(np.float32): torch.float32,
+                 np.dtype(np.bool_): torch.bool, np.dtype(np.int64): torch.int64}
+
+
 def collate(items: Sequence[Mapping[str, Any]]) -> dict[str, torch.Tensor]:
     """Stack samples into the batch contract of :mod:`mammoth.data.batch` (LiDAR flattened)."""
+    shared = torch.utils.data.get_worker_info() is not None
     B = len(items)
     K = items[0]["rgb"].shape[0]
-    pts = [p for it in items for p in it["lidar"]]
+    pts = [np.asarray(p, np.float32) for it in items for p in it["lidar"]]
     counts = np.fromiter((len(p) for p in pts), np.int64, count=len(pts))
-    lidar = torch.from_numpy(np.concatenate(pts).astype(np.float32, copy=False)) if pts else torch.zeros(0, 4)
     frame = torch.from_numpy(np.repeat(np.arange(B * K, dtype=np.int64), counts))
+
+    def stack(key: str) -> torch.Tensor:
+        return _stack([it[key] for it in items], shared)
+
     batch = {
-        "rgb": torch.from_numpy(np.stack([it["rgb"] for it in items])),
-        "thermal": torch.from_numpy(np.stack([it["thermal"] for it in items])),
-        "lidar_points": lidar.reshape(-1, 4),
+        "rgb": stack("rgb"),
+        "thermal": stack("thermal"),
+        "lidar_points": _cat(pts, shared),
         "lidar_frame": frame,
-        "velocity": torch.from_numpy(np.stack([it["velocity"] for it in items])),
-        "available": torch.from_numpy(np.stack([it["available"] for it in items])),
-        "goal_rgb": torch.from_numpy(np.stack([it["goal_rgb"] for it in items])),
+        "velocity": stack("velocity"),
+        "available": stack("available"),
+        "goal_rgb": stack("goal_rgb"),
         "goal_available": torch.tensor([bool(it["goal_available"]) for it in items], dtype=torch.bool),
-        "waypoints": torch.from_numpy(np.stack([it["waypoints"] for it in items])),
-        "cost": torch.from_numpy(np.stack([it["cost"] for it in items])),
+        "waypoints": stack("waypoints"),
+        "cost": stack("cost"),
         "distance": torch.tensor([float(it["distance"]) for it in items], dtype=torch.float32),
         "action_valid": torch.tensor([bool(it["action_valid"]) for it in items], dtype=torch.bool),
     }
     if all("depth" in it for it in items):
-        batch["depth"] = torch.from_numpy(np.stack([it["depth"] for it in items]))
+        batch["depth"] = stack("depth")
     return batch
