@@ -162,3 +162,19 @@ def test_data_configs_instantiate(name: str, dataset_dir: Path, tmp_path: Path) 
 
 def test_modalities_order_matches_contract() -> None:
     assert MODALITIES == ("rgb", "thermal", "lidar", "velocity")
+
+
+def test_dataset_pickles_without_memmaps_and_loads_in_workers(dataset_dir: Path) -> None:
+    import pickle
+
+    ds = MammothDataset(open_dataset(dataset_dir), "train", [], max_points=30)
+    blob = pickle.dumps(ds)
+    assert len(blob) < 200_000  # metadata and labels only: no image/point arrays travel to spawned workers
+    clone = pickle.loads(blob)
+    a, b = ds[3], clone[3]
+    assert (a["rgb"] == b["rgb"]).all() and (a["waypoints"] == b["waypoints"]).all()
+    assert [len(p) for p in a["lidar"]] == [len(p) for p in b["lidar"]]
+    dm = MammothDataModule(datasets=[str(dataset_dir)], batch_size=4, num_workers=1, samples_per_epoch=8)
+    dm.setup()
+    for batch in dm.train_dataloader():
+        validate_batch(batch, 4, 8)
