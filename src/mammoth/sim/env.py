@@ -378,18 +378,14 @@ class OffRoadEnv(gym.Env):
             self.sim = None
 
 
-_VIEW_RENDERERS: dict[tuple[int, int, int], mujoco.Renderer] = {}
-
-
 def render_view(sim: Simulator, camera: str, width: int, height: int) -> np.ndarray:
     """Render a non-sensor camera (``chase``/``top``) with the vehicle visible (geom group 3)."""
-    key = (id(sim), width, height)
-    r = _VIEW_RENDERERS.get(key)
+    cache = sim.__dict__.setdefault("_view_renderers", {})
+    r = cache.get((width, height))
     if r is None:
-        for k in [k for k in _VIEW_RENDERERS if k[0] == id(sim)]:
-            _VIEW_RENDERERS.pop(k).close()
         r = mujoco.Renderer(sim.model, height, width)
-        _VIEW_RENDERERS[key] = r
+        cache[(width, height)] = r
+        sim.cameras._by_size[("view", width, height)] = r  # closed with the simulator, re-lit with it
         sim.lighting.apply([r])
     opt = mujoco.MjvOption()
     opt.geomgroup[3] = 1

@@ -134,8 +134,10 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     return res
 
 
-def _record_job(args: dict[str, Any]) -> RecordResult:
-    return record_world(**args)
+def _record_job(args: dict[str, Any], queue: Any = None) -> RecordResult:
+    if queue is None:
+        return record_world(**args)
+    return record_world(**args, progress=queue.put)
 
 
 def plan_dataset(minutes: float, worlds: int, seed: int = 0, split: str = "train",
@@ -177,12 +179,21 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
             results.append(record_world(**j, progress=lambda s: bar.update(round(s))))
     else:
         import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, wait
 
         ctx = mp.get_context("spawn")  # fresh processes: no forked GL contexts
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
-            for r in ex.map(_record_job, jobs):
-                bar.update(round(r.seconds))
-                results.append(r)
+        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+            queue = manager.Queue()
+            futures = [ex.submit(_record_job, j, queue) for j in jobs]
+            pending = set(futures)
+            done_s = 0.0
+            while pending:
+                _, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                while not queue.empty():
+                    done_s += float(queue.get())
+                    bar.update(int(done_s) - bar.n)
+            results = [f.result() for f in futures]  # in job order; re-raises worker errors
+    bar.update(max(bar.total - bar.n, 0))
     bar.close()
     return results
 
