@@ -161,3 +161,18 @@ def test_unreadable_bag_names_the_file(tmp_path: Path) -> None:
     bad.write_bytes(b"not a bag at all")
     with pytest.raises(BagReadError, match="garbage.bag"), open_bag(bad):
         pass
+
+
+def test_ros2_bag_without_embedded_definitions_uses_standard_types(tmp_path: Path) -> None:
+    import sqlite3
+
+    path = tmp_path / "foxy.db3"
+    with BagWriter(path, "db3") as w:
+        w.write_imu("/imu", 7, (0, 0, 9.8), (0, 0, 0))
+    con = sqlite3.connect(path)
+    con.execute("DELETE FROM message_definitions")  # as recorded by Foxy/Galactic
+    con.commit()
+    con.close()
+    with open_bag(path) as reader:
+        conn, _t, raw = next(iter(reader.messages()))
+        assert dec.decode_imu(reader.deserialize(raw, conn.msgtype))[2] == pytest.approx(9.8)

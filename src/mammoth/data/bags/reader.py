@@ -15,6 +15,7 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 
 from mammoth.data.bags.decoders import DecodeError, raw_header_stamp_ns
+from mammoth.data.bags.types import typestore_for
 
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
@@ -58,7 +59,9 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
     if not path.exists():
         raise BagReadError(f"{path}: file does not exist")
     try:
-        reader = AnyReader([path])
+        # older ROS2 bags (Foxy/Galactic .db3) carry no message definitions: fall back to the
+        # standard types of the matching ROS version (plus the Livox driver's)
+        reader = AnyReader([path], default_typestore=typestore_for(ros_version(path)))
         reader.open()
     except Exception as err:  # noqa: BLE001 - rosbags raises many types for damaged files
         raise BagReadError(f"{path}: cannot open bag ({type(err).__name__}: {err})") from None
