@@ -19,6 +19,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import numpy as np
 
 from mammoth.sim.config import load_config
 from mammoth.sim.expert import Expert
@@ -65,12 +66,38 @@ def throughput(seconds: float, overrides: dict, label: str) -> dict:
     return r
 
 
+def pictures(out_dir: Path) -> dict:
+    """Expert preview (map + day/night RGB/thermal strip) of a held-out world, and the map of a naive
+    wandering policy in the env (collisions, trail departures, rough entries marked)."""
+    from mammoth.sim.env import OffRoadEnv
+    from mammoth.sim.maps import plot_run
+    from mammoth.sim.preview import render_preview
+
+    out: dict = {}
+    for biome, i in (("clear_trail", 2), ("cluttered_forest", 0)):
+        seed, _ = split_seed("test", i)
+        p = render_preview(seed, biome, out_dir / f"sim_preview_{biome}", seconds=40.0, frames=5)
+        out[biome] = {k: str(v) for k, v in p.items()}
+    env = OffRoadEnv(biome="clear_trail", world_seed=split_seed("test", 2)[0], action="velocity")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    w = 0.0
+    for _ in range(240):  # 2 minutes of a policy that wanders at 0.9 m/s
+        w = float(np.clip(0.8 * w + rng.normal(0, 0.5), -1, 1))
+        env.step(np.array([0.9, w], np.float32))
+    out["naive_policy_map"] = str(plot_run(env.unwrapped.sim, out_dir / "sim_naive_policy_map.png"))
+    out["naive_policy_metrics"] = env.unwrapped.sim.tracker.summary()
+    env.close()
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--test-worlds", type=int, default=6)
     ap.add_argument("--minutes", type=float, default=2.0, help="expert minutes per test world")
     ap.add_argument("--throughput-seconds", type=float, default=20.0)
     ap.add_argument("--skip-embedded", action="store_true")
+    ap.add_argument("--skip-pictures", action="store_true")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "sim.json")
     a = ap.parse_args(argv)
     res: dict = {"host": {"python": sys.version.split()[0], "machine": platform.machine(),
@@ -115,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         ec = cfg0.embedded
         res["embedded_default_settings"] = {"minutes": ec.minutes, "worlds": ec.worlds}
         print(f"[embedded] default dataset generated + preprocessed in {res['embedded_default_seconds']:.0f} s")
+    if not a.skip_pictures:
+        res["pictures"] = pictures(a.out.parent)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=2, default=float))
     print(f"wrote {a.out}")
