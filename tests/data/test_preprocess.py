@@ -278,3 +278,20 @@ def test_depth_model_hook(tmp_path, test_source) -> None:
                     cfg=PreprocessConfig(depth_model=str(model)))
     d = np.load(_shard(ds, m) / "depth.npy")
     assert (d == 64).all()  # 5 m of 20 m
+
+
+def test_bogus_far_stamp_does_not_blow_up_the_grid(tmp_path, test_source) -> None:
+    def bogus(bw: BagWriter, ts: float) -> None:
+        if abs(ts - 1002.0) < 1e-6:  # one odometry and one IMU message a month in the future
+            far = int((ts + 3e6) * 1e9)
+            bw.write_odometry("/odom", far, (2, 0, 0), (0, 0, 0, 1), (1, 0, 0), (0, 0, 0), log_ns=int(ts * 1e9))
+            bw.write_imu("/imu/data", far, (0, 0, 9.8), (0, 0, 0), log_ns=int(ts * 1e9))
+
+    bag = write_bag(tmp_path / "far.bag", spec=BagSpec(extra=bogus))
+    ds, m, _ = _run([bag], test_source, tmp_path / "ds")
+    shard = m["shards"][0]
+    assert shard["num_frames"] < 30 and shard["num_anchors"] == 25 - 8  # 6 s at 4 Hz, minus the horizon
+    warns = "\n".join(m["warnings"])
+    assert "gap(s) longer than" in warns and "/imu/data: 1 message(s) with timestamps out of order" in warns
+    cost = np.load(_shard(ds, m) / "cost_raw.npy")
+    assert np.isfinite(cost).any()

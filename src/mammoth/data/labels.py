@@ -92,9 +92,11 @@ def resample_odometry(
     return ResampledOdometry(xy, yaw_s, speed, valid, speed_valid)
 
 
-def segment_runs(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, dt: float, cfg: LabelConfig) -> np.ndarray:
+def segment_runs(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, dt: float, cfg: LabelConfig,
+                 breaks: np.ndarray | None = None) -> np.ndarray:
     """Run id per sample (``-1`` = excluded) splitting where pose is unknown, the robot drives backwards
-    or the odometry jumps. A sample is excluded when pose is unknown or the robot reverses from it."""
+    or the odometry jumps. A sample is excluded when pose is unknown or the robot reverses from it.
+    ``breaks[i]`` forces a new run at sample ``i`` (e.g. where the sample grid skips a time gap)."""
     n = len(xy)
     run = np.full(n, -1, np.int32)
     if n == 0:
@@ -103,10 +105,12 @@ def segment_runs(xy: np.ndarray, yaw: np.ndarray, valid: np.ndarray, dt: float, 
     heading = np.stack([np.cos(yaw[:-1]), np.sin(yaw[:-1])], axis=1)
     forward = (step * heading).sum(axis=1) / dt
     dist = np.linalg.norm(step, axis=1)
-    reversing = np.zeros(n, bool)
-    reversing[:-1] = forward < -cfg.max_backward_speed
     jump = np.zeros(n, bool)                         # jump[i]: break between i-1 and i
     jump[1:] = dist > cfg.max_speed * dt
+    if breaks is not None:
+        jump |= breaks
+    reversing = np.zeros(n, bool)                    # motion across a break says nothing about direction
+    reversing[:-1] = (forward < -cfg.max_backward_speed) & ~jump[1:]
     keep = valid & ~reversing
     new_run = keep & (np.r_[True, ~keep[:-1]] | jump)
     ids = np.cumsum(new_run) - 1
@@ -147,17 +151,32 @@ def band_power(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarray, cfg:
     The IMU stream is put on a uniform grid at its median rate, each window gets a Welch PSD
     (constant detrend, so gravity and bias drop out) and the PSD is integrated over
     ``cfg.cost_band_hz`` capped at Nyquist. The result is the acceleration variance in that band,
-    in (m/s^2)^2; NaN where the window lacks IMU coverage.
+    in (m/s^2)^2; NaN where the window lacks IMU coverage. The stream is handled in pieces split at
+    gaps longer than a window, so a bogus far-away stamp cannot blow up the uniform grid.
     """
     out = np.full(len(centres_t), np.nan)
     if len(imu_t) < 8 or len(centres_t) == 0:
         return out
-    t = (imu_t - imu_t[0]) * 1e-9
-    dts = np.diff(t)
-    dts = dts[dts > 0]
-    if len(dts) == 0:
+    dts = np.diff(imu_t) * 1e-9
+    pos = dts[dts > 0]
+    if len(pos) == 0:
         return out
-    fs = 1.0 / float(np.median(dts))
+    fs = 1.0 / float(np.median(pos))
+    cuts = np.nonzero(dts > cfg.cost_window_s)[0] + 1
+    for seg in np.split(np.arange(len(imu_t)), cuts):
+        if len(seg) < 8:
+            continue
+        t0, t1 = imu_t[seg[0]], imu_t[seg[-1]]
+        sel = np.nonzero((centres_t >= t0) & (centres_t <= t1))[0]
+        if len(sel):
+            out[sel] = _band_power_piece(imu_t[seg], acc_v[seg], centres_t[sel], fs, cfg)
+    return out
+
+
+def _band_power_piece(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarray, fs: float,
+                      cfg: LabelConfig) -> np.ndarray:
+    out = np.full(len(centres_t), np.nan)
+    t = (imu_t - imu_t[0]) * 1e-9
     grid = np.arange(0.0, t[-1] + 0.5 / fs, 1.0 / fs)
     sig = np.interp(grid, t, acc_v)
     win = round(cfg.cost_window_s * fs)

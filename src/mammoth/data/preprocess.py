@@ -422,7 +422,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                         continue
                 if stamp < last_stamp.get(topic, stamp):
                     disorder[topic] += 1
-                last_stamp[topic] = max(stamp, last_stamp.get(topic, stamp))
+                last_stamp[topic] = stamp  # count each backwards step once
                 for k, _s, mt, r in pickers[topic].offer(stamp, msgtype, raw):
                     decode_frame(topic, k, mt, r)
                 continue
@@ -444,7 +444,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                 continue
             if stamp < last_stamp.get(topic, stamp):
                 disorder[topic] += 1
-            last_stamp[topic] = max(stamp, last_stamp.get(topic, stamp))
+            last_stamp[topic] = stamp  # count each backwards step once
         for topic, picker in pickers.items():
             for k, _s, mt, r in picker.flush():
                 decode_frame(topic, k, mt, r)
@@ -465,17 +465,27 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     ot, ov = ot[order], np.stack(odom_v)[order]
     keep = np.r_[True, np.diff(ot) > 0]
     ot, ov = ot[keep], ov[keep]
-    k0 = -(-int(ot[0]) // period)
-    k1 = int(ot[-1]) // period
-    if k1 < k0:
+    lab = cfg.labels
+    # the sample grid covers only stretches with odometry: a bogus stamp far away or a recording
+    # pause must not create (millions of) empty samples
+    gaps = np.nonzero(np.diff(ot) > lab.max_odom_gap_s * 1e9)[0]
+    if len(gaps):
+        warns.append(f"{bag}: topic {source.topics['odom']} (odom): {len(gaps)} gap(s) longer than "
+                     f"{lab.max_odom_gap_s} s (longest {np.diff(ot).max() * 1e-9:.1f} s); runs split there")
+    pieces = []
+    for seg in np.split(ot, gaps + 1):
+        k0, k1 = -(-int(seg[0]) // period), int(seg[-1]) // period
+        if k1 >= k0:
+            pieces.append(np.arange(k0, k1 + 1, dtype=np.int64))
+    if not pieces:
         raise BagProblem(f"{bag}: topic {source.topics['odom']} (odom): spans less than one sample period")
-    ks = np.arange(k0, k1 + 1, dtype=np.int64)
+    ks = np.concatenate(pieces)
     sample_t = ks * period
     n = len(ks)
-    lab = cfg.labels
+    breaks = np.r_[False, np.diff(ks) != 1]
     odo = resample_odometry(ot, ov, sample_t, cfg.odom_tolerance_s, lab.max_odom_gap_s, source.yaw_offset,
                             dec.quaternion_yaw)
-    run = segment_runs(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, lab)
+    run = segment_runs(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, lab, breaks=breaks)
     wps, wp_valid = local_waypoints(odo.xy, odo.yaw, run, lab)
     if imu_t:
         it = np.asarray(imu_t, np.int64)
