@@ -112,6 +112,11 @@ def test_split_is_fixed_by_seed_and_stored(tmp_path: Path, test_source) -> None:
     train_keys = {tuple(a) for a in tr.anchors.tolist()}
     val_keys = {tuple(a) for a in va.anchors.tolist()}
     assert train_keys.isdisjoint(val_keys) and len(va) > 0 and len(tr) > len(va)
+    # the stored default split of even a small dataset is close to 80/20 of the anchors
+    default = manifest_split["val_blocks"]
+    share = len(MammothDataset(stored, "val", default)) / (len(MammothDataset(stored, "train", default)) +
+                                                          len(MammothDataset(stored, "val", default)))
+    assert 0.12 < share < 0.28
 
 
 def test_goal_sampling_is_nomad_like(dataset_dir: Path) -> None:

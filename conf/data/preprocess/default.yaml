@@ -15,6 +15,7 @@ depth_model: null            # RGB->depth model file (torch.export .pt2 or Torch
 split_seed: 0
 val_fraction: 0.2
 split_block_s: 10.0          # the split draws contiguous 10 s blocks
+min_split_blocks: 20         # ... shorter ones when a dataset has fewer than 20 such blocks
 labels:
   num_waypoints: 8
   waypoint_spacing: 1        # frames between waypoints

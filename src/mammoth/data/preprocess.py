@@ -80,7 +80,7 @@ class BagProblem(RuntimeError):
 
 @dataclass
 class PreprocessConfig:
-    """Preprocessing settings (mirrored by the ``preprocess`` block of the data configs)."""
+    """Preprocessing settings (mirrored by ``conf/data/preprocess/default.yaml``)."""
 
     #: sample rate of the dataset in Hz (paper/NoMaD: 4 Hz)
     rate_hz: float = 4.0
@@ -111,6 +111,8 @@ class PreprocessConfig:
     split_seed: int = 0
     val_fraction: float = 0.2
     split_block_s: float = 10.0
+    #: datasets with fewer than this many blocks of split_block_s use proportionally shorter blocks
+    min_split_blocks: int = 20
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> PreprocessConfig:
@@ -138,7 +140,7 @@ class PreprocessConfig:
     def fingerprint(self) -> dict[str, Any]:
         """Settings that change shard contents (the split does not)."""
         d = asdict(self)
-        for key in ("split_seed", "val_fraction", "split_block_s"):
+        for key in ("split_seed", "val_fraction", "split_block_s", "min_split_blocks"):
             d.pop(key)
         return d
 
@@ -696,8 +698,10 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
     raws = [np.load(out_dir / "shards" / m["name"] / "cost_raw.npy", mmap_mode="r") for m in shard_metas]
     raw = np.concatenate([np.asarray(r).reshape(-1) for r in raws]) if raws else np.zeros(0)
     stats = cost_statistics(raw, cfg.labels)
-    block = max(1, round(cfg.split_block_s * cfg.rate_hz))
     anchors = [np.load(out_dir / "shards" / m["name"] / "waypoint_valid.npy") for m in shard_metas]
+    # blocks of split_block_s, but small datasets get shorter blocks so the split is not too coarse
+    total = sum(len(a) for a in anchors)
+    block = max(1, min(round(cfg.split_block_s * cfg.rate_hz), total // max(1, cfg.min_split_blocks)))
     val_blocks = compute_split(anchors, cfg.split_seed, cfg.val_fraction, block)
     manifest = {
         "schema_version": SCHEMA_VERSION,
