@@ -9,11 +9,11 @@ from mammoth.sim.recorder import record_world
 from .helpers import FAST_REC  # kept tiny: a few seconds of driving
 
 
-@pytest.mark.parametrize("fmt,name", [("ros1", "a.bag"), ("mcap", "a.mcap")])
-def test_recorded_bag_reads_back(tmp_path, fmt, name):
+@pytest.mark.parametrize("fmt,name,layout", [("ros1", "a.bag", "xyzi"), ("mcap", "a.mcap", "livox_xyzrtl")])
+def test_recorded_bag_reads_back(tmp_path, fmt, name, layout):
     seconds = 3.0
     res = record_world(tmp_path / name, seed=3, biome="clear_trail", minutes=seconds / 60, fmt=fmt,
-                       overrides=FAST_REC)
+                       overrides={**FAST_REC, "recorder.lidar_layout": layout})
     assert res.path.exists() and Path(str(res.path) + ".json").exists()
     from mammoth.data.sources import load_source
 
