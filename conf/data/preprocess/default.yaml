@@ -10,6 +10,7 @@ point_range_y: [-17.92, 17.92]
 point_range_z: null
 use_header_stamps: true
 reorder_slack_s: 0.5         # how late an out-of-order message may still compete for its sample
+decode_threads: 2            # helper threads decoding frames while the bag is read (0 = inline)
 low_availability_warning: 0.5  # warn when a present camera/LiDAR topic fills fewer samples than this share
 depth_model: null            # RGB->depth model file (torch.export .pt2 or TorchScript) for the FlowNav prior
 split_seed: 0

@@ -21,7 +21,7 @@ import os
 import re
 import shutil
 import time
-from collections import Counter, defaultdict
+from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -100,6 +100,8 @@ class PreprocessConfig:
     use_header_stamps: bool = True
     #: how late (s) an out-of-order message may arrive and still compete for its sample
     reorder_slack_s: float = 0.5
+    #: helper threads decoding picked frames while the bag is read (0 = decode inline)
+    decode_threads: int = 2
     #: warn when a present camera/LiDAR topic fills fewer than this share of the samples
     low_availability_warning: float = 0.5
     #: optional depth model file for FlowNav: torch.export ``.pt2`` or TorchScript, RGB [B,3,S,S] in 0..1 ->
@@ -370,46 +372,57 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
 
         box = (cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
 
-        def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> None:
+        def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> tuple[str, str, int, Any]:
+            """Decode one picked message; returns what to record (no shared state is touched here,
+            so this can run in a helper thread: OpenCV and numpy release the GIL)."""
             modality = modality_of[topic]
             try:
-                if modality == "lidar" and msgtype.endswith("CustomMsg"):
-                    pts = dec.decode_livox_custom_raw(raw, version)  # no per-point Python objects
-                    if len(pts) == 0:
-                        empty_scans[topic] += 1
-                        return
-                    pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
-                    if len(pts):
-                        spool.add(k, pts)
-                    return
-                msg = reader.deserialize(raw, msgtype)
                 if modality == "lidar":
-                    if msgtype.endswith("PointCloud2"):
-                        if int(msg.width) * int(msg.height) == 0:
-                            empty_scans[topic] += 1
-                            return
-                        pts = dec.decode_pointcloud2(msg, crop=box)
-                    else:
-                        pts = dec.decode_livox_custom(msg)
+                    if msgtype.endswith("CustomMsg"):
+                        pts = dec.decode_livox_custom_raw(raw, version)  # no per-point Python objects
                         if len(pts) == 0:
-                            empty_scans[topic] += 1
-                            return
-                        pts = dec.crop_points(pts, cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
-                    if len(pts):
-                        spool.add(k, pts)
-                    return
+                            return ("empty", topic, k, None)
+                        return ("points", topic, k, dec.crop_points(pts, *box))
+                    msg = reader.deserialize(raw, msgtype)
+                    if int(msg.width) * int(msg.height) == 0:
+                        return ("empty", topic, k, None)
+                    return ("points", topic, k, dec.decode_pointcloud2(msg, crop=box))
+                msg = reader.deserialize(raw, msgtype)
                 img = _decode_image_msg(msg, msgtype)
                 if modality == "rgb":
-                    frames["rgb"][k] = _resize(_to_rgb(img), size)
-                elif modality == "thermal":
-                    frames["thermal"][k] = _resize(thermal_to_u8(img, source), size)[:, :, None]
-                else:
-                    enc = getattr(msg, "encoding", getattr(msg, "format", ""))
-                    frames["depth"][k] = _resize(depth_to_u8(img, str(enc), source.depth_max_m), size)[:, :, None]
+                    return ("image", "rgb", k, _resize(_to_rgb(img), size))
+                if modality == "thermal":
+                    return ("image", "thermal", k, _resize(thermal_to_u8(img, source), size)[:, :, None])
+                enc = getattr(msg, "encoding", getattr(msg, "format", ""))
+                return ("image", "depth", k, _resize(depth_to_u8(img, str(enc), source.depth_max_m), size)[:, :, None])
             except dec.DecodeError as err:
-                problems[topic][str(err)] += 1
+                return ("problem", topic, k, str(err))
             except Exception as err:  # noqa: BLE001 - a malformed message must not kill the bag
-                problems[topic][f"{type(err).__name__}: {err}"] += 1
+                return ("problem", topic, k, f"{type(err).__name__}: {err}")
+
+        def record(result: tuple[str, str, int, Any]) -> None:
+            kind, name, k, value = result
+            if kind == "points":
+                if len(value):
+                    spool.add(k, value)
+            elif kind == "image":
+                frames[name][k] = value
+            elif kind == "empty":
+                empty_scans[name] += 1
+            else:
+                problems[name][value] += 1
+
+        # decoding overlaps with reading in a helper thread; a bounded queue caps the raw messages held
+        decoder = ThreadPoolExecutor(max_workers=cfg.decode_threads) if cfg.decode_threads > 0 else None
+        pending: deque[Any] = deque()
+
+        def submit(topic: str, k: int, msgtype: str, raw: bytes) -> None:
+            if decoder is None:
+                record(decode_frame(topic, k, msgtype, raw))
+                return
+            pending.append(decoder.submit(decode_frame, topic, k, msgtype, raw))
+            while len(pending) > 4 * cfg.decode_threads or (pending and pending[0].done()):
+                record(pending.popleft().result())
 
         for topic, msgtype, log_t, raw in iter_raw(reader, bag, list(modality_of)):
             modality = modality_of[topic]
@@ -426,7 +439,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                     disorder[topic] += 1
                 last_stamp[topic] = stamp  # count each backwards step once
                 for k, _s, mt, r in pickers[topic].offer(stamp, msgtype, raw):
-                    decode_frame(topic, k, mt, r)
+                    submit(topic, k, mt, r)
                 continue
             try:
                 # fixed layouts: read with struct instead of generic deserialisation (thousands per bag)
@@ -449,7 +462,11 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
             last_stamp[topic] = stamp  # count each backwards step once
         for topic, picker in pickers.items():
             for k, _s, mt, r in picker.flush():
-                decode_frame(topic, k, mt, r)
+                submit(topic, k, mt, r)
+        while pending:
+            record(pending.popleft().result())
+        if decoder is not None:
+            decoder.shutdown()
 
     for topic, counts in problems.items():
         for reason, n in counts.items():
