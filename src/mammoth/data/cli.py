@@ -30,7 +30,8 @@ def _inspect(args: argparse.Namespace) -> int:
             print(f"ERROR {err}", file=sys.stderr)
             status = 1
             continue
-        print(f"{bag}  (ROS{s.ros_version}, {s.duration_s:.1f} s)")
+        print(f"{bag}  (ROS{s.ros_version}, {s.duration_s:.1f} s from {s.start_ns * 1e-9:.3f} to "
+              f"{s.end_ns * 1e-9:.3f} s epoch)")
         print(f"  {'topic':<44} {'type':<36} {'count':>7} {'rate Hz':>8} {'span s':>8}")
         for t in sorted(s.topics.values(), key=lambda t: t.topic):
             span = (t.last_ns - t.first_ns) * 1e-9 if t.first_ns is not None and t.last_ns is not None else 0.0
@@ -108,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("--workers", type=int, default=2, help="parallel processes")
     pp.add_argument("--config", help="YAML overriding conf/data/preprocess/default.yaml")
     pp.add_argument("--rate-hz", type=float, dest="rate_hz")
-    pp.add_argument("--depth-model", dest="depth_model", help="TorchScript depth model for the FlowNav prior")
+    pp.add_argument("--depth-model", dest="depth_model", help="depth model file (.pt2 torch.export or TorchScript) for the FlowNav prior")
     pp.set_defaults(func=_preprocess)
     pg = sub.add_parser("import-gnm", help="GNM/ViNT/NoMaD trajectory folders -> RGB-only dataset")
     pg.add_argument("root", help="folder of trajectories (each with 0.jpg... and traj_data.pkl)")
