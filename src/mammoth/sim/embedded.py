@@ -93,14 +93,17 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
                 "bags": [r.path.name for r in results],
                 "expert_metrics": [r.metrics for r in results]}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=float))
+        # DONE is written before the rename, so the rename alone publishes a complete dataset.
+        (tmp / "DONE").write_text(json.dumps({"datasets": [str(final / "dataset")]}))
+        if final.exists() and not (final / "DONE").exists():  # a broken leftover: replace it
+            shutil.rmtree(final, ignore_errors=True)
         try:
             os.replace(tmp, final)
-        except OSError:  # another process finished first: use theirs
+        except OSError:  # another process published first: use theirs
             if not (final / "DONE").exists():
                 raise
             shutil.rmtree(tmp, ignore_errors=True)
             return [str(p) for p in json.loads((final / "DONE").read_text())["datasets"]]
-        (final / "DONE").write_text(json.dumps({"datasets": [str(final / "dataset")]}))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
