@@ -72,6 +72,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3, help="preprocessing runs; the best is reported")
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--loader-samples", type=int, default=1024)
     ap.add_argument("--keep", type=Path, default=None, help="keep the bag and dataset here")
@@ -93,12 +94,18 @@ def main() -> None:
             while fh.read(1 << 24):
                 pass
         load_before = os.getloadavg()[0]
-        t, c = time.perf_counter(), time.process_time()
-        preprocess_bags([bag], source, ds_dir, workers=args.workers, progress=False)
-        pre_s, cpu_s = time.perf_counter() - t, time.process_time() - c
+        walls, cpus = [], []
+        for _ in range(args.repeat):  # best of N, as timeit does: other processes only ever slow a run down
+            shutil.rmtree(ds_dir, ignore_errors=True)
+            t, c = time.perf_counter(), time.process_time()
+            preprocess_bags([bag], source, ds_dir, workers=args.workers, progress=False)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
+        pre_s, cpu_s = min(walls), min(cpus)
         rt = args.seconds / pre_s
-        print(f"preprocess: {pre_s:.2f} s wall ({cpu_s:.2f} s CPU, all threads) for {args.seconds:.0f} s of data "
-              f"= {rt:.1f}x real time (1-min load average before: {load_before:.1f} on {os.cpu_count()} cores)")
+        print(f"preprocess: best {pre_s:.2f} s / median {sorted(walls)[len(walls) // 2]:.2f} s wall "
+              f"({cpu_s:.2f} s CPU, all threads) for {args.seconds:.0f} s of data = {rt:.1f}x real time "
+              f"(1-min load average before: {load_before:.1f} on {os.cpu_count()} cores)")
 
         results_loader = {}
         for nw, max_points in ((0, 16384), (args.workers, 16384), (args.workers, 4096)):
@@ -123,6 +130,7 @@ def main() -> None:
             "bag_mb": round(bag.stat().st_size / 1e6, 1),
             "streams": "RGB 1024x544 rgb8 10 Hz, LiDAR 48000 pts Livox XYZRTL 10 Hz, IMU 200 Hz, odom 50 Hz",
             "preprocess_seconds": round(pre_s, 3),
+            "preprocess_seconds_all_runs": [round(w, 3) for w in walls],
             "preprocess_x_realtime": round(rt, 2),
             "preprocess_cpu_seconds": round(cpu_s, 3),
             "preprocess_x_realtime_per_cpu_second": round(args.seconds / cpu_s, 2),
