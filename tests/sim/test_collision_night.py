@@ -14,6 +14,8 @@ def test_straight_drive_into_trunk_is_one_collision(fast_cfg):
         assert coll[0].detail == "trunk"
         assert 3.0 < coll[0].t < 7.0
         assert s.tracker.count("collision") == 1
+        touching = s.contacts()
+        assert touching and touching[0]["kind"] == "trunk" and touching[0]["normal_force"] > 0
         # the reset goes back to a safe pose, away from the trunk
         p = s.reset_to_safe_pose()
         assert w.sample(w.clearance, p[:2]) > 0.7

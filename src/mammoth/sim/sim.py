@@ -120,6 +120,27 @@ class Simulator:
         i = int(np.argmax(hit))
         return True, int(g[i, 1] if self._obstacle[g[i, 1]] else g[i, 0])
 
+    def contacts(self) -> list[dict[str, Any]]:
+        """Current vehicle-obstacle contacts (the collision-contact sensor): vehicle geom, obstacle geom and
+        kind, world position and normal force (N)."""
+        out = []
+        f6 = np.zeros(6)
+        m = self.model
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._vehicle[g1] and self._obstacle[g2]:
+                veh, obs = g1, g2
+            elif self._vehicle[g2] and self._obstacle[g1]:
+                veh, obs = g2, g1
+            else:
+                continue
+            mujoco.mj_contactForce(m, self.data, i, f6)
+            out.append({"vehicle_geom": m.geom(veh).name, "obstacle_geom": m.geom(obs).name,
+                        "kind": self.info.geom_kind.get(obs, "obstacle"), "pos": c.pos.copy(),
+                        "normal_force": float(f6[0])})
+        return out
+
     # ------------------------------------------------------------------ control
     def reseed(self, seed: int) -> None:
         """Restart every sensor-noise stream and the LiDAR pattern from ``seed`` (for reproducible runs)."""
