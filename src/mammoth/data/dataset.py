@@ -74,21 +74,24 @@ class MammothDataset(Dataset):
         unknown = float(m.get("cost_unknown_value", 0.0))
         block = int((m.get("split") or {}).get("block_frames", 40))
         masks = split_masks(stored, val_blocks, block)
-        anchors, costs, run_keys = [], [], []
+        anchors, costs, run_keys, pool_frames, pool_runs = [], [], [], [], []
         for si, shard in enumerate(stored.shards):
             valid = np.asarray(shard.array("waypoint_valid"))
-            chosen = valid & (masks[si] if split == "val" else ~masks[si])
-            idx = np.nonzero(chosen)[0]
+            in_split = masks[si] if split == "val" else ~masks[si]
+            idx = np.nonzero(valid & in_split)[0]
             anchors.append(np.stack([np.full(len(idx), si), idx], axis=1))
             costs.append(normalise_cost(np.asarray(shard.array("cost_raw")), stats, unknown))
             run = np.asarray(shard.array("run_id"))
-            run_keys.append(np.where(run >= 0, si * (1 << 20) + run, -1))
+            rk = np.where(run >= 0, si * (1 << 20) + run, -1)
+            run_keys.append(rk)
+            # negatives come from this split only, so validation images never serve as training goals
+            usable = np.nonzero((rk >= 0) & in_split)[0]
+            pool_frames.append(np.stack([np.full(len(usable), si), usable], axis=1))
+            pool_runs.append(rk[usable])
         self.anchors = np.concatenate(anchors).astype(np.int64) if anchors else np.zeros((0, 2), np.int64)
         self.costs = costs
-        # every usable frame of the dataset (both splits: a negative only needs *another* run's image)
-        self._all_frames = np.concatenate([np.stack([np.full(int((rk >= 0).sum()), si), np.nonzero(rk >= 0)[0]], 1)
-                                           for si, rk in enumerate(run_keys)]) if run_keys else np.zeros((0, 2))
-        self._all_runs = np.concatenate([rk[rk >= 0] for rk in run_keys]) if run_keys else np.zeros(0)
+        self._all_frames = np.concatenate(pool_frames) if pool_frames else np.zeros((0, 2), np.int64)
+        self._all_runs = np.concatenate(pool_runs) if pool_runs else np.zeros(0, np.int64)
         self._run_keys = run_keys
         self._n_runs = len(np.unique(self._all_runs))
 
