@@ -130,6 +130,8 @@ def test_writer_rejects_bad_arguments(tmp_path: Path) -> None:
     with BagWriter(tmp_path / "a.bag", "ros1") as w:
         with pytest.raises(ValueError, match="encoding"):
             w.write_image("/x", 1, np.zeros((2, 2), np.uint8), "yuv9")
+        with pytest.raises(ValueError, match="png also takes mono uint16"):
+            w.write_compressed_image("/t", 1, np.zeros((2, 2), np.uint16), "jpeg")
         with pytest.raises(ValueError, match=r"\(N,4\)"):
             w.write_pointcloud("/p", 1, np.zeros((3, 3), np.float32))
 

@@ -221,6 +221,9 @@ class BagWriter:
         if fmt not in ("jpeg", "png"):
             raise ValueError(f"BagWriter.write_compressed_image: fmt must be 'jpeg' or 'png', got {fmt!r}")
         arr = np.asarray(array)
+        if arr.dtype not in (np.uint8, np.uint16) or (arr.dtype == np.uint16 and (fmt == "jpeg" or arr.ndim == 3)):
+            raise ValueError(f"BagWriter.write_compressed_image: {fmt} needs uint8 images (png also takes mono "
+                             f"uint16), got {arr.dtype} {arr.shape}")
         if arr.ndim == 3:
             arr = cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)  # OpenCV encodes BGR order
         ok, buf = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", arr)
