@@ -91,7 +91,9 @@ def write_bag(path: Path, fmt: str = "ros1", compression: str | None = None, spe
                     arr = img if spec.rgb in ("rgb8", "bgr8") else img[:, :, 0]
                     bw.write_image(t["rgb"], ns, arr, spec.rgb)
             elif kind == "thermal":
-                if spec.thermal == "mono16":
+                if spec.thermal == "png16":  # 16-bit PNG CompressedImage (radiometric LWIR)
+                    bw.write_compressed_image(t["thermal"], ns, np.full((h, w), 29315, np.uint16), "png")
+                elif spec.thermal == "mono16":
                     bw.write_image(t["thermal"], ns, np.full((h, w), 29315, np.uint16), "mono16")  # 293.15 K
                 else:
                     bw.write_image(t["thermal"], ns, np.full((h, w), 128, np.uint8), "mono8")

@@ -33,7 +33,7 @@ def _shard(ds_path: Path, manifest: dict, i: int = 0) -> Path:
     [
         ("ros1", "lz4", "a.bag", BagSpec(lidar="livox_xyzrtl")),
         ("ros1", "bz2", "a.bag", BagSpec(rgb="jpeg", thermal="mono8")),
-        ("mcap", None, "a.mcap", BagSpec(rgb="png", lidar="custom")),
+        ("mcap", None, "a.mcap", BagSpec(rgb="png", lidar="custom", thermal="png16")),
         ("db3", None, "a.db3", BagSpec(rgb="bgr8")),
         ("mcap", None, "ros2dir", BagSpec(rgb="mono8")),
     ],
