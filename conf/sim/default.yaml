@@ -117,8 +117,8 @@ lighting:
 
 expert:
   grid_res: 0.2
-  inflation: 0.5             # obstacle inflation (robot half diagonal ~0.46 m + margin)
-  clearance_cost: 3.0
+  inflation: 0.55            # obstacle inflation (robot half diagonal ~0.46 m + corner-cutting margin)
+  clearance_cost: 4.0
   clearance_scale: 0.6
   rough_cost: 12.0
   ditch_cost: 40.0
