@@ -23,6 +23,12 @@ def test_registered_ids():
     obs, info = e.reset(seed=1)
     assert e.observation_space.contains(obs)
     assert info["world_seed"] >= 1_000_000  # held-out test seeds
+    biomes = set()
+    for seed in range(6):  # biomes cycle over episodes and each world follows its own preset
+        _, info = e.reset(seed=seed)
+        biomes.add(info["biome"])
+        assert e.unwrapped.sim.world.has_trail == (info["biome"] == "clear_trail")
+    assert len(biomes) >= 2
     e.close()
 
 

@@ -35,6 +35,12 @@ def test_biome_features(fast_cfg):
     assert trail.sample(trail.clearance, trail.start[:2]) > 1.0
 
 
+def test_biome_argument_overrides_config_world(fast_cfg):
+    w = generate_world(3, biome="clear_trail", cfg=fast_cfg("cluttered_forest"))
+    assert w.biome == "clear_trail" and w.has_trail
+    assert w.cfg.sensors.rgb.width == 64  # non-world settings are kept
+
+
 def test_train_test_splits_are_disjoint():
     cfg = load_config()
     train = {split_seed("train", i, cfg)[0] for i in range(200)}

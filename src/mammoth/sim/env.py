@@ -98,7 +98,8 @@ class OffRoadEnv(gym.Env):
                  render_mode: str | None = None, episode_seconds: float | None = None,
                  depth: bool = False) -> None:
         super().__init__()
-        self.cfg = load_config(biome, overrides)
+        self._overrides = dict(overrides or {})
+        self.cfg = load_config(biome, self._overrides)
         ec = self.cfg.env
         self.biome, self.split, self.world_seed, self.task = biome, split, world_seed, task
         self._night = bool(night)
@@ -150,7 +151,7 @@ class OffRoadEnv(gym.Env):
             if self.sim is not None:
                 self.sim.close()
                 self._chase = None
-            cfg = load_config(biome, self.cfg)
+            cfg = load_config(biome, self._overrides)  # the biome preset, then the user's overrides
             world = generate_world(world_seed, cfg=cfg)
             mods = ["rgb", "thermal", "lidar", "imu", "odom"] + (["depth"] if self.depth else [])
             self.sim = Simulator(world, night=self._night, sensors=mods,

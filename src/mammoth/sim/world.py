@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from scipy import ndimage
 
 from mammoth.sim.config import load_config
@@ -130,7 +130,9 @@ def generate_world(seed: int, biome: str | None = None, cfg: DictConfig | None =
     """Generate a world deterministically from ``seed`` (and the biome preset / config)."""
     cfg = cfg if cfg is not None else load_config(biome)
     if biome is not None and cfg.world.biome != biome:
-        cfg = load_config(biome, overrides=cfg)
+        # Another biome than the config's: take that preset's world section, keep the rest of ``cfg``.
+        keep = OmegaConf.create({k: v for k, v in cfg.items() if k != "world"})
+        cfg = load_config(biome, overrides=keep)
     wc = cfg.world
     rng = np.random.default_rng(int(seed))
     L, res = float(wc.half_extent), float(wc.resolution)
