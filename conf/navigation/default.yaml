@@ -37,7 +37,8 @@ topomap:
 inference:
   backend: eager               # eager | traced (frozen TorchScript components, mammoth.navigation.export)
   threads: null                # torch intra-op threads; null keeps torch's default
-  bf16: false                  # bf16 autocast on CPU (needs AMX to pay off); accuracy vs fp32 in the benchmark
+  channels_last: true          # traced backend: convolutional encoders in channels-last (oneDNN's layout)
+  bf16: false                  # eager backend: bf16 autocast of encoders and head on CPU (needs AMX to pay off); accuracy vs fp32 in the benchmark
 
 # Pinhole camera used to draw trajectories on the image (replay / viz). Vehicle frame: x forward, y left, z up.
 camera:

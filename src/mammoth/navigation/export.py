@@ -17,6 +17,7 @@ The round trip is tested: same context and noise -> same trajectories (1e-4 m) a
 
 from __future__ import annotations
 
+import copy
 import json
 import warnings
 from pathlib import Path
@@ -118,23 +119,39 @@ class _Distance(nn.Module):
         return self.head(context).squeeze(-1)
 
 
+class _Image(nn.Module):
+    """An image encoder fed channels-last (oneDNN's native layout: no reorder per convolution)."""
+
+    def __init__(self, enc: nn.Module, channels_last: bool) -> None:
+        super().__init__()
+        self.enc, self.channels_last = enc, channels_last
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        if self.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
+        return self.enc(images)
+
+
 class _Lidar(nn.Module):
     def __init__(self, enc: nn.Module) -> None:
         super().__init__()
-        self.enc = enc
+        self.enc = enc  # its BEV canvas is a permuted NHWC buffer already: channels-last weights fit it
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         return self.enc(points, torch.zeros(points.shape[0], dtype=torch.long), 1)
 
 
 class _Goal(nn.Module):
-    def __init__(self, enc: nn.Module) -> None:
+    def __init__(self, enc: nn.Module, channels_last: bool) -> None:
         super().__init__()
-        self.enc = enc
+        self.enc, self.channels_last = enc, channels_last
 
     def forward(self, current: torch.Tensor, goal: torch.Tensor, current_keep: torch.Tensor) -> torch.Tensor:
         current = current * current_keep.view(-1, 1, 1, 1).to(current.dtype)
-        return self.enc(torch.cat([current, goal], dim=1))
+        stacked = torch.cat([current, goal], dim=1)
+        if self.channels_last:
+            stacked = stacked.contiguous(memory_format=torch.channels_last)
+        return self.enc(stacked)
 
 
 def _freeze(module: nn.Module, example: tuple) -> torch.jit.ScriptModule:
@@ -150,9 +167,16 @@ def _example_points(n: int = 512) -> torch.Tensor:
     return pts * torch.tensor([20.0, 30.0, 3.0, 1.0]) - torch.tensor([0.0, 15.0, 1.5, 0.0])
 
 
-def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 96) -> tuple[dict[str, Any], dict]:
+def _conv_copy(module: nn.Module, channels_last: bool) -> nn.Module:
+    """A channels-last copy of a convolutional encoder (the policy itself is left untouched)."""
+    return copy.deepcopy(module).to(memory_format=torch.channels_last) if channels_last else module
+
+
+def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
+                 channels_last: bool = True) -> tuple[dict[str, Any], dict]:
     """Trace and freeze every component; returns ``(modules, manifest)``."""
     policy = policy.eval()
+    cl = channels_last
     s, d, k = image_size, policy.embed_dim, policy.context
     mods: dict[str, Any] = {}
     with torch.no_grad():
@@ -160,14 +184,14 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
             enc = policy.encoders[m]
             if m in IMAGE_MODALITIES:
                 ch = 3 if m == "rgb" else 1
-                mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
+                mods[f"enc_{m}"] = _freeze(_Image(_conv_copy(enc, cl), cl), (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
             elif m == "lidar":
-                mods["enc_lidar"] = _freeze(_Lidar(enc), (_example_points(),))
+                mods["enc_lidar"] = _freeze(_Lidar(_conv_copy(enc, cl)), (_example_points(),))
             else:
                 mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, 1),))
         if policy.goal_encoder is not None:
             img = torch.zeros(1, 3, s, s, dtype=torch.uint8)
-            mods["goal"] = _freeze(_Goal(policy.goal_encoder), (img, img, torch.ones(1, dtype=torch.bool)))
+            mods["goal"] = _freeze(_Goal(_conv_copy(policy.goal_encoder, cl), cl), (img, img, torch.ones(1, dtype=torch.bool)))
         n = len(policy.modalities)
         ex = (torch.randn(2, n, k, d), torch.ones(2, n, k, dtype=torch.bool), torch.randn(2, d), torch.ones(2, dtype=torch.bool))
         mods["fuse"] = _freeze(StaticFusion(policy), ex)
@@ -179,7 +203,7 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
         "horizon": policy.horizon, "action_dim": policy.codec.dim, "noise_steps": policy.head.noise_shape_steps,
         "num_samples": num_samples, "image_size": s, "has_goal_encoder": policy.goal_encoder is not None,
         "heuristic": policy.codec.heuristic, "ranking": policy.ranking,
-        "lidar_range": _lidar_range(policy),
+        "channels_last": cl, "lidar_range": _lidar_range(policy),
         "empty_lidar_token": _empty_lidar_token(policy),
     }
     return mods, manifest
@@ -199,11 +223,12 @@ def _lidar_range(policy: MammothPolicy) -> list | None:
     return [list(enc.x_range), list(enc.y_range), list(enc.z_range)] if enc is not None else None
 
 
-def export_policy(policy: MammothPolicy, out_dir: str | Path, num_samples: int = 8, image_size: int = 96) -> Path:
+def export_policy(policy: MammothPolicy, out_dir: str | Path, num_samples: int = 8, image_size: int = 96,
+                  channels_last: bool = True) -> Path:
     """Write the frozen TorchScript components and ``manifest.json`` to ``out_dir``; returns the folder."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    mods, manifest = trace_policy(policy, num_samples, image_size)
+    mods, manifest = trace_policy(policy, num_samples, image_size, channels_last)
     for name, mod in mods.items():
         torch.jit.save(mod, str(out / f"{name}.pt"))
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
@@ -224,8 +249,9 @@ class TracedBackend:
         self.empty_lidar_token = torch.tensor(empty, dtype=torch.float32) if empty is not None else None
 
     @classmethod
-    def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96) -> "TracedBackend":
-        mods, manifest = trace_policy(policy, num_samples, image_size)
+    def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
+                    channels_last: bool = True) -> "TracedBackend":
+        mods, manifest = trace_policy(policy, num_samples, image_size, channels_last)
         return cls(mods, manifest)
 
     @classmethod

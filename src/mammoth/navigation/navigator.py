@@ -128,33 +128,37 @@ class EagerBackend:
         self.has_goal_encoder = policy.goal_encoder is not None
         self.heuristic = policy.codec.heuristic
         self.bf16 = bf16
-        self._one = torch.ones(1, 1, dtype=torch.bool)
+        self.device = next(policy.parameters()).device
+        self._one = torch.ones(1, 1, dtype=torch.bool, device=self.device)
 
     def _autocast(self):
-        return torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16)
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
 
     def encode_frame(self, modality: str, frame: torch.Tensor) -> torch.Tensor:
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in frame_batch(modality, frame).items()}
         with self._autocast():
-            return self.policy.encode_frames(modality, frame_batch(modality, frame), self._one)[0, 0].float()
+            return self.policy.encode_frames(modality, batch, self._one)[0, 0].float()
 
     def encode_goals(self, current: torch.Tensor, goals: torch.Tensor, current_keep: bool) -> torch.Tensor:
         """Goal tokens ``[N, D]`` of ``N`` goal images with the same current frame, in one forward."""
-        n = goals.shape[0]
-        keep = torch.full((n,), bool(current_keep))
+        n, dev = goals.shape[0], self.device
+        keep = torch.full((n,), bool(current_keep), device=dev)
         with self._autocast():
-            cur = current[None].expand(n, -1, -1, -1)
-            return self.policy.encode_goal(cur, goals, keep, torch.ones(n, dtype=torch.bool)).float()
+            cur = current.to(dev)[None].expand(n, -1, -1, -1)
+            return self.policy.encode_goal(cur, goals.to(dev), keep, torch.ones(n, dtype=torch.bool, device=dev)).float()
 
     def fuse(self, frame_tokens, keep, goal_tok, goal_keep) -> torch.Tensor:
-        p = self.policy
+        p, dev = self.policy, self.device
+        frame_tokens, keep, goal_tok, goal_keep = (t.to(dev) for t in (frame_tokens, keep, goal_tok, goal_keep))
         tokens, valid = p.assemble([frame_tokens[:, i] for i in range(len(self.modalities))], goal_tok, keep, goal_keep)
-        with self._autocast():
-            return p.fusion(tokens, valid, p.router_ids).context.float()
+        # fp32 even with bf16 on: SparseMoE's index_add_ rejects bf16 expert outputs into an fp32 buffer
+        return p.fusion(tokens, valid, p.router_ids).context.float()
 
     def sample(self, context, noise):
         p = self.policy
         with self._autocast():
-            pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0], noise)
+            pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0],
+                                          noise.to(self.device))
         return pred.trajectories.float(), None if pred.costs is None else pred.costs.float(), pred.chosen_index
 
     def distance(self, context) -> torch.Tensor:
@@ -195,7 +199,8 @@ class Navigator:
             if inf.get("backend", "eager") == "traced":
                 from mammoth.navigation.export import TracedBackend
 
-                self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]))
+                self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]),
+                                                              bool(inf.get("channels_last", True)))
             else:
                 self.backend = EagerBackend(policy, bf16=bool(inf.get("bf16", False)))
             self.policy: MammothPolicy | None = policy
@@ -304,7 +309,7 @@ class Navigator:
 
     def _frame_tokens(self, keep: np.ndarray) -> torch.Tensor:
         """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere), encoding only new frames."""
-        out = torch.zeros(1, len(self.modalities), self.K, self.backend.embed_dim)
+        out = torch.zeros(1, len(self.modalities), self.K, self.backend.embed_dim, device=getattr(self.backend, "device", None))
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
                 if not keep[r, k]:
@@ -407,7 +412,7 @@ class Navigator:
                 if goal_used:
                     goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
                 else:
-                    goal_tok = torch.zeros(1, self.backend.embed_dim)
+                    goal_tok = torch.zeros(1, self.backend.embed_dim, device=getattr(self.backend, "device", None))
                 t2 = time.perf_counter()
                 context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([goal_used]))
                 t3 = time.perf_counter()
@@ -417,8 +422,10 @@ class Navigator:
                 timings = {"encode": (t1 - t0) * 1e3, "goal": (t2 - t1) * 1e3, "fusion": (t3 - t2) * 1e3,
                            "head": (t4 - t3) * 1e3}
             else:
-                batch, k, gk = self.context_batch(keep)
-                pred = self.policy.predict(batch, k, gk, num_samples=self.num_samples, noise=noise)
+                dev = next(self.policy.parameters()).device
+                batch, k, gk = (x if isinstance(x, torch.Tensor) else {n: v.to(dev) for n, v in x.items()}
+                                for x in self.context_batch(keep))
+                pred = self.policy.predict(batch, k.to(dev), gk.to(dev), num_samples=self.num_samples, noise=noise.to(dev))
                 traj, costs, idx, dist = pred.trajectories, pred.costs, pred.chosen_index, pred.distance
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return self._output(now, keep, report, traj, costs, idx, dist, goal_used, timings)
@@ -440,7 +447,7 @@ class Navigator:
             b = goal_toks.shape[0]
             context = self.backend.fuse(tokens.expand(b, -1, -1, -1), torch.from_numpy(keep)[None].expand(b, -1, -1),
                                         goal_toks, torch.ones(b, dtype=torch.bool))
-            return self.backend.distance(context).numpy().astype(np.float64)
+            return self.backend.distance(context).float().cpu().numpy().astype(np.float64)
 
     def _goal_tensor(self, gid: int, img: np.ndarray | torch.Tensor) -> torch.Tensor:
         if isinstance(img, torch.Tensor):
@@ -482,8 +489,8 @@ class Navigator:
         return any(keep[r].any() for r, m in enumerate(self.modalities) if m in PERCEPTION)
 
     def _output(self, now, keep, report, traj, costs, idx, dist, goal_used, timings) -> NavigatorOutput:
-        traj_np = traj[0].numpy().astype(np.float32)
-        costs_np = None if costs is None else costs[0].numpy().astype(np.float32)
+        traj_np = traj[0].float().cpu().numpy()
+        costs_np = None if costs is None else costs[0].float().cpu().numpy()
         dist_v = float(dist[0]) if goal_used else None
         bad = []
         if not np.isfinite(traj_np).all():

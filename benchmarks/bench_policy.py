@@ -1,0 +1,572 @@
+"""Policy benchmarks (issue 5 / issue 7 items 1-4 and the FLOP floor). Writes ``benchmarks/results/policy.json``.
+
+    python benchmarks/bench_policy.py [--repeats 10] [--threads 2] [--train-batch 16] [--device cpu|cuda]
+                                      [--out benchmarks/results/policy.json] [--quick]
+
+1. One full MAMMOTH step through the :class:`~mammoth.navigation.navigator.Navigator` in goal mode: all
+   modalities (RGB 640x480 -> 96x96, thermal 640x512 mono16, a 48,000-point scan, speed), 8 trajectories x
+   10 DDPM steps, ranking by predicted cost; with the rolling caches (eager and traced/frozen backends,
+   and eager under bf16 autocast, with its accuracy against fp32) and without them (``policy.predict`` on
+   the whole context); the NoMaD configuration (RGB, dense transformer) the same way. Every figure includes
+   the per-step observation preprocessing (resize, thermal normalisation). Peak memory = peak RSS of the
+   process during that phase (``VmHWM`` after resetting it via ``/proc/self/clear_refs``).
+2. MoE layer at the training shape (batch 100 x (4 modalities x context 4 + 2) = 1800 tokens, D 256, 16
+   experts of hidden 1024, top-4): ``SparseMoE._experts_sparse`` vs ``experts_dense_reference`` (same
+   routing), forward and forward+backward, measured alternately.
+3. Heuristic on vs off: the cached step of two policies that differ only in ``heuristic``, alternately.
+4. Training step (forward, backward, AdamW, EMA) samples/s at ``--train-batch`` (batch 100 on 2 CPU cores
+   takes minutes per step, so the default is smaller; the figure is per sample) and peak memory, projected
+   onto the paper's schedule: 20 epochs of 9 h of data at 4 Hz.
+Plus the floor: FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one cached policy step and one
+training step next to the measured time and this machine's measured fp32/bf16 matmul rate.
+
+Profile (where the time of a cached step goes; figures in the JSON under ``profile``): the 10 U-Net calls
+of the DDPM head dominate (a batch of 8 sequences of length 8: ~35 small Conv1d/GroupNorm/Mish kernels per
+call whose oneDNN dispatch costs more than their arithmetic), then the LiDAR encoder (pillarisation of
+48,000 points: ``torch.unique`` sort + scatters; then the BEV CNN), then the three EfficientNet-B0 calls
+(RGB, thermal and the 6-channel goal encoder, which must run every step because it stacks the current RGB
+frame), and the fusion. Caching removes 3/4 of the encoder work; tracing+freezing removes most of the
+per-op overhead of the head and encoders.
+
+Timings are medians over ``--repeats`` with min and max; ratios are measured side by side (interleaved) in
+this one run. Shared machines: the 1-minute load average at start and end is recorded next to the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import gc
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+from framework.helpers import compose_config  # noqa: E402
+
+from mammoth.models.builder import build_policy  # noqa: E402
+from mammoth.navigation.config import load_navigation_config  # noqa: E402
+from mammoth.navigation.navigator import Navigator  # noqa: E402
+
+POINTS = 48_000
+
+
+# ------------------------------------------------------------------------------------------ utilities
+T0 = time.perf_counter()
+
+
+def progress(msg: str) -> None:
+    print(f"[{time.perf_counter() - T0:6.1f} s] {msg}", flush=True)
+
+
+def stats(ts: list[float]) -> dict[str, float]:
+    ms = [t * 1e3 for t in ts]
+    return {"median_ms": round(statistics.median(ms), 2), "min_ms": round(min(ms), 2), "max_ms": round(max(ms), 2),
+            "n": len(ms)}
+
+
+def reset_peak_rss() -> None:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
+def peak_rss_mb() -> float | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024, 1)
+    except OSError:
+        pass
+    return None
+
+
+def load1() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
+def sensors(rng: np.random.Generator) -> dict[str, Any]:
+    """One robot-sized observation per modality (worst case: every LiDAR point inside the PointPillars range)."""
+    pts = np.stack([rng.uniform(0, 25.5, POINTS), rng.uniform(-17.9, 17.9, POINTS), rng.uniform(-1.9, 1.9, POINTS),
+                    rng.uniform(0, 1, POINTS)], 1).astype(np.float32)
+    return {"rgb": rng.integers(0, 256, (480, 640, 3), dtype=np.uint8),
+            "thermal": rng.integers(27000, 31000, (512, 640), dtype=np.uint16), "lidar": pts,
+            "velocity": float(rng.uniform(0.2, 1.2))}
+
+
+def make_policy(overrides: list[str], seed: int = 0):
+    torch.manual_seed(seed)
+    cfg = compose_config(overrides)
+    return build_policy(cfg.model).eval(), cfg
+
+
+class StepRunner:
+    """A Navigator in goal mode fed fresh sensor data before every step."""
+
+    def __init__(self, policy, nav_overrides: list[str], seed: int = 0, pool: int = 6) -> None:
+        cfg = load_navigation_config("default", nav_overrides)
+        self.nav = Navigator(policy, cfg, seed=seed)
+        rng = np.random.default_rng(seed)
+        self.pool = [sensors(rng) for _ in range(pool)]  # generation is not what is measured
+        self.nav.set_goal(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8))
+        self.t = 0.0
+        self.i = 0
+
+    def __call__(self, noise: torch.Tensor | None = None):
+        self.t += 0.25
+        data = self.pool[self.i % len(self.pool)]
+        self.i += 1
+        for m, d in data.items():
+            if m == "lidar":  # a new scan each step (the frozen-stream check must not fire on the cycled pool)
+                d = d.copy()
+                d[0, 3] = self.i * 1e-3
+            self.nav.observe(m, self.t, d)
+        return self.nav.step(self.t, noise=noise)
+
+
+def timed(fn: Callable[[], Any]) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
+def interleave(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 3) -> dict[str, list[float]]:
+    """Run every function ``warmup`` times, then ``repeats`` rounds of one call each, alternating."""
+    for _ in range(warmup):
+        for f in fns.values():
+            f()
+    out: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, f in fns.items():
+            out[k].append(timed(f))
+    return out
+
+
+def matmul_rate(dtype: torch.dtype, n: int = 2048, repeats: int = 5) -> float:
+    """Measured GFLOP/s of an n x n matmul (the machine's practical ceiling for dense work)."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    for _ in range(2):
+        a @ b
+    ts = [timed(lambda: a @ b) for _ in range(repeats)]
+    return 2 * n**3 / statistics.median(ts) / 1e9
+
+
+def count_flops(fn: Callable[[], Any]) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as fc:
+        fn()
+    return int(fc.get_total_flops())
+
+
+# ------------------------------------------------------------------------------------------ 1. policy step
+def bench_policy_step(repeats: int, results: dict) -> None:
+    mammoth, _ = make_policy([])
+    nomad, _ = make_policy(["experiment=nomad"])
+    runners = {
+        "mammoth_cached": StepRunner(mammoth, []),
+        "mammoth_cached_traced": StepRunner(mammoth, ["inference.backend=traced"]),
+        "mammoth_uncached": StepRunner(mammoth, ["cache=false"]),
+        "nomad_cached": StepRunner(nomad, []),
+        "nomad_cached_traced": StepRunner(nomad, ["inference.backend=traced"]),
+        "nomad_uncached": StepRunner(nomad, ["cache=false"]),
+    }
+    progress("policy step: runners built")
+    out = {}
+    for name, run in runners.items():  # memory (and warm-up) phase by phase
+        gc.collect()
+        reset_peak_rss()
+        with torch.inference_mode():
+            for _ in range(2):
+                run()
+        out[name] = {"peak_rss_mb": peak_rss_mb()}
+        progress(f"policy step: {name} warm")
+    times = interleave(runners, repeats, warmup=0)
+    progress("policy step: timed")
+    for name, ts in times.items():
+        out[name].update(stats(ts))
+    # where the time goes in the eager cached step (Navigator timings) and per encoder
+    prof = {k: [] for k in ("encode", "goal", "fusion", "head")}
+    run = runners["mammoth_cached"]
+    for _ in range(max(3, repeats // 2)):
+        o = run()
+        for k in prof:
+            prof[k].append(o.timings_ms[k] / 1e3)
+    per_part = {k: stats(v) for k, v in prof.items()}
+    b = run.nav.backend
+    frames = {m: run.nav._frames[run.nav._rings[m][-1]] for m in run.nav.modalities}
+    with torch.inference_mode():
+        enc = {m: stats([timed(lambda m=m: b.encode_frame(m, frames[m])) for _ in range(5)]) for m in frames}
+        lid = mammoth.encoders["lidar"]
+        pts = frames["lidar"]
+        fr = torch.zeros(pts.shape[0], dtype=torch.long)
+        bev = lid.bev(pts, fr, 1)
+        enc["lidar.bev_pillarise"] = stats([timed(lambda: lid.bev(pts, fr, 1)) for _ in range(5)])
+        enc["lidar.bev_dense_prototype"] = stats([timed(lambda: bev_dense(lid, pts, fr, 1)) for _ in range(5)])
+        enc["lidar.bev_dense_equal"] = bool(torch.equal(bev_dense(lid, pts, fr, 1), bev))
+        enc["lidar.backbone"] = stats([timed(lambda: lid.backbone(bev)) for _ in range(5)])
+        ctx = torch.randn(1, mammoth.embed_dim)
+        noise = torch.randn(mammoth.head.noise_shape_steps, 8, mammoth.horizon, mammoth.codec.dim)
+        x, t = noise[0], torch.full((1,), 5, dtype=torch.long)
+        cond = ctx.repeat_interleave(8, 0)
+        enc["head.unet_call"] = stats([timed(lambda: mammoth.head.net(x, t, cond)) for _ in range(10)])
+    out["profile"] = {"mammoth_cached_parts": per_part, "components": enc,
+                      "top_ops": top_ops(run)}
+    out["requested_change_prototypes"] = {"ddpm_head_fast_unet": bench_head_prototype(mammoth, max(3, repeats // 2))}
+    progress("policy step: profile done")
+    # bf16 autocast (eager, cached) vs fp32 side by side, plus its accuracy with the same noise
+    fp32, bf16 = StepRunner(mammoth, [], seed=5), StepRunner(mammoth, ["inference.bf16=true"], seed=5)
+    diffs, agree = [], 0
+    for s in range(4):
+        n = torch.randn(fp32.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
+        a, c = fp32(n), bf16(n)
+        diffs.append(float(np.abs(a.trajectories - c.trajectories).max()))
+        agree += int(a.chosen_index == c.chosen_index)
+    tb = interleave({"fp32": fp32, "bf16": bf16}, max(3, repeats // 2), warmup=1)
+    out["mammoth_cached_bf16"] = {**stats(tb["bf16"]), "fp32_side_by_side": stats(tb["fp32"]),
+                                  "max_abs_traj_diff_m_vs_fp32": round(max(diffs), 5),
+                                  "chosen_index_agreement": f"{agree}/4"}
+    # traced backend accuracy vs eager with the same noise
+    e, tr = StepRunner(mammoth, [], seed=7), StepRunner(mammoth, ["inference.backend=traced"], seed=7)
+    d = []
+    for s in range(3):
+        n = torch.randn(e.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
+        d.append(float(np.abs(e(n).trajectories - tr(n).trajectories).max()))
+    out["mammoth_cached_traced"]["max_abs_traj_diff_m_vs_eager"] = float(f"{max(d):.2e}")
+    # FLOPs of one cached and one uncached step
+    with torch.inference_mode():
+        out["mammoth_cached"]["gflop"] = round(count_flops(runners["mammoth_cached"]) / 1e9, 3)
+        out["mammoth_uncached"]["gflop"] = round(count_flops(runners["mammoth_uncached"]) / 1e9, 3)
+        out["nomad_cached"]["gflop"] = round(count_flops(runners["nomad_cached"]) / 1e9, 3)
+    results["policy_step"] = out
+
+
+def top_ops(run: StepRunner, rows: int = 10) -> list[dict]:
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(3):
+            run()
+    ev = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:rows]
+    total = sum(e.self_cpu_time_total for e in prof.key_averages()) or 1
+    return [{"op": e.key, "self_ms_per_step": round(e.self_cpu_time_total / 3e3, 2), "calls_per_step": e.count // 3,
+             "share": round(e.self_cpu_time_total / total, 3)} for e in ev]
+
+
+def bev_dense(enc, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
+    """Prototype of the requested PointPillars change: scatter straight into the dense canvas by cell index
+    (bincount / index_add / scatter_reduce over ``num_frames * ny * nx`` cells) instead of ``torch.unique``."""
+    points, frame = enc.crop(points.float(), frame)
+    ncell = num_frames * enc.ny * enc.nx
+    ix = ((points[:, 0] - enc.x_range[0]) / enc.vx).long().clamp_(0, enc.nx - 1)
+    iy = ((points[:, 1] - enc.y_range[0]) / enc.vy).long().clamp_(0, enc.ny - 1)
+    cell = (frame * enc.ny + iy) * enc.nx + ix
+    counts = torch.bincount(cell, minlength=ncell).to(points.dtype)
+    sums = torch.zeros(ncell, 3, dtype=points.dtype).index_add_(0, cell, points[:, :3])
+    mean = sums / counts.clamp_min(1).unsqueeze(1)
+    centre_x = (ix.float() + 0.5) * enc.vx + enc.x_range[0]
+    centre_y = (iy.float() + 0.5) * enc.vy + enc.y_range[0]
+    decorated = torch.cat([points, points[:, :3] - mean[cell], (points[:, 0] - centre_x).unsqueeze(1),
+                           (points[:, 1] - centre_y).unsqueeze(1)], dim=1)
+    feat = torch.relu(enc.pfn_norm(enc.pfn(decorated)))
+    # relu output is >= 0, so a zero-initialised canvas with include_self gives the same amax
+    canvas = torch.zeros(ncell, enc.pillar_channels, dtype=feat.dtype)
+    canvas.scatter_reduce_(0, cell.unsqueeze(1).expand_as(feat), feat, reduce="amax", include_self=True)
+    return canvas.view(num_frames, enc.ny, enc.nx, -1).permute(0, 3, 1, 2)
+
+
+# ------------------------------------------------------------------------------------------ U-Net prototype
+def _conv_mm(x: torch.Tensor, conv: torch.nn.Conv1d) -> torch.Tensor:
+    """Stride-1 Conv1d as one matmul over unfolded windows ``[B*T, C*k] @ [C*k, Cout]`` (oneDNN's small-conv
+    dispatch costs more than the arithmetic at T <= 8)."""
+    k = conv.kernel_size[0]
+    b, c, t = x.shape
+    if k == 1:
+        cols = x.transpose(1, 2).reshape(b * t, c)
+    else:
+        p = conv.padding[0]
+        cols = torch.nn.functional.pad(x, (p, p)).unfold(2, k, 1).permute(0, 2, 1, 3).reshape(b * t, c * k)
+    return torch.addmm(conv.bias, cols, conv.weight.reshape(conv.out_channels, -1).t()).view(b, t, -1).transpose(1, 2)
+
+
+class FastHeadPrototype:
+    """Prototype of the requested U-Net change (not used by the runtime): FiLM split into a step part
+    precomputed for the 10 steps and a context part computed once per sampling run on the single context row
+    (instead of 10 x 19 linears on 8 repeated rows), and convolutions as unfold + one matmul."""
+
+    def __init__(self, head) -> None:
+        net = self.net = head.net
+        self.head = head
+        self.blocks = [b for lvl in net.down for b in lvl[:2]] + list(net.mid) + [b for lvl in net.up for b in lvl[:2]]
+        se_dim = net.step_embed[0].dim
+        self.split = se_dim
+        with torch.no_grad():
+            self.step_part = {}
+            for t in range(head.steps):
+                se = torch.nn.functional.mish(net.step_embed(torch.full((1,), t, dtype=torch.long)))
+                self.step_part[t] = [torch.addmm(b.film[1].bias, se, b.film[1].weight[:, :se_dim].t()) for b in self.blocks]
+
+    def _block(self, x, seq):
+        conv, gn, _ = seq
+        return torch.nn.functional.mish(gn(_conv_mm(x, conv)))
+
+    def _net(self, x, films):
+        net, it = self.net, iter(films)
+
+        def res(blk, h):
+            scale, bias = next(it)
+            out = self._block(self._block(h, blk.block1) * scale + bias, blk.block2)
+            return out + (h if isinstance(blk.skip, torch.nn.Identity) else _conv_mm(h, blk.skip))
+
+        h, skips = x.transpose(1, 2), []
+        for r1, r2, down in net.down:
+            h = res(r2, res(r1, h))
+            skips.append(h)
+            h = down(h)
+        for blk in net.mid:
+            h = res(blk, h)
+        for r1, r2, up in net.up:
+            h = up(res(r2, res(r1, torch.cat([h, skips.pop()], dim=1))))
+        return _conv_mm(self._block(h, net.final[0]), net.final[1]).transpose(1, 2)
+
+    def sample(self, context: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Same as ``DDPMHead.sample(context [1, D], S, noise)``."""
+        ctx = torch.nn.functional.mish(context)
+        ctx_part = [ctx @ b.film[1].weight[:, self.split:].t() for b in self.blocks]
+        x = noise[0]
+        for i, t in enumerate(range(self.head.steps - 1, -1, -1)):
+            films = [(sp + cp).unsqueeze(-1).chunk(2, dim=1) for sp, cp in zip(self.step_part[t], ctx_part)]
+            x = self.head.step(self._net(x, films), t, x, noise[i + 1])
+        return x.view(1, noise.shape[1], self.head.horizon, self.head.action_dim)
+
+
+def bench_head_prototype(policy, repeats: int) -> dict:
+    head = policy.head
+    proto = FastHeadPrototype(head)
+    ctx = torch.randn(1, policy.embed_dim)
+    noise = torch.randn(head.noise_shape_steps, 8, policy.horizon, policy.codec.dim)
+    with torch.inference_mode():
+        diff = float((proto.sample(ctx, noise) - head.sample(ctx, 8, noise=noise)).abs().max())
+        t = interleave({"head_sample": lambda: head.sample(ctx, 8, noise=noise),
+                        "prototype_sample": lambda: proto.sample(ctx, noise)}, repeats, warmup=2)
+    r = {k: stats(v) for k, v in t.items()}
+    r["max_abs_diff"] = float(f"{diff:.2e}")
+    r["speedup"] = round(r["head_sample"]["median_ms"] / r["prototype_sample"]["median_ms"], 2)
+    return r
+
+
+# ------------------------------------------------------------------------------------------ 2. MoE
+def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
+    from mammoth.models.fusion.moe import SparseMoE
+    from mammoth.navigation.export import StaticMoE
+
+    torch.manual_seed(0)
+    tokens = batch * (4 * 4 + 2)
+    moe = SparseMoE(256, 16, 4, 1024, num_routers=5).eval()
+    x = torch.randn(tokens, 256)
+    rid = torch.randint(0, 5, (tokens,))
+    with torch.no_grad():
+        idx, gates, _, _ = moe.route(x, rid)
+        ys, yd = moe._experts_sparse(x, idx, gates), moe.experts_dense_reference(x, idx, gates)
+    loop = StaticMoE(moe)
+
+    def fwd(fn):
+        def run():
+            with torch.no_grad():
+                fn(x, idx, gates)
+        return run
+
+    def fwd_bwd(fn):
+        def run():
+            xg = x.detach().requires_grad_(True)
+            y = fn(xg, idx, gates.detach().requires_grad_(True))
+            y.pow(2).mean().backward()
+            moe.zero_grad(set_to_none=True)
+        return run
+
+    def loop_fn(xx, i, g):  # the per-expert loop (export path) with the same routing
+        y = torch.zeros_like(xx)
+        for e in range(16):
+            tok, slot = (i == e).nonzero(as_tuple=True)
+            h = torch.nn.functional.gelu(torch.addmm(moe.b1[e], xx[tok], moe.w1[e]))
+            y = y.index_add(0, tok, torch.addmm(moe.b2[e], h, moe.w2[e]) * g[tok, slot].unsqueeze(1))
+        return y
+
+    t = interleave({"sparse_fwd": fwd(moe._experts_sparse), "dense_fwd": fwd(moe.experts_dense_reference),
+                    "loop_fwd": fwd(loop_fn)}, repeats, warmup=2)
+    tb = interleave({"sparse_fwd_bwd": fwd_bwd(moe._experts_sparse), "dense_fwd_bwd": fwd_bwd(moe.experts_dense_reference),
+                     "loop_fwd_bwd": fwd_bwd(loop_fn)}, max(3, repeats // 2), warmup=1)
+    t.update(tb)
+    r = {k: stats(v) for k, v in t.items()}
+    r["tokens"] = tokens
+    r["sparse_equals_dense_max_abs"] = float(f"{(ys - yd).abs().max():.2e}")
+    r["speedup_fwd"] = round(r["dense_fwd"]["median_ms"] / r["sparse_fwd"]["median_ms"], 2)
+    r["speedup_fwd_bwd"] = round(r["dense_fwd_bwd"]["median_ms"] / r["sparse_fwd_bwd"]["median_ms"], 2)
+    # batch-1 inference shape (one robot step: 18 tokens)
+    x1, r1 = torch.randn(18, 256), torch.randint(0, 5, (18,))
+    with torch.no_grad():
+        i1, g1, _, _ = moe.route(x1, r1)
+        t1 = interleave({"sparse": lambda: moe._experts_sparse(x1, i1, g1),
+                         "dense": lambda: moe.experts_dense_reference(x1, i1, g1),
+                         "loop": lambda: loop(x1, r1)}, repeats, warmup=2)
+    r["inference_18_tokens"] = {k: stats(v) for k, v in t1.items()}
+    with torch.no_grad():
+        r["gflop_sparse_fwd"] = round(count_flops(lambda: moe._experts_sparse(x, idx, gates)) / 1e9, 2)
+        r["gflop_dense_fwd"] = round(count_flops(lambda: moe.experts_dense_reference(x, idx, gates)) / 1e9, 2)
+    results["moe"] = r
+
+
+# ------------------------------------------------------------------------------------------ 3. heuristic
+def bench_heuristic(repeats: int, results: dict) -> None:
+    on, _ = make_policy(["heuristic=on"], seed=0)
+    off, _ = make_policy(["heuristic=off"], seed=0)
+    runs = {"on": StepRunner(on, []), "off": StepRunner(off, [])}
+    t = interleave(runs, repeats, warmup=2)
+    r = {k: stats(v) for k, v in t.items()}
+    r["relative_difference"] = round(abs(r["on"]["median_ms"] - r["off"]["median_ms"]) / r["off"]["median_ms"], 4)
+    results["heuristic"] = r
+
+
+# ------------------------------------------------------------------------------------------ 4. training
+def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS) -> None:
+    from mammoth.data.batch import collate
+    from mammoth.data.synthetic import SyntheticNavigationDataset
+    from mammoth.training.module import MammothModule
+
+    torch.manual_seed(0)
+    cfg = compose_config([])
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train()
+    ds = SyntheticNavigationDataset(batch, 4, 8, seed=0, points_per_scan=points)
+    data = collate([ds[i] for i in range(batch)])
+    opt = torch.optim.AdamW(module.policy.parameters(), lr=1e-4)
+
+    def step():
+        loss = module.losses(data)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if module.ema is not None:
+            module.ema.update(module.policy)
+
+    gc.collect()
+    reset_peak_rss()
+    step()  # warm-up (oneDNN primitives, optimizer state)
+    ts = [timed(step) for _ in range(repeats)]
+    s = stats(ts)
+    sps = batch / (s["median_ms"] / 1e3)
+    samples = 9 * 3600 * 4 * 20
+    flops = count_flops(step)
+    results["training"] = {
+        "batch": batch, "points_per_scan": points, **s, "samples_per_s": round(sps, 2), "peak_rss_mb": peak_rss_mb(),
+        "gflop_per_step": round(flops / 1e9, 1),
+        "projection_paper_schedule": {"samples": samples, "hours": round(samples / sps / 3600, 1),
+                                      "note": "20 epochs x 9 h of data at 4 Hz (129,600 samples/epoch), this device"},
+    }
+
+
+# ------------------------------------------------------------------------------------------ report
+def goals(results: dict) -> list[dict]:
+    rows = []
+
+    def add(name, value, goal, met):
+        rows.append({"figure": name, "value": value, "goal": goal, "met": bool(met)})
+
+    p = results.get("policy_step", {})
+    if p:
+        best = min(p["mammoth_cached"]["median_ms"], p["mammoth_cached_traced"]["median_ms"])
+        add("MAMMOTH step, caches on (best backend), median ms", best, "<= 60 ms", best <= 60)
+        add("MAMMOTH step, caches on (eager), median ms", p["mammoth_cached"]["median_ms"], "<= 60 ms",
+            p["mammoth_cached"]["median_ms"] <= 60)
+        add("MAMMOTH step, caches off, median ms", p["mammoth_uncached"]["median_ms"], "(reference)", True)
+        add("NoMaD step, caches on, median ms", p["nomad_cached"]["median_ms"], "(reference)", True)
+    m = results.get("moe", {})
+    if m:
+        add("MoE sparse vs dense speed-up, forward", m["speedup_fwd"], ">= 3x", m["speedup_fwd"] >= 3)
+        add("MoE sparse vs dense speed-up, forward+backward", m["speedup_fwd_bwd"], ">= 3x", m["speedup_fwd_bwd"] >= 3)
+    h = results.get("heuristic", {})
+    if h:
+        add("heuristic on vs off, relative step-time difference", h["relative_difference"], "< 5%",
+            h["relative_difference"] < 0.05)
+    tr = results.get("training", {})
+    if tr:
+        add(f"training samples/s (batch {tr['batch']})", tr["samples_per_s"], "(report)", True)
+    return rows
+
+
+def print_table(rows: list[dict]) -> None:
+    print("\n| figure | value | goal | met |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['figure']} | {r['value']} | {r['goal']} | {'yes' if r['met'] else 'NO'} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--train-batch", type=int, default=16)
+    ap.add_argument("--train-repeats", type=int, default=3)
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
+    ap.add_argument("--only", default="step,moe,heuristic,training,floor")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    reps = 3 if args.quick else args.repeats
+    only = set(args.only.split(","))
+    results: dict[str, Any] = {
+        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+                    "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
+                    "amx": "amx_bf16" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else None,
+                    "load1_start": load1()},
+        "device": "cpu",
+    }
+    t0 = time.perf_counter()
+    if "floor" in only:
+        results["matmul_gflops"] = {"fp32": round(matmul_rate(torch.float32), 1), "bf16": round(matmul_rate(torch.bfloat16), 1)}
+    if "step" in only:
+        bench_policy_step(reps, results)
+    if "moe" in only:
+        bench_moe(reps, results)
+    if "heuristic" in only:
+        bench_heuristic(reps, results)
+    if "training" in only:
+        bench_training(args.train_batch, 2 if args.quick else args.train_repeats, results)
+    if "floor" in only and "matmul_gflops" in results:
+        rate = results["matmul_gflops"]["fp32"]
+        floor = {}
+        if "policy_step" in results:
+            p = results["policy_step"]["mammoth_cached"]
+            floor["policy_step"] = {"gflop": p["gflop"], "measured_ms": p["median_ms"],
+                                    "floor_ms_at_fp32_matmul_rate": round(p["gflop"] / rate * 1e3, 2),
+                                    "fraction_of_peak": round(p["gflop"] / rate * 1e3 / p["median_ms"], 3)}
+        if "training" in results:
+            t = results["training"]
+            floor["training_step"] = {"gflop": t["gflop_per_step"], "measured_ms": t["median_ms"],
+                                      "floor_ms_at_fp32_matmul_rate": round(t["gflop_per_step"] / rate * 1e3, 1),
+                                      "fraction_of_peak": round(t["gflop_per_step"] / rate * 1e3 / t["median_ms"], 3)}
+        results["floor"] = floor
+    results["machine"]["load1_end"] = load1()
+    results["wall_s"] = round(time.perf_counter() - t0, 1)
+    results["goals"] = goals(results)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2))
+    print_table(results["goals"])
+    print(f"\nwrote {out} in {results['wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
