@@ -58,6 +58,12 @@ from mammoth.navigation.config import load_navigation_config  # noqa: E402
 from mammoth.navigation.navigator import Navigator  # noqa: E402
 
 POINTS = 48_000
+DEVICE = torch.device("cpu")
+
+
+def sync() -> None:
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize()
 
 
 # ------------------------------------------------------------------------------------------ utilities
@@ -75,10 +81,16 @@ def stats(ts: list[float]) -> dict[str, float]:
 
 
 def reset_peak_rss() -> None:
+    if DEVICE.type == "cuda":
+        torch.cuda.reset_peak_memory_stats()
     try:
         Path("/proc/self/clear_refs").write_text("5")
     except OSError:
         pass
+
+
+def peak_gpu_mb() -> float | None:
+    return round(torch.cuda.max_memory_allocated() / 2**20, 1) if DEVICE.type == "cuda" else None
 
 
 def peak_rss_mb() -> float | None:
@@ -110,7 +122,7 @@ def sensors(rng: np.random.Generator) -> dict[str, Any]:
 def make_policy(overrides: list[str], seed: int = 0):
     torch.manual_seed(seed)
     cfg = compose_config(overrides)
-    return build_policy(cfg.model).eval(), cfg
+    return build_policy(cfg.model).eval().to(DEVICE), cfg
 
 
 class StepRunner:
@@ -138,8 +150,10 @@ class StepRunner:
 
 
 def timed(fn: Callable[[], Any]) -> float:
+    sync()
     t = time.perf_counter()
     fn()
+    sync()
     return time.perf_counter() - t
 
 
@@ -157,7 +171,7 @@ def interleave(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 3)
 
 def matmul_rate(dtype: torch.dtype, n: int = 2048, repeats: int = 5) -> float:
     """Measured GFLOP/s of an n x n matmul (the machine's practical ceiling for dense work)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    a, b = torch.randn(n, n, device=DEVICE).to(dtype), torch.randn(n, n, device=DEVICE).to(dtype)
     for _ in range(2):
         a @ b
     ts = [timed(lambda: a @ b) for _ in range(repeats)]
@@ -176,14 +190,15 @@ def count_flops(fn: Callable[[], Any]) -> int:
 def bench_policy_step(repeats: int, results: dict) -> None:
     mammoth, _ = make_policy([])
     nomad, _ = make_policy(["experiment=nomad"])
-    runners = {
-        "mammoth_cached": StepRunner(mammoth, []),
-        "mammoth_cached_traced": StepRunner(mammoth, ["inference.backend=traced"]),
-        "mammoth_uncached": StepRunner(mammoth, ["cache=false"]),
-        "nomad_cached": StepRunner(nomad, []),
-        "nomad_cached_traced": StepRunner(nomad, ["inference.backend=traced"]),
-        "nomad_uncached": StepRunner(nomad, ["cache=false"]),
-    }
+    cpu = DEVICE.type == "cpu"  # the traced (TorchScript) backend is the CPU/robot-computer path
+    runners = {"mammoth_cached": StepRunner(mammoth, [])}
+    if cpu:
+        runners["mammoth_cached_traced"] = StepRunner(mammoth, ["inference.backend=traced"])
+    runners["mammoth_uncached"] = StepRunner(mammoth, ["cache=false"])
+    runners["nomad_cached"] = StepRunner(nomad, [])
+    if cpu:
+        runners["nomad_cached_traced"] = StepRunner(nomad, ["inference.backend=traced"])
+    runners["nomad_uncached"] = StepRunner(nomad, ["cache=false"])
     progress("policy step: runners built")
     out = {}
     for name, run in runners.items():  # memory (and warm-up) phase by phase
@@ -192,7 +207,7 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         with torch.inference_mode():
             for _ in range(2):
                 run()
-        out[name] = {"peak_rss_mb": peak_rss_mb()}
+        out[name] = {"peak_rss_mb": peak_rss_mb(), "peak_gpu_mb": peak_gpu_mb()}
         progress(f"policy step: {name} warm")
     times = interleave(runners, repeats, warmup=0)
     progress("policy step: timed")
@@ -211,22 +226,27 @@ def bench_policy_step(repeats: int, results: dict) -> None:
     with torch.inference_mode():
         enc = {m: stats([timed(lambda m=m: b.encode_frame(m, frames[m])) for _ in range(5)]) for m in frames}
         lid = mammoth.encoders["lidar"]
-        pts = frames["lidar"]
-        fr = torch.zeros(pts.shape[0], dtype=torch.long)
+        pts = frames["lidar"].to(DEVICE)
+        fr = torch.zeros(pts.shape[0], dtype=torch.long, device=DEVICE)
         bev = lid.bev(pts, fr, 1)
         enc["lidar.bev_pillarise"] = stats([timed(lambda: lid.bev(pts, fr, 1)) for _ in range(5)])
         enc["lidar.bev_dense_prototype"] = stats([timed(lambda: bev_dense(lid, pts, fr, 1)) for _ in range(5)])
         enc["lidar.bev_dense_equal"] = bool(torch.equal(bev_dense(lid, pts, fr, 1), bev))
         enc["lidar.backbone"] = stats([timed(lambda: lid.backbone(bev)) for _ in range(5)])
-        ctx = torch.randn(1, mammoth.embed_dim)
-        noise = torch.randn(mammoth.head.noise_shape_steps, 8, mammoth.horizon, mammoth.codec.dim)
-        x, t = noise[0], torch.full((1,), 5, dtype=torch.long)
+        ctx = torch.randn(1, mammoth.embed_dim, device=DEVICE)
+        noise = torch.randn(mammoth.head.noise_shape_steps, 8, mammoth.horizon, mammoth.codec.dim, device=DEVICE)
+        x, t = noise[0], torch.full((1,), 5, dtype=torch.long, device=DEVICE)
         cond = ctx.repeat_interleave(8, 0)
         enc["head.unet_call"] = stats([timed(lambda: mammoth.head.net(x, t, cond)) for _ in range(10)])
     out["profile"] = {"mammoth_cached_parts": per_part, "components": enc,
                       "top_ops": top_ops(run)}
     out["requested_change_prototypes"] = {"ddpm_head_fast_unet": bench_head_prototype(mammoth, max(3, repeats // 2))}
     progress("policy step: profile done")
+    # FLOPs of one cached and one uncached step
+    with torch.inference_mode():
+        out["mammoth_cached"]["gflop"] = round(count_flops(runners["mammoth_cached"]) / 1e9, 3)
+        out["mammoth_uncached"]["gflop"] = round(count_flops(runners["mammoth_uncached"]) / 1e9, 3)
+        out["nomad_cached"]["gflop"] = round(count_flops(runners["nomad_cached"]) / 1e9, 3)
     # bf16 autocast (eager, cached) vs fp32 side by side, plus its accuracy with the same noise
     fp32, bf16 = StepRunner(mammoth, [], seed=5), StepRunner(mammoth, ["inference.bf16=true"], seed=5)
     diffs, agree = [], 0
@@ -239,6 +259,9 @@ def bench_policy_step(repeats: int, results: dict) -> None:
     out["mammoth_cached_bf16"] = {**stats(tb["bf16"]), "fp32_side_by_side": stats(tb["fp32"]),
                                   "max_abs_traj_diff_m_vs_fp32": round(max(diffs), 5),
                                   "chosen_index_agreement": f"{agree}/4"}
+    if not cpu:
+        results["policy_step"] = out
+        return
     # traced backend accuracy vs eager with the same noise
     e, tr = StepRunner(mammoth, [], seed=7), StepRunner(mammoth, ["inference.backend=traced"], seed=7)
     d = []
@@ -246,11 +269,6 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         n = torch.randn(e.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
         d.append(float(np.abs(e(n).trajectories - tr(n).trajectories).max()))
     out["mammoth_cached_traced"]["max_abs_traj_diff_m_vs_eager"] = float(f"{max(d):.2e}")
-    # FLOPs of one cached and one uncached step
-    with torch.inference_mode():
-        out["mammoth_cached"]["gflop"] = round(count_flops(runners["mammoth_cached"]) / 1e9, 3)
-        out["mammoth_uncached"]["gflop"] = round(count_flops(runners["mammoth_uncached"]) / 1e9, 3)
-        out["nomad_cached"]["gflop"] = round(count_flops(runners["nomad_cached"]) / 1e9, 3)
     results["policy_step"] = out
 
 
@@ -275,7 +293,7 @@ def bev_dense(enc, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -
     iy = ((points[:, 1] - enc.y_range[0]) / enc.vy).long().clamp_(0, enc.ny - 1)
     cell = (frame * enc.ny + iy) * enc.nx + ix
     counts = torch.bincount(cell, minlength=ncell).to(points.dtype)
-    sums = torch.zeros(ncell, 3, dtype=points.dtype).index_add_(0, cell, points[:, :3])
+    sums = torch.zeros(ncell, 3, dtype=points.dtype, device=points.device).index_add_(0, cell, points[:, :3])
     mean = sums / counts.clamp_min(1).unsqueeze(1)
     centre_x = (ix.float() + 0.5) * enc.vx + enc.x_range[0]
     centre_y = (iy.float() + 0.5) * enc.vy + enc.y_range[0]
@@ -283,7 +301,7 @@ def bev_dense(enc, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -
                            (points[:, 1] - centre_y).unsqueeze(1)], dim=1)
     feat = torch.relu(enc.pfn_norm(enc.pfn(decorated)))
     # relu output is >= 0, so a zero-initialised canvas with include_self gives the same amax
-    canvas = torch.zeros(ncell, enc.pillar_channels, dtype=feat.dtype)
+    canvas = torch.zeros(ncell, enc.pillar_channels, dtype=feat.dtype, device=feat.device)
     canvas.scatter_reduce_(0, cell.unsqueeze(1).expand_as(feat), feat, reduce="amax", include_self=True)
     return canvas.view(num_frames, enc.ny, enc.nx, -1).permute(0, 3, 1, 2)
 
@@ -358,6 +376,7 @@ def bench_head_prototype(policy, repeats: int) -> dict:
     proto = FastHeadPrototype(head)
     ctx = torch.randn(1, policy.embed_dim)
     noise = torch.randn(head.noise_shape_steps, 8, policy.horizon, policy.codec.dim)
+    ctx, noise = ctx.to(DEVICE), noise.to(DEVICE)
     with torch.inference_mode():
         diff = float((proto.sample(ctx, noise) - head.sample(ctx, 8, noise=noise)).abs().max())
         t = interleave({"head_sample": lambda: head.sample(ctx, 8, noise=noise),
@@ -375,9 +394,9 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
 
     torch.manual_seed(0)
     tokens = batch * (4 * 4 + 2)
-    moe = SparseMoE(256, 16, 4, 1024, num_routers=5).eval()
-    x = torch.randn(tokens, 256)
-    rid = torch.randint(0, 5, (tokens,))
+    moe = SparseMoE(256, 16, 4, 1024, num_routers=5).eval().to(DEVICE)
+    x = torch.randn(tokens, 256, device=DEVICE)
+    rid = torch.randint(0, 5, (tokens,), device=DEVICE)
     with torch.no_grad():
         idx, gates, _, _ = moe.route(x, rid)
         ys, yd = moe._experts_sparse(x, idx, gates), moe.experts_dense_reference(x, idx, gates)
@@ -416,7 +435,7 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
     r["speedup_fwd"] = round(r["dense_fwd"]["median_ms"] / r["sparse_fwd"]["median_ms"], 2)
     r["speedup_fwd_bwd"] = round(r["dense_fwd_bwd"]["median_ms"] / r["sparse_fwd_bwd"]["median_ms"], 2)
     # batch-1 inference shape (one robot step: 18 tokens)
-    x1, r1 = torch.randn(18, 256), torch.randint(0, 5, (18,))
+    x1, r1 = torch.randn(18, 256, device=DEVICE), torch.randint(0, 5, (18,), device=DEVICE)
     with torch.no_grad():
         i1, g1, _, _ = moe.route(x1, r1)
         t1 = interleave({"sparse": lambda: moe._experts_sparse(x1, i1, g1),
@@ -448,9 +467,9 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
 
     torch.manual_seed(0)
     cfg = compose_config([])
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train()
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train().to(DEVICE)
     ds = SyntheticNavigationDataset(batch, 4, 8, seed=0, points_per_scan=points)
-    data = collate([ds[i] for i in range(batch)])
+    data = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(batch)]).items()}
     opt = torch.optim.AdamW(module.policy.parameters(), lr=1e-4)
 
     def step():
@@ -471,6 +490,7 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
     flops = count_flops(step)
     results["training"] = {
         "batch": batch, "points_per_scan": points, **s, "samples_per_s": round(sps, 2), "peak_rss_mb": peak_rss_mb(),
+        "peak_gpu_mb": peak_gpu_mb(),
         "gflop_per_step": round(flops / 1e9, 1),
         "projection_paper_schedule": {"samples": samples, "hours": round(samples / sps / 3600, 1),
                                       "note": "20 epochs x 9 h of data at 4 Hz (129,600 samples/epoch), this device"},
@@ -486,7 +506,7 @@ def goals(results: dict) -> list[dict]:
 
     p = results.get("policy_step", {})
     if p:
-        best = min(p["mammoth_cached"]["median_ms"], p["mammoth_cached_traced"]["median_ms"])
+        best = min(p["mammoth_cached"]["median_ms"], p.get("mammoth_cached_traced", {}).get("median_ms", 1e9))
         add("MAMMOTH step, caches on (best backend), median ms", best, "<= 60 ms", best <= 60)
         add("MAMMOTH step, caches on (eager), median ms", p["mammoth_cached"]["median_ms"], "<= 60 ms",
             p["mammoth_cached"]["median_ms"] <= 60)
@@ -521,7 +541,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
     ap.add_argument("--only", default="step,moe,heuristic,training,floor")
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
+    ap.add_argument("--device", default="cpu", help="cpu or cuda (the GPU script)")
     args = ap.parse_args(argv)
+    global DEVICE
+    DEVICE = torch.device(args.device)
     torch.set_num_threads(args.threads)
     reps = 3 if args.quick else args.repeats
     only = set(args.only.split(","))
@@ -530,7 +553,7 @@ def main(argv: list[str] | None = None) -> int:
                     "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
                     "amx": "amx_bf16" in Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else None,
                     "load1_start": load1()},
-        "device": "cpu",
+        "device": str(DEVICE) if DEVICE.type == "cpu" else torch.cuda.get_device_name(),
     }
     t0 = time.perf_counter()
     if "floor" in only:
