@@ -196,20 +196,21 @@ def test_resume_after_a_killed_worker(tmp_path, test_source) -> None:
 
 def test_checksum_mismatch_on_open_names_the_file(tmp_path, test_source, monkeypatch) -> None:
     ds, m, _ = _run([write_bag(tmp_path / "a.bag")], test_source, tmp_path / "ds")
-    open_dataset(ds)
     from mammoth.data import storage
 
     calls = []
     real = storage.sha256_file
     monkeypatch.setattr(storage, "sha256_file", lambda p, *a: calls.append(p) or real(p, *a))
     open_dataset(ds)
-    assert calls == []  # fast path: unchanged size+mtime are not hashed again
+    open_dataset(ds)
+    assert calls == []  # fast path: files hashed when written, unchanged size+mtime are not hashed again
     target = _shard(ds, m) / "velocity.npy"
     data = bytearray(target.read_bytes())
     data[-1] ^= 0xFF
     target.write_bytes(bytes(data))
     with pytest.raises(DatasetIntegrityError, match="velocity.npy.*sha256"):
         open_dataset(ds)
+    assert calls  # the changed file was hashed
     target.write_bytes(bytes(data[:-4]))
     with pytest.raises(DatasetIntegrityError, match="velocity.npy.*truncated"):
         open_dataset(ds)

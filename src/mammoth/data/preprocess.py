@@ -57,6 +57,7 @@ from mammoth.data.storage import (
     sha256_file,
     verify_shard_dir,
     write_array,
+    write_verified_stamp,
 )
 
 log = logging.getLogger("mammoth.data")
@@ -743,6 +744,7 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
     }
     manifest.update(extra or {})
     atomic_write_json(out_dir / MANIFEST, manifest)
-    stamp = out_dir / ".verified.json"
-    stamp.unlink(missing_ok=True)
+    # every shard file was hashed when written (or verified when resumed) moments ago: record that,
+    # so the first open for training does not re-hash tens of GB
+    write_verified_stamp(out_dir, manifest)
     return manifest

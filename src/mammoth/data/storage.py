@@ -196,6 +196,22 @@ def _load_stamp(root: Path) -> dict[str, Any]:
         return {}
 
 
+def _manifest_files(manifest: Mapping[str, Any]) -> dict[str, Any]:
+    return {f"shards/{sm['name']}/{fname}": entry for sm in manifest["shards"] for fname, entry in sm["files"].items()}
+
+
+def write_verified_stamp(root: Path, manifest: Mapping[str, Any]) -> None:
+    """Record size+mtime of every manifest file as verified (call only right after hashing them)."""
+    stamp = {}
+    for rel, entry in _manifest_files(manifest).items():
+        st = (root / rel).stat()
+        stamp[rel] = [st.st_size, st.st_mtime_ns, entry["sha256"]]
+    try:
+        atomic_write_json(root / VERIFIED_STAMP, stamp)
+    except OSError:
+        pass  # read-only datasets are still usable; they are just hashed on every open
+
+
 def open_dataset(root: Path | str, verify: bool = True) -> StoredDataset:
     """Open a dataset folder, checking every listed file (sha256, with a size+mtime fast path)."""
     root = Path(root)
@@ -210,25 +226,9 @@ def open_dataset(root: Path | str, verify: bool = True) -> StoredDataset:
         raise DatasetIntegrityError(
             f"{mpath}: schema version {manifest.get('schema_version')}, this code reads {SCHEMA_VERSION}"
         )
-    shards = []
-    all_files: dict[str, Any] = {}
-    for sm in manifest["shards"]:
-        shard_root = root / "shards" / sm["name"]
-        shards.append(Shard(shard_root, sm))
-        for fname, entry in sm["files"].items():
-            all_files[f"shards/{sm['name']}/{fname}"] = entry
-    if verify:
-        stamp = _load_stamp(root)
-        hashed = verify_files(root, all_files, stamp)
-        if hashed:
-            new_stamp = {}
-            for rel, entry in all_files.items():
-                st = (root / rel).stat()
-                new_stamp[rel] = [st.st_size, st.st_mtime_ns, entry["sha256"]]
-            try:
-                atomic_write_json(root / VERIFIED_STAMP, new_stamp)
-            except OSError:
-                pass  # read-only datasets are still usable; they are just hashed on every open
+    shards = [Shard(root / "shards" / sm["name"], sm) for sm in manifest["shards"]]
+    if verify and verify_files(root, _manifest_files(manifest), _load_stamp(root)):
+        write_verified_stamp(root, manifest)
     return StoredDataset(root, manifest, shards)
 
 
