@@ -54,11 +54,13 @@ class DatasetIntegrityError(RuntimeError):
 
 def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
     """Hex sha256 of a file (streamed; large files never sit in memory)."""
-    h = hashlib.sha256()
     with open(path, "rb") as fh:
+        if hasattr(hashlib, "file_digest"):  # Python >= 3.11: reads into one reused buffer
+            return hashlib.file_digest(fh, "sha256").hexdigest()
+        h = hashlib.sha256()
         while block := fh.read(chunk):
             h.update(block)
-    return h.hexdigest()
+        return h.hexdigest()
 
 
 def atomic_write_json(path: Path, data: Any) -> None:
