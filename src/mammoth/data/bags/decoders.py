@@ -174,8 +174,8 @@ def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
     (``row_step > width*point_step``), big-endian data and integer fields. Points at exactly (0,0,0)
     (Livox marks lost returns that way) and points with any non-finite value are dropped; a missing
     intensity field reads as 0. With ``crop = (x_range, y_range, z_range_or_None)`` only points
-    inside that box are returned (lower bounds inclusive, upper exclusive), computed in one mask
-    pass over the strided fields and a single gather.
+    inside that box are returned (lower bounds inclusive, upper exclusive): one copy of the four
+    fields, one validity/crop mask, one gather.
     """
     h, w = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
@@ -194,19 +194,17 @@ def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
         rows = np.lib.stride_tricks.as_strided(data, shape=(h, w * point_step), strides=(row_step, 1))
         data = np.ascontiguousarray(rows).reshape(-1)
     rec = np.frombuffer(data, dtype=dtype, count=h * w)
-    x, y, z = rec["x"], rec["y"], rec["z"]
-    inten = rec["intensity"] if has_intensity else None
-    keep = _valid_mask(x, y, z, inten, crop)
-    out = np.empty((int(np.count_nonzero(keep)), 4), np.float32)
+    # copy the four fields into one contiguous float32 block first (one strided pass each); masks on
+    # contiguous columns and a 16-byte-row gather are then much cheaper than working on the strided
+    # record. Casting first also turns float64 values beyond float32's range into inf (dropped below).
+    out = np.empty((h * w, 4), np.float32)
     with np.errstate(over="ignore", invalid="ignore"):
-        out[:, 0] = x[keep]
-        out[:, 1] = y[keep]
-        out[:, 2] = z[keep]
-        out[:, 3] = inten[keep] if inten is not None else 0.0
-    if any(rec.dtype[c].itemsize == 8 for c in rec.dtype.names):
-        # float64 values beyond float32's range became inf (or tiny ones 0) in the cast above
-        out = out[np.isfinite(out).all(axis=1) & (out[:, :3] != 0).any(axis=1)]
-    return out
+        out[:, 0] = rec["x"]
+        out[:, 1] = rec["y"]
+        out[:, 2] = rec["z"]
+        out[:, 3] = rec["intensity"] if has_intensity else 0.0
+    keep = _valid_mask(out[:, 0], out[:, 1], out[:, 2], out[:, 3], crop)
+    return out.view(np.complex128).reshape(-1)[keep].view(np.float32).reshape(-1, 4)
 
 
 def _valid_mask(x: np.ndarray, y: np.ndarray, z: np.ndarray, inten: np.ndarray | None,
