@@ -296,3 +296,27 @@ def test_bogus_far_stamp_does_not_blow_up_the_grid(tmp_path, test_source) -> Non
     assert "gap(s) longer than" in warns and "/imu/data: 1 message(s) with timestamps out of order" in warns
     cost = np.load(_shard(ds, m) / "cost_raw.npy")
     assert np.isfinite(cost).any()
+
+
+def test_camera_stamps_out_of_order_still_pick_the_nearest_frame(tmp_path, test_source) -> None:
+    path = tmp_path / "cam.bag"
+    with BagWriter(path, "ros1") as bw:
+        for i in range(121):
+            t = 100 + i * 0.05
+            bw.write_odometry("/odom", int(t * 1e9), (t - 100, 0, 0), (0, 0, 0, 1), (1, 0, 0), (0, 0, 0))
+        stamps = 100.02 + np.arange(60) * 0.1  # offset: no sample is equidistant from two frames
+        order = np.arange(60)
+        order[1::4], order[2::4] = order[2::4].copy(), order[1::4].copy()  # pairs arrive swapped
+        for j, i in enumerate(order):
+            img = np.full((8, 8, 3), i, np.uint8)  # the frame index is written into the pixels
+            bw.write_image("/camera/rgb/image_raw", int(stamps[i] * 1e9), img, "rgb8",
+                           log_ns=int((100 + j * 0.1 + 0.01) * 1e9))
+    ds, m, _ = _run([path], test_source, tmp_path / "ds")
+    assert "topic /camera/rgb/image_raw: 15 message(s) with timestamps out of order" in "\n".join(m["warnings"])
+    shard = _shard(ds, m)
+    rgb, avail = np.load(shard / "rgb.npy"), np.load(shard / "available.npy")
+    t = (np.load(shard / "t_ns.npy") - int(100e9)) * 1e-9
+    ok = avail[:, 0]
+    assert ok[t < 5.8].all()
+    nearest = np.minimum(np.round((t[ok] - 0.02) / 0.1), 59).astype(np.uint8)  # the frame closest in time
+    np.testing.assert_array_equal(rgb[ok, 0, 0, 0], nearest)
