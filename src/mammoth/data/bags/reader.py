@@ -64,7 +64,8 @@ def open_bag(path: Path) -> Iterator[AnyReader]:
         reader = AnyReader([path], default_typestore=typestore_for(ros_version(path)))
         reader.open()
     except Exception as err:  # noqa: BLE001 - rosbags raises many types for damaged files
-        raise BagReadError(f"{path}: cannot open bag ({type(err).__name__}: {err})") from None
+        hint = " (truncated or unindexed? `rosbag reindex` may recover it)" if path.suffix == ".bag" else ""
+        raise BagReadError(f"{path}: cannot open bag ({type(err).__name__}: {err}){hint}") from None
     try:
         yield reader
     finally:
