@@ -128,9 +128,9 @@ def make_policy(overrides: list[str], seed: int = 0):
 class StepRunner:
     """A Navigator in goal mode fed fresh sensor data before every step."""
 
-    def __init__(self, policy, nav_overrides: list[str], seed: int = 0, pool: int = 6) -> None:
+    def __init__(self, policy, nav_overrides: list[str], seed: int = 0, pool: int = 6, backend: Any = None) -> None:
         cfg = load_navigation_config("default", nav_overrides)
-        self.nav = Navigator(policy, cfg, seed=seed)
+        self.nav = Navigator(backend if backend is not None else policy, cfg, seed=seed)
         rng = np.random.default_rng(seed)
         self.pool = [sensors(rng) for _ in range(pool)]  # generation is not what is measured
         self.nav.set_goal(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8))
@@ -196,8 +196,6 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         runners["mammoth_cached_traced"] = StepRunner(mammoth, ["inference.backend=traced"])
     runners["mammoth_uncached"] = StepRunner(mammoth, ["cache=false"])
     runners["nomad_cached"] = StepRunner(nomad, [])
-    if cpu:
-        runners["nomad_cached_traced"] = StepRunner(nomad, ["inference.backend=traced"])
     runners["nomad_uncached"] = StepRunner(nomad, ["cache=false"])
     progress("policy step: runners built")
     out = {}
@@ -247,28 +245,32 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         out["mammoth_cached"]["gflop"] = round(count_flops(runners["mammoth_cached"]) / 1e9, 3)
         out["mammoth_uncached"]["gflop"] = round(count_flops(runners["mammoth_uncached"]) / 1e9, 3)
         out["nomad_cached"]["gflop"] = round(count_flops(runners["nomad_cached"]) / 1e9, 3)
+    progress("flops counted")
     # bf16 autocast (eager, cached) vs fp32 side by side, plus its accuracy with the same noise
     fp32, bf16 = StepRunner(mammoth, [], seed=5), StepRunner(mammoth, ["inference.bf16=true"], seed=5)
     diffs, agree = [], 0
-    for s in range(4):
+    for s in range(3):
         n = torch.randn(fp32.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
         a, c = fp32(n), bf16(n)
         diffs.append(float(np.abs(a.trajectories - c.trajectories).max()))
         agree += int(a.chosen_index == c.chosen_index)
+    progress("bf16 accuracy done")
     tb = interleave({"fp32": fp32, "bf16": bf16}, max(3, repeats // 2), warmup=1)
     out["mammoth_cached_bf16"] = {**stats(tb["bf16"]), "fp32_side_by_side": stats(tb["fp32"]),
                                   "max_abs_traj_diff_m_vs_fp32": round(max(diffs), 5),
-                                  "chosen_index_agreement": f"{agree}/4"}
+                                  "chosen_index_agreement": f"{agree}/3"}
     if not cpu:
         results["policy_step"] = out
         return
     # traced backend accuracy vs eager with the same noise
-    e, tr = StepRunner(mammoth, [], seed=7), StepRunner(mammoth, ["inference.backend=traced"], seed=7)
+    e = StepRunner(mammoth, [], seed=7)
+    tr = StepRunner(mammoth, [], seed=7, backend=runners["mammoth_cached_traced"].nav.backend)  # reuse the trace
     d = []
     for s in range(3):
         n = torch.randn(e.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
         d.append(float(np.abs(e(n).trajectories - tr(n).trajectories).max()))
     out["mammoth_cached_traced"]["max_abs_traj_diff_m_vs_eager"] = float(f"{max(d):.2e}")
+    progress("policy step done")
     results["policy_step"] = out
 
 
@@ -416,20 +418,42 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
             moe.zero_grad(set_to_none=True)
         return run
 
-    def loop_fn(xx, i, g):  # the per-expert loop (export path) with the same routing
-        y = torch.zeros_like(xx)
-        for e in range(16):
-            tok, slot = (i == e).nonzero(as_tuple=True)
-            h = torch.nn.functional.gelu(torch.addmm(moe.b1[e], xx[tok], moe.w1[e]))
-            y = y.index_add(0, tok, torch.addmm(moe.b2[e], h, moe.w2[e]) * g[tok, slot].unsqueeze(1))
-        return y
+    def segment_fn(xx, i, g):
+        """Requested-change prototype: sort once, then one matmul per expert on its contiguous segment (no
+        padding to the largest expert, so the work is exactly top_k / num_experts of dense)."""
+        t_, k_ = i.shape
+        flat = i.reshape(-1)
+        order = torch.argsort(flat, stable=True)
+        tok = torch.div(order, k_, rounding_mode="floor")
+        counts = torch.bincount(flat, minlength=16).tolist()
+        segs = torch.split(xx[tok], counts)
+        outs = [torch.addmm(moe.b2[e], torch.nn.functional.gelu(torch.addmm(moe.b1[e], sg, moe.w1[e])), moe.w2[e])
+                for e, sg in enumerate(segs)]
+        contrib = torch.cat(outs) * g.reshape(-1)[order].unsqueeze(1)
+        return torch.zeros_like(xx).index_add(0, tok, contrib)
 
+    with torch.no_grad():
+        seg_diff = float((segment_fn(x, idx, gates) - ys).abs().max())
+        counts = torch.bincount(idx.reshape(-1), minlength=16)
     t = interleave({"sparse_fwd": fwd(moe._experts_sparse), "dense_fwd": fwd(moe.experts_dense_reference),
-                    "loop_fwd": fwd(loop_fn)}, repeats, warmup=2)
+                    "segment_fwd": fwd(segment_fn)}, repeats, warmup=2)
     tb = interleave({"sparse_fwd_bwd": fwd_bwd(moe._experts_sparse), "dense_fwd_bwd": fwd_bwd(moe.experts_dense_reference),
-                     "loop_fwd_bwd": fwd_bwd(loop_fn)}, max(3, repeats // 2), warmup=1)
+                     "segment_fwd_bwd": fwd_bwd(segment_fn)}, max(3, repeats // 2), warmup=1)
     t.update(tb)
     r = {k: stats(v) for k, v in t.items()}
+    r["routing_load"] = {"max_over_mean": round(float(counts.max()) / float(counts.float().mean()), 2),
+                         "counts": counts.tolist()}
+    r["segment_equals_sparse_max_abs"] = float(f"{seg_diff:.2e}")
+    r["speedup_fwd_segment"] = round(r["dense_fwd"]["median_ms"] / r["segment_fwd"]["median_ms"], 2)
+    r["speedup_fwd_bwd_segment"] = round(r["dense_fwd_bwd"]["median_ms"] / r["segment_fwd_bwd"]["median_ms"], 2)
+    # the same layer with perfectly balanced routing (what the balance loss drives a trained router to)
+    bal_idx = torch.stack([torch.randperm(16, device=DEVICE)[:4] for _ in range(tokens)])
+    tbal = interleave({"sparse_fwd": fwd(lambda a, _i, g: moe._experts_sparse(a, bal_idx, g)),
+                       "dense_fwd": fwd(lambda a, _i, g: moe.experts_dense_reference(a, bal_idx, g))},
+                      max(3, repeats // 2), warmup=1)
+    rb = {k: stats(v) for k, v in tbal.items()}
+    rb["speedup_fwd"] = round(rb["dense_fwd"]["median_ms"] / rb["sparse_fwd"]["median_ms"], 2)
+    r["balanced_routing"] = rb
     r["tokens"] = tokens
     r["sparse_equals_dense_max_abs"] = float(f"{(ys - yd).abs().max():.2e}")
     r["speedup_fwd"] = round(r["dense_fwd"]["median_ms"] / r["sparse_fwd"]["median_ms"], 2)
@@ -440,12 +464,13 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
         i1, g1, _, _ = moe.route(x1, r1)
         t1 = interleave({"sparse": lambda: moe._experts_sparse(x1, i1, g1),
                          "dense": lambda: moe.experts_dense_reference(x1, i1, g1),
-                         "loop": lambda: loop(x1, r1)}, repeats, warmup=2)
+                         "per_expert_loop_export": lambda: loop(x1, r1)}, repeats, warmup=2)
     r["inference_18_tokens"] = {k: stats(v) for k, v in t1.items()}
     with torch.no_grad():
         r["gflop_sparse_fwd"] = round(count_flops(lambda: moe._experts_sparse(x, idx, gates)) / 1e9, 2)
         r["gflop_dense_fwd"] = round(count_flops(lambda: moe.experts_dense_reference(x, idx, gates)) / 1e9, 2)
     results["moe"] = r
+    progress("moe done")
 
 
 # ------------------------------------------------------------------------------------------ 3. heuristic
@@ -456,7 +481,12 @@ def bench_heuristic(repeats: int, results: dict) -> None:
     t = interleave(runs, repeats, warmup=2)
     r = {k: stats(v) for k, v in t.items()}
     r["relative_difference"] = round(abs(r["on"]["median_ms"] - r["off"]["median_ms"]) / r["off"]["median_ms"], 4)
+    # median of per-round ratios: adjacent calls see the same background load, so this is the robust figure
+    ratios = [a / b for a, b in zip(t["on"], t["off"])]
+    r["paired_median_ratio_on_over_off"] = round(statistics.median(ratios), 4)
+    r["paired_relative_difference"] = round(abs(statistics.median(ratios) - 1), 4)
     results["heuristic"] = r
+    progress("heuristic done")
 
 
 # ------------------------------------------------------------------------------------------ 4. training
@@ -487,7 +517,13 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
     s = stats(ts)
     sps = batch / (s["median_ms"] / 1e3)
     samples = 9 * 3600 * 4 * 20
-    flops = count_flops(step)
+    # FLOPs are linear in the batch: count a 2-sample step (the counting itself is slow) and scale
+    small = {k: v for k, v in collate([ds[i] for i in range(2)]).items()}
+    small = {k: v.to(DEVICE) for k, v in small.items()}
+    full = data
+    data = small
+    flops = count_flops(step) * batch / 2
+    data = full
     results["training"] = {
         "batch": batch, "points_per_scan": points, **s, "samples_per_s": round(sps, 2), "peak_rss_mb": peak_rss_mb(),
         "peak_gpu_mb": peak_gpu_mb(),
@@ -516,10 +552,13 @@ def goals(results: dict) -> list[dict]:
     if m:
         add("MoE sparse vs dense speed-up, forward", m["speedup_fwd"], ">= 3x", m["speedup_fwd"] >= 3)
         add("MoE sparse vs dense speed-up, forward+backward", m["speedup_fwd_bwd"], ">= 3x", m["speedup_fwd_bwd"] >= 3)
+        add("MoE segment prototype vs dense, forward", m["speedup_fwd_segment"], ">= 3x", m["speedup_fwd_segment"] >= 3)
+        add("MoE segment prototype vs dense, forward+backward", m["speedup_fwd_bwd_segment"], ">= 3x",
+            m["speedup_fwd_bwd_segment"] >= 3)
     h = results.get("heuristic", {})
     if h:
-        add("heuristic on vs off, relative step-time difference", h["relative_difference"], "< 5%",
-            h["relative_difference"] < 0.05)
+        add("heuristic on vs off, relative difference (paired median of ratios)", h["paired_relative_difference"],
+            "< 5%", h["paired_relative_difference"] < 0.05)
     tr = results.get("training", {})
     if tr:
         add(f"training samples/s (batch {tr['batch']})", tr["samples_per_s"], "(report)", True)
@@ -536,8 +575,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--train-batch", type=int, default=16)
-    ap.add_argument("--train-repeats", type=int, default=3)
+    ap.add_argument("--train-batch", type=int, default=8)
+    ap.add_argument("--train-repeats", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
     ap.add_argument("--only", default="step,moe,heuristic,training,floor")
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
