@@ -158,14 +158,18 @@ def timed(fn: Callable[[], Any]) -> float:
 
 
 def interleave(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 3) -> dict[str, list[float]]:
-    """Run every function ``warmup`` times, then ``repeats`` rounds of one call each, alternating."""
-    for _ in range(warmup):
-        for f in fns.values():
-            f()
+    """Side-by-side timing in blocks, A B ... then ... B A (each block half the repeats, preceded by
+    ``warmup`` untimed calls), so slow drifts of the background load cancel in the ratios. Blocks, not
+    call-by-call alternation: alternating between models evicts caches (and oneDNN's primitive cache) and
+    measured the switching, not the step (medians 10x the block figures on this machine)."""
     out: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, f in fns.items():
-            out[k].append(timed(f))
+    order = list(fns)
+    halves = [(repeats + 1) // 2, repeats // 2]
+    for names, n in ((order, halves[0]), (order[::-1], halves[1])):
+        for k in names:
+            for _ in range(warmup):
+                fns[k]()
+            out[k].extend(timed(fns[k]) for _ in range(n))
     return out
 
 
@@ -207,7 +211,7 @@ def bench_policy_step(repeats: int, results: dict) -> None:
                 run()
         out[name] = {"peak_rss_mb": peak_rss_mb(), "peak_gpu_mb": peak_gpu_mb()}
         progress(f"policy step: {name} warm")
-    times = interleave(runners, repeats, warmup=0)
+    times = interleave(runners, repeats, warmup=2)
     progress("policy step: timed")
     for name, ts in times.items():
         out[name].update(stats(ts))
@@ -481,8 +485,8 @@ def bench_heuristic(repeats: int, results: dict) -> None:
     t = interleave(runs, repeats, warmup=2)
     r = {k: stats(v) for k, v in t.items()}
     r["relative_difference"] = round(abs(r["on"]["median_ms"] - r["off"]["median_ms"]) / r["off"]["median_ms"], 4)
-    # median of per-round ratios: adjacent calls see the same background load, so this is the robust figure
-    ratios = [a / b for a, b in zip(t["on"], t["off"])]
+    # median of quantile-matched ratios: robust to the odd step slowed by the background load
+    ratios = [a / b for a, b in zip(sorted(t["on"]), sorted(t["off"]))]  # quantile-matched pairs
     r["paired_median_ratio_on_over_off"] = round(statistics.median(ratios), 4)
     r["paired_relative_difference"] = round(abs(statistics.median(ratios) - 1), 4)
     results["heuristic"] = r

@@ -263,6 +263,10 @@ class Navigator:
             return torch.from_numpy(arr), arr
         if modality == "lidar":
             arr = np.ascontiguousarray(data, dtype=np.float32)
+            # (0, 0, 0) marks a lost return (Livox, the simulator); the bag decoders drop them too
+            hit = (arr[:, 0] != 0) | (arr[:, 1] != 0) | (arr[:, 2] != 0)
+            if not hit.all():
+                arr = np.ascontiguousarray(arr[hit])
             return torch.from_numpy(arr), arr
         arr = np.asarray(data, dtype=np.float32).reshape(1)
         return torch.from_numpy(arr.copy()), arr

@@ -1,0 +1,56 @@
+"""Topological navigation in a simulator test world: a route recorded by the expert becomes a TopoMap; a
+robot localising with (pose-based) distances and steering to the planner's subgoal reaches the goal; the
+Navigator consumes the simulator's observations on the way."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from mammoth.navigation.navigator import Navigator  # noqa: E402
+from mammoth.navigation.topomap import TopoMap, TopoPlanner  # noqa: E402
+
+FAST = {"world.half_extent": 10.0, "sensors.rgb.width": 64, "sensors.rgb.height": 48, "sensors.thermal.width": 64,
+        "sensors.thermal.height": 48, "sensors.lidar.points_per_scan": 3000, "env.lidar_points": 1500,
+        "env.imu_window": 50, "env.route_max_seconds": 25.0}
+
+
+def test_follow_recorded_route_in_sim(policy, nav_cfg):
+    from mammoth.sim.env import OffRoadEnv
+
+    env = OffRoadEnv(biome="clear_trail", world_seed=3, task="nav", overrides=FAST)
+    try:
+        obs, info = env.reset(seed=0)
+        topo = TopoMap.from_route(env.route)
+        assert len(topo) >= 3
+        planner = TopoPlanner(topo, radius=4, close_threshold=3.0)
+        spacing = float(np.median(np.linalg.norm(np.diff(topo.poses[:, :2], axis=0), axis=1)))
+        nav = Navigator(policy, nav_cfg)
+        plan = None
+        for k in range(400):
+            pose = obs["pose"]
+            # distance "in samples" from the current pose to every node (a stand-in for the trained head)
+            plan = planner.step(lambda w: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
+            if plan.reached:
+                break
+            if k % 10 == 0:  # the runtime accepts the simulator's observations as they are
+                t = 0.25 * k
+                for m in ("rgb", "thermal", "lidar"):
+                    nav.observe(m, t, obs[m])
+                nav.observe("velocity", t, float(obs["velocity"][0]))
+                out = nav.step(t)
+                assert not out.safe_stop and np.isfinite(out.trajectories).all()
+            target = topo.poses[min(plan.subgoal + 1, topo.goal_index), :2]
+            heading = np.arctan2(*(target - pose[:2])[::-1]) - pose[2]
+            heading = (heading + np.pi) % (2 * np.pi) - np.pi
+            obs, _r, term, trunc, info = env.step(np.array([0.8, 1.5 * heading], np.float32))
+            if term or trunc:  # the env ends the episode at its goal: localise once more from there
+                pose = obs["pose"]
+                plan = planner.step(lambda w: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
+                break
+        assert plan is not None and plan.reached, f"stopped at node {plan.closest if plan else None} of {topo.goal_index}"
+        assert np.linalg.norm(obs["pose"][:2] - topo.poses[-1, :2]) < 3.0 * spacing
+    finally:
+        env.close()
