@@ -59,3 +59,21 @@ def test_experiment_builds_what_it_names(exp, check):
 def test_more_experts_means_more_parameters_not_more_active_ones():
     small, big = build("ablation/experts_8"), build("ablation/experts_32")
     assert count_parameters(big) > count_parameters(small)
+
+
+def test_pretrained_weights_load_from_a_local_file_and_adapt_the_stem(tmp_path):
+    import torch
+    from torchvision.models import efficientnet_b0
+
+    from mammoth.models.encoders.image import EfficientNetEncoder, PretrainedWeightsError
+
+    ref = efficientnet_b0(weights=None)
+    path = tmp_path / "w.pth"
+    torch.save(ref.state_dict(), path)
+    rgb = EfficientNetEncoder(3, 32, pretrained_path=str(path))
+    assert torch.equal(rgb.features[1][0].block[0][0].weight, ref.features[1][0].block[0][0].weight)
+    thermal = EfficientNetEncoder(1, 32, pretrained_path=str(path))
+    stem = ref.features[0][0].weight
+    assert torch.allclose(thermal.features[0][0].weight, stem.mean(1, keepdim=True) * 3.0)
+    with pytest.raises(PretrainedWeightsError, match="does not exist"):
+        EfficientNetEncoder(3, 32, pretrained_path=str(tmp_path / "missing.pth"))

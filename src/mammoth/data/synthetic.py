@@ -14,7 +14,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from mammoth.data.batch import MODALITIES, collate
-from mammoth.training.resume import EpochSeededSampler
+from mammoth.training.resume import EpochSeededSampler, ResumableDataLoader
 
 
 class SyntheticNavigationDataset(Dataset):
@@ -98,7 +98,7 @@ class SyntheticDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         sampler = EpochSeededSampler(len(self.train_set), self.seed)  # resumable mid-epoch
-        return DataLoader(self.train_set, self.batch_size, sampler=sampler, num_workers=self.num_workers, collate_fn=collate)
+        return ResumableDataLoader(self.train_set, sampler, batch_size=self.batch_size, num_workers=self.num_workers, collate_fn=collate)
 
     def val_dataloader(self) -> DataLoader:
         return DataLoader(self.val_set, self.batch_size, shuffle=False, num_workers=self.num_workers, collate_fn=collate)

@@ -75,6 +75,7 @@ class MammothModule(L.LightningModule):
         self.num_samples = int(model["num_samples"])
         self.val_metrics = make_metrics("val/")
         self._nonfinite = 0
+        self._skipped_step = False
         self._val_counts: torch.Tensor | None = None
         self.last_expert_load: dict[str, list[float]] | None = None
 
@@ -108,7 +109,8 @@ class MammothModule(L.LightningModule):
         if batch_idx == 0 and self.current_epoch == 0:
             validate_batch(batch, self.policy.context, self.policy.horizon)
         terms = self.losses(batch)
-        if not torch.isfinite(terms["loss"]):
+        self._skipped_step = not bool(torch.isfinite(terms["loss"]))
+        if self._skipped_step:
             self._nonfinite += 1
             log.warning("non-finite loss at step %d (dist=%s diff=%s moe=%s): step skipped, weights untouched",
                         self.global_step, terms["dist"].item(), terms["diff"].item(), terms["moe"].item())
@@ -122,8 +124,11 @@ class MammothModule(L.LightningModule):
         self.log("train/loss_step", terms["loss"].detach(), prog_bar=True, on_step=True, on_epoch=False, batch_size=b)
         return terms["loss"]
 
-    def on_train_batch_end(self, outputs, batch, batch_idx: int) -> None:
-        if self.ema is not None and outputs is not None:
+    def optimizer_step(self, *args, **kwargs) -> None:
+        super().optimizer_step(*args, **kwargs)
+        # Here rather than in on_train_batch_end: callbacks (checkpointing) run before the module's
+        # on_train_batch_end, so a checkpoint saved there would miss this step's EMA update.
+        if self.ema is not None and not self._skipped_step:
             self.ema.update(self.policy)
 
     # -------------------------------------------------------------------------------------- validation
@@ -175,7 +180,7 @@ class MammothModule(L.LightningModule):
         cfg = self.hparams.optim
         opt = torch.optim.AdamW(self.policy.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg["weight_decay"]),
                                 betas=tuple(cfg["betas"]))
-        total = max(1, int(self.trainer.estimated_stepping_batches))
+        total = self._total_steps()
         warmup = int(float(cfg["warmup_fraction"]) * total)
         floor = float(cfg["min_lr_ratio"])
 
@@ -187,6 +192,22 @@ class MammothModule(L.LightningModule):
 
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    def _total_steps(self) -> int:
+        """Optimizer steps of the whole run, for the cosine schedule.
+
+        ``trainer.estimated_stepping_batches`` is not used: it sets up the training data loader before a
+        resumed run's loader position is restored, which would silently restart the epoch from its start.
+        """
+        t = self.trainer
+        if t.max_steps and t.max_steps > 0:
+            return int(t.max_steps)
+        loader = t.datamodule.train_dataloader() if t.datamodule is not None else None
+        batches = len(loader) if loader is not None else 1
+        limit = t.limit_train_batches
+        batches = int(limit) if isinstance(limit, int) else max(1, int(batches * float(limit)))
+        per_epoch = math.ceil(batches / max(1, t.accumulate_grad_batches))
+        return max(1, per_epoch * max(1, int(t.max_epochs or 1)))
 
     # -------------------------------------------------------------------------------------- weights
     def load_policy_weights(self, path: str) -> None:

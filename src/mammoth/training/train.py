@@ -10,6 +10,7 @@ import hydra
 import lightning as L
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from mammoth.training.callbacks import atomic_write_text
@@ -17,6 +18,9 @@ from mammoth.training.config_checks import validate_config
 from mammoth.training.module import MammothModule
 
 log = logging.getLogger(__name__)
+
+#: exit status of a run stopped by SIGTERM (128 + 15, what a shell reports for a terminated job)
+PREEMPTED_EXIT_CODE = 143
 
 CONF_DIR = str(Path(__file__).resolve().parents[3] / "conf")
 
@@ -68,7 +72,12 @@ def run(cfg: DictConfig) -> dict:
     if cfg.get("validate_only"):
         results = trainer.validate(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
     else:
-        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        try:
+            trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+        except SIGTERMException:  # Lightning exits with status 0 here; a pre-empted run is not a finished one
+            log.warning("stopped by SIGTERM after step %d; resume with ckpt_path=%s", trainer.global_step,
+                        output_dir / "checkpoints" / "last.ckpt")
+            raise SystemExit(PREEMPTED_EXIT_CODE) from None
         results = [{k: float(v) for k, v in trainer.callback_metrics.items()}]
     metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
     atomic_write_text(output_dir / "metrics.json", json.dumps(metrics, indent=1, sort_keys=True))
