@@ -25,3 +25,4 @@ verify: true
 pin_memory: false
 persistent_workers: false
 drop_last: true
+seed: ${seed}               # sampling order (epoch-seeded, resumable)

@@ -6,7 +6,7 @@ prepare:
   _partial_: true            # called in prepare_data(), not when the config is instantiated
   cache_dir: ${paths.cache_dir}
 batch_size: 100              # paper
-num_workers: 4
+num_workers: 0               # on 2 CPU cores the main process loads fastest (benchmarks/bench_data.py)
 context: ${model.context}
 horizon: ${model.horizon}
 context_spacing: 1           # frames between context frames (at the dataset rate, 4 Hz)
@@ -23,3 +23,4 @@ verify: true                 # sha256 checks on open (fast path when unchanged)
 pin_memory: false
 persistent_workers: false
 drop_last: true
+seed: ${seed}               # sampling order (epoch-seeded, resumable)

@@ -144,7 +144,7 @@ def test_prepare_hook_supplies_paths(dataset_dir: Path) -> None:
 def test_data_configs_instantiate(name: str, dataset_dir: Path, tmp_path: Path) -> None:
     from hydra.utils import instantiate
 
-    cfg = OmegaConf.create({"model": {"context": 4, "horizon": 8},
+    cfg = OmegaConf.create({"model": {"context": 4, "horizon": 8}, "seed": 0,
                             "paths": {"data_dir": str(tmp_path), "cache_dir": str(tmp_path / "cache")},
                             "data": OmegaConf.load(CONF / f"{name}.yaml")})
     for key in ("batch_size", "num_workers", "context", "horizon"):

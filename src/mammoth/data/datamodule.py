@@ -9,10 +9,11 @@ from typing import Any
 
 import lightning as L
 import torch
-from torch.utils.data import ConcatDataset, DataLoader, WeightedRandomSampler
+from torch.utils.data import ConcatDataset, DataLoader
 
 from mammoth.data.dataset import GoalConfig, MammothDataset, collate
 from mammoth.data.storage import load_or_make_split, open_dataset
+from mammoth.training.resume import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 
 log = logging.getLogger("mammoth.data")
 
@@ -88,8 +89,10 @@ class MammothDataModule(L.LightningDataModule):
         pin_memory: bool = False,
         persistent_workers: bool = False,
         drop_last: bool = True,
+        seed: int = 0,
     ) -> None:
         super().__init__()
+        self.seed = int(seed)
         self.entries = _as_entries(datasets)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.context, self.horizon, self.context_spacing = int(context), int(horizon), int(context_spacing)
@@ -170,12 +173,12 @@ class MammothDataModule(L.LightningDataModule):
         self._train_weights = torch.cat(weights)
 
     # ------------------------------------------------------------------------------------ loaders
-    def _loader(self, dataset: Any, sampler: Any = None, drop_last: bool = False) -> DataLoader:
-        return DataLoader(
+    def _loader(self, dataset: Any, sampler: Any = None, drop_last: bool = False, resumable: bool = False) -> DataLoader:
+        cls = ResumableDataLoader if resumable else DataLoader
+        return cls(
             dataset,
             batch_size=self.batch_size,
             sampler=sampler,
-            shuffle=False,
             num_workers=self.num_workers,
             collate_fn=collate,
             pin_memory=self.pin_memory,
@@ -188,9 +191,11 @@ class MammothDataModule(L.LightningDataModule):
         self.setup("fit")
         assert self.train_set is not None and self._train_weights is not None
         n = int(self.samples_per_epoch or len(self.train_set))
-        sampler = WeightedRandomSampler(self._train_weights, num_samples=n, replacement=True)
+        # Epoch-seeded weighted sampling: resumable mid-epoch (see mammoth.training.resume).
+        sampler = EpochSeededSampler(len(self.train_set), self.seed, weights=self._train_weights, num_samples=n,
+                                     encode_epoch=True)
         drop = self.drop_last and n >= self.batch_size
-        return self._loader(self.train_set, sampler, drop_last=drop)
+        return self._loader(EpochKeyedDataset(self.train_set), sampler, drop_last=drop, resumable=True)
 
     def val_dataloader(self) -> DataLoader | list:
         """All validation splits in order."""

@@ -69,6 +69,7 @@ class MammothDataset(Dataset):
         self.context, self.horizon, self.spacing = context, horizon, context_spacing
         self.goal = goal or GoalConfig()
         self.max_points, self.include_depth, self.seed = max_points, include_depth, seed
+        self.epoch = 0
         self.size = int(m["image_size"])
         stats = (m.get("label_stats") or {}).get("cost")
         unknown = float(m.get("cost_unknown_value", 0.0))
@@ -102,9 +103,10 @@ class MammothDataset(Dataset):
     def _rng(self, index: int) -> np.random.Generator:
         if self.split == "val":
             return np.random.default_rng([self.seed, index])
-        # the DataLoader seeds torch per worker and epoch, so goals differ across epochs yet are
-        # reproducible under lightning.seed_everything
-        return np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
+        # (seed, epoch, index): goals and point subsets differ across epochs yet do not depend on which
+        # worker reads a sample, so a run resumed mid-epoch sees exactly the samples it would have seen.
+        # ``epoch`` is set by mammoth.training.resume.EpochKeyedDataset.
+        return np.random.default_rng([self.seed, self.epoch, index])
 
     def _image(self, si: int, name: str, i: int, channels: int) -> np.ndarray:
         shard = self.stored.shards[si]

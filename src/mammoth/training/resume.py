@@ -40,10 +40,11 @@ class EpochSeededSampler(Sampler[int]):
         seed: base seed.
         weights: optional per-index sampling weights (then ``num_samples`` draws with replacement).
         num_samples: samples per epoch (default ``size``).
+        encode_epoch: yield ``epoch * size + index`` for an :class:`EpochKeyedDataset`.
     """
 
     def __init__(self, size: int, seed: int, weights: Sequence[float] | torch.Tensor | None = None,
-                 num_samples: int | None = None) -> None:
+                 num_samples: int | None = None, encode_epoch: bool = False) -> None:
         if size <= 0:
             raise ValueError("EpochSeededSampler needs a non-empty dataset")
         self.size, self.seed = int(size), int(seed)
@@ -52,6 +53,7 @@ class EpochSeededSampler(Sampler[int]):
         self.epoch = 0
         self.consumed = 0
         self._skip = 0
+        self.encode_epoch = encode_epoch
 
     def set_epoch(self, epoch: int) -> None:
         """Called by Lightning at the start of each epoch."""
@@ -70,10 +72,34 @@ class EpochSeededSampler(Sampler[int]):
     def __iter__(self) -> Iterator[int]:
         order = self.order(self.epoch)[self._skip :]
         self.consumed, self._skip = self._skip, 0
+        if self.encode_epoch:
+            order = order + self.epoch * self.size
         return iter(order.tolist())
 
     def __len__(self) -> int:
         return self.num_samples
+
+
+class EpochKeyedDataset(torch.utils.data.Dataset):
+    """Lets per-sample randomness depend on ``(seed, epoch, index)`` only, never on a worker's RNG stream.
+
+    Paired with ``EpochSeededSampler(..., encode_epoch=True)``, which yields ``epoch * len + index``: the
+    wrapper splits the key and sets ``epoch`` on the wrapped dataset(s) before reading the sample, so a run
+    resumed mid-epoch draws the same goals and point subsets as the uninterrupted run.
+    """
+
+    def __init__(self, base: torch.utils.data.Dataset) -> None:
+        self.base = base
+        self.children = list(getattr(base, "datasets", [base]))
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, key: int):
+        epoch, index = divmod(int(key), len(self.base))
+        for child in self.children:
+            child.epoch = epoch
+        return self.base[index]
 
 
 class ResumableDataLoader(DataLoader):
