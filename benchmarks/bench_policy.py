@@ -20,13 +20,15 @@
 Plus the floor: FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one cached policy step and one
 training step next to the measured time and this machine's measured fp32/bf16 matmul rate.
 
-Profile (where the time of a cached step goes; figures in the JSON under ``profile``): the 10 U-Net calls
-of the DDPM head dominate (a batch of 8 sequences of length 8: ~35 small Conv1d/GroupNorm/Mish kernels per
-call whose oneDNN dispatch costs more than their arithmetic), then the LiDAR encoder (pillarisation of
-48,000 points: ``torch.unique`` sort + scatters; then the BEV CNN), then the three EfficientNet-B0 calls
-(RGB, thermal and the 6-channel goal encoder, which must run every step because it stacks the current RGB
-frame), and the fusion. Caching removes 3/4 of the encoder work; tracing+freezing removes most of the
-per-op overhead of the head and encoders.
+Profile (where the time of a cached step goes; figures in the JSON under ``profile``). Measured 2026-12-13 on
+this 2-core AMX Xeon (shared, load ~2-3), eager cached MAMMOTH step ~200 ms: DDPM head 116 ms (10 U-Net calls
+of ~11 ms on 8 sequences of length 8: ~35 tiny Conv1d/GroupNorm/Mish ops per call whose oneDNN dispatch
+costs more than their 183 MFLOP; ``aten::mkldnn_convolution`` is 44% of all self time), new-frame encoders
+52 ms (LiDAR 20 = pillarisation 11 + BEV CNN 6; RGB 12; thermal 12.5; speed 0.1), fusion 22 ms, goal
+encoder 16 ms (every step: it stacks the current RGB frame). Caching removes 3/4 of the encoder work
+(uncached 313 ms); tracing+freezing with channels-last encoders takes the step to ~153 ms; bf16 autocast
+is slower (weights re-cast per call) and moves trajectories by up to 0.16 m, so it stays off. The FLOP
+floor (3.8 GFLOP/step at the measured 134 GFLOP/s fp32 matmul rate) is ~28 ms: the gap is per-op overhead.
 
 Timings are medians over ``--repeats`` with min and max; ratios are measured side by side (interleaved) in
 this one run. Shared machines: the 1-minute load average at start and end is recorded next to the figures.
