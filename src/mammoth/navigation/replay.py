@@ -190,7 +190,7 @@ def replay(
                             "cost": None if out.costs is None else float(out.costs[out.chosen_index].mean()),
                             "masked": out.health.masked})
         base = last_rgb if last_rgb is not None else np.zeros((camera.height, camera.width, 3), np.uint8)
-        frame = render_step(base, out, camera, res.steps)
+        frame = render_step(base, out, camera, res.steps, t0=bag_t0 or 0.0)
         rr.log(t, last_rgb, last_points, out)
         if output.suffix.lower() == ".mp4":
             if writer is None:

@@ -162,11 +162,17 @@ def step_lines(step: int, stamp: float, out: Any) -> list[str]:
     return lines
 
 
-def render_step(image: np.ndarray, out: Any, camera: PinholeCamera, step: int) -> np.ndarray:
-    """The full replay frame: image + trajectories + bird's-eye inset + text."""
+def render_step(image: np.ndarray, out: Any, camera: PinholeCamera, step: int, t0: float = 0.0,
+                min_width: int = 640) -> np.ndarray:
+    """The full replay frame: image + trajectories + bird's-eye inset + text (times relative to ``t0``).
+
+    Small camera images are upscaled to ``min_width`` first so that lines and text stay legible."""
+    if image.shape[1] < min_width:
+        h = int(round(image.shape[0] * min_width / image.shape[1]))
+        image = cv2.resize(image, (min_width, h), interpolation=cv2.INTER_LINEAR)
     drawn = draw_trajectories(image, out.trajectories, out.chosen_index, camera, out.costs, out.safe_stop)
     bev = draw_bev(out.trajectories, out.chosen_index, safe_stop=out.safe_stop)
-    return draw_panel(drawn, step_lines(step, out.stamp, out), bev)
+    return draw_panel(drawn, step_lines(step, out.stamp - t0, out), bev)
 
 
 def image_strip(frames: Sequence[np.ndarray], columns: int = 4, tile_width: int = 480) -> np.ndarray:
