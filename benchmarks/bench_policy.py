@@ -37,7 +37,6 @@ this one run. Shared machines: the 1-minute load average at start and end is rec
 from __future__ import annotations
 
 import argparse
-import copy
 import gc
 import json
 import os
@@ -45,19 +44,19 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
-from framework.helpers import compose_config  # noqa: E402
-
-from mammoth.models.builder import build_policy  # noqa: E402
-from mammoth.navigation.config import load_navigation_config  # noqa: E402
-from mammoth.navigation.navigator import Navigator  # noqa: E402
+from framework.helpers import compose_config
+from mammoth.models.builder import build_policy
+from mammoth.navigation.config import load_navigation_config
+from mammoth.navigation.navigator import Navigator
 
 POINTS = 48_000
 DEVICE = torch.device("cpu")
@@ -427,7 +426,7 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
     def segment_fn(xx, i, g):
         """Requested-change prototype: sort once, then one matmul per expert on its contiguous segment (no
         padding to the largest expert, so the work is exactly top_k / num_experts of dense)."""
-        t_, k_ = i.shape
+        k_ = i.shape[1]
         flat = i.reshape(-1)
         order = torch.argsort(flat, stable=True)
         tok = torch.div(order, k_, rounding_mode="floor")

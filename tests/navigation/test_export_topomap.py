@@ -67,7 +67,7 @@ def test_planner_follows_route_on_synthetic_distances():
     closest, steps = [], 0
     while steps < 200:
         steps += 1
-        plan = planner.step(lambda window: np.abs(np.asarray(window) - position) * 4.0 + rng.uniform(0, 0.3, len(window)))
+        plan = planner.step(lambda window, position=position: np.abs(np.asarray(window) - position) * 4.0 + rng.uniform(0, 0.3, len(window)))
         closest.append(plan.closest)
         assert plan.window[0] >= 0 and plan.window[-1] <= topo.goal_index
         assert plan.subgoal >= plan.closest

@@ -30,7 +30,7 @@ def cloud_msg(t: float, pts: np.ndarray):
 
 
 def odom_msg(t: float, v: float):
-    vec = lambda x, y, z: NS(x=x, y=y, z=z)  # noqa: E731
+    vec = lambda x, y, z: NS(x=x, y=y, z=z)
     return NS(header=_header(t), pose=NS(pose=NS(position=vec(0, 0, 0), orientation=NS(x=0, y=0, z=0, w=1))),
               twist=NS(twist=NS(linear=vec(v, 0, 0), angular=vec(0, 0, 0))))
 

@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from mammoth.navigation.navigator import Navigator  # noqa: E402
-from mammoth.navigation.topomap import TopoMap, TopoPlanner  # noqa: E402
+from mammoth.navigation.navigator import Navigator
+from mammoth.navigation.topomap import TopoMap, TopoPlanner
 
 FAST = {"world.half_extent": 10.0, "sensors.rgb.width": 64, "sensors.rgb.height": 48, "sensors.thermal.width": 64,
         "sensors.thermal.height": 48, "sensors.lidar.points_per_scan": 3000, "env.lidar_points": 1500,
@@ -32,7 +32,7 @@ def test_follow_recorded_route_in_sim(policy, nav_cfg):
         for k in range(400):
             pose = obs["pose"]
             # distance "in samples" from the current pose to every node (a stand-in for the trained head)
-            plan = planner.step(lambda w: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
+            plan = planner.step(lambda w, pose=pose: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
             if plan.reached:
                 break
             if k % 10 == 0:  # the runtime accepts the simulator's observations as they are
@@ -45,10 +45,10 @@ def test_follow_recorded_route_in_sim(policy, nav_cfg):
             target = topo.poses[min(plan.subgoal + 1, topo.goal_index), :2]
             heading = np.arctan2(*(target - pose[:2])[::-1]) - pose[2]
             heading = (heading + np.pi) % (2 * np.pi) - np.pi
-            obs, _r, term, trunc, info = env.step(np.array([0.8, 1.5 * heading], np.float32))
+            obs, _r, term, trunc, _info = env.step(np.array([0.8, 1.5 * heading], np.float32))
             if term or trunc:  # the env ends the episode at its goal: localise once more from there
                 pose = obs["pose"]
-                plan = planner.step(lambda w: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
+                plan = planner.step(lambda w, pose=pose: 4.0 * np.linalg.norm(topo.poses[w, :2] - pose[:2], axis=1) / spacing)
                 break
         assert plan is not None and plan.reached, f"stopped at node {plan.closest if plan else None} of {topo.goal_index}"
         assert np.linalg.norm(obs["pose"][:2] - topo.poses[-1, :2]) < 3.0 * spacing

@@ -250,12 +250,12 @@ class TracedBackend:
 
     @classmethod
     def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
-                    channels_last: bool = True) -> "TracedBackend":
+                    channels_last: bool = True) -> TracedBackend:
         mods, manifest = trace_policy(policy, num_samples, image_size, channels_last)
         return cls(mods, manifest)
 
     @classmethod
-    def load(cls, folder: str | Path) -> "TracedBackend":
+    def load(cls, folder: str | Path) -> TracedBackend:
         folder = Path(folder)
         manifest = json.loads((folder / "manifest.json").read_text())
         mods = {p.stem: torch.jit.load(str(p), map_location="cpu") for p in folder.glob("*.pt")}

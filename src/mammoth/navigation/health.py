@@ -17,8 +17,9 @@ staleness at every step (:meth:`SensorHealth.assess`).
 from __future__ import annotations
 
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 

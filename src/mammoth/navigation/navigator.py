@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict, deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 import cv2
 import numpy as np

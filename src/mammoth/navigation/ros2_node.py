@@ -19,8 +19,9 @@ import argparse
 import logging
 import math
 import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from mammoth.navigation.config import as_plain, load_navigation_config
 from mammoth.navigation.navigator import Navigator, NavigatorOutput
@@ -166,10 +167,10 @@ def main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover - needs 
     args, ros_args = ap.parse_known_args(argv)
     try:
         import rclpy
+        from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Odometry, Path
         from rclpy.node import Node
         from rclpy.qos import qos_profile_sensor_data
-        from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import CompressedImage, Image, PointCloud2
     except ImportError as err:
         print(f"mammoth-ros2 needs a ROS 2 environment (rclpy): {err}", file=sys.stderr)

@@ -15,9 +15,10 @@ odometry when the bag has it), from a simulator route (:meth:`TopoMap.from_route
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -50,17 +51,17 @@ class TopoMap:
         np.savez_compressed(path, images=self.images, **extra)
 
     @classmethod
-    def load(cls, path: str | Path) -> "TopoMap":
+    def load(cls, path: str | Path) -> TopoMap:
         z = np.load(path, allow_pickle=False)
         return cls(z["images"], z["poses"] if "poses" in z else None, z["stamps"] if "stamps" in z else None)
 
     @classmethod
-    def from_route(cls, route: Any) -> "TopoMap":
+    def from_route(cls, route: Any) -> TopoMap:
         """From a simulator :class:`mammoth.sim.env.Route` (its nodes are already spaced along the path)."""
         return cls(np.asarray(route.rgb), np.asarray(route.poses, dtype=np.float64))
 
     @classmethod
-    def from_bag(cls, bag: str | Path, source: Any = "sim", spacing_s: float = 1.0, image_size: int | None = 96) -> "TopoMap":
+    def from_bag(cls, bag: str | Path, source: Any = "sim", spacing_s: float = 1.0, image_size: int | None = 96) -> TopoMap:
         """One RGB frame every ``spacing_s`` seconds of a recorded run (poses from its odometry if present)."""
         from mammoth.data.bags import decoders as dec
         from mammoth.data.bags.reader import iter_raw, open_bag

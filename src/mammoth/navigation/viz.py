@@ -9,8 +9,9 @@ left by ``yaw_deg``. Camera axes follow OpenCV (x right, y down, z along the opt
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -36,12 +37,12 @@ class PinholeCamera:
     yaw_deg: float = 0.0
 
     @classmethod
-    def from_config(cls, cfg: Mapping[str, Any]) -> "PinholeCamera":
+    def from_config(cls, cfg: Mapping[str, Any]) -> PinholeCamera:
         c = dict(cfg)
         c["position"] = tuple(float(v) for v in c.get("position", (0.0, 0.0, 1.0)))
         return cls(**c)
 
-    def scaled(self, width: int, height: int) -> "PinholeCamera":
+    def scaled(self, width: int, height: int) -> PinholeCamera:
         """The same camera for an image of another size (intrinsics scale with the resolution)."""
         sx, sy = width / self.width, height / self.height
         return PinholeCamera(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy,
