@@ -1,0 +1,37 @@
+# Config of `mammoth-eval` (closed-loop evaluation in held-out simulator worlds).
+defaults:
+  - _self_
+  - paths: default
+  - navigation: default
+  - optional local: default
+
+checkpoint: ???              # a mammoth training checkpoint (its EMA weights drive)
+experiment_name: null        # default: the run folder of the checkpoint
+table: null                  # results group (W&B group too): table1 ... table4
+scale_label: smoke           # written into the results so the report labels small-scale numbers
+task: explore                # explore (CR, UB) | nav (SR along an expert route)
+lighting: day                # day | night
+missing: []                  # sensors that produce nothing, e.g. [rgb] or [thermal,lidar]
+degraded: {}                 # simulator fault specs, e.g. {lidar: {mode: noise, std: 0.1}}
+switches: []                 # mid-run faults, e.g. [{at_s: 30, modality: rgb, mode: missing}]
+worlds: 3                    # held-out test worlds per condition (paper: 5 environments)
+world_offset: 0
+biome: null                  # null: the test split's biome cycle (cluttered forest, leafy, clear trail)
+minutes: 2.0                 # autonomous minutes per exploration run (paper: 40 per condition, 12 for ablations)
+nav_max_seconds: 120.0       # time limit of a navigation run
+seed: 0
+strip_frames: 6              # camera frames in each run's strip.png (0: none)
+sim_overrides: {}            # simulator config overrides (conf/sim/default.yaml keys)
+reuse: true                  # keep finished runs (run.json) instead of driving them again
+results_dir: ${paths.root_dir}/results/${scale_label}
+wandb: false                 # also log the summary to W&B (job_type=eval, group=table)
+wandb_offline: true
+
+hydra:
+  run:
+    dir: ${paths.root_dir}/outputs/eval/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.root_dir}/multirun/eval/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:job.num}
+  job:
+    chdir: false

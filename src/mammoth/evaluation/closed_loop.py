@@ -1,0 +1,241 @@
+"""Closed-loop evaluation: a checkpoint drives the Navigator in held-out simulator worlds.
+
+One *run* is one world under one *condition* (lighting, missing or degraded sensors, task). Exploration
+runs drive for a fixed number of autonomous minutes and report CR and UB; navigation runs follow a
+topological map of goal images recorded by the expert and report whether the goal was reached (SR).
+Metrics come from privileged simulator state (:mod:`mammoth.sim.metrics` defines them precisely).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from mammoth.data.batch import MODALITIES
+from mammoth.training.callbacks import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+SENSOR_MODALITIES = MODALITIES  # what a condition may switch off: rgb, thermal, lidar, velocity
+
+
+@dataclass
+class Condition:
+    """What the robot faces in a run.
+
+    Args:
+        task: ``explore`` (undirected exploration) or ``nav`` (visual-goal navigation).
+        night: low ambient light (RGB darkens and gets noisy; thermal and LiDAR do not care).
+        missing: modalities whose sensor produces nothing for the whole run.
+        degraded: simulator fault specs per modality, e.g. ``{"lidar": {"mode": "noise", "std": 0.1}}``.
+        switches: mid-run changes, e.g. ``[{"at_s": 30, "modality": "rgb", "mode": "missing"}]``.
+    """
+
+    task: str = "explore"
+    night: bool = False
+    missing: list[str] = field(default_factory=list)
+    degraded: dict[str, Any] = field(default_factory=dict)
+    switches: list[dict[str, Any]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.task not in ("explore", "nav"):
+            raise ValueError(f"condition.task must be 'explore' or 'nav', got {self.task!r}")
+        for m in [*self.missing, *self.degraded]:
+            if m not in SENSOR_MODALITIES:
+                raise ValueError(f"condition names unknown modality {m!r}; allowed {list(SENSOR_MODALITIES)}")
+        self.missing = sorted(set(self.missing))
+
+    @property
+    def key(self) -> str:
+        """Stable file-name key, e.g. ``explore-night-missing_lidar+rgb``."""
+        parts = [self.task, "night" if self.night else "day"]
+        parts.append("missing_" + "+".join(self.missing) if self.missing else "all")
+        if self.degraded:
+            parts.append("degraded_" + "+".join(sorted(self.degraded)))
+        if self.switches:
+            parts.append(f"switches{len(self.switches)}")
+        return "-".join(parts)
+
+    def faults(self) -> dict[str, Any]:
+        """The simulator fault spec: a missing modality's sensor yields nothing (velocity is odometry)."""
+        spec: dict[str, Any] = dict(self.degraded)
+        for m in self.missing:
+            spec[m] = "missing"
+        return spec
+
+
+def load_policy(checkpoint: str | Path, device: str = "cpu"):
+    """The EMA policy of a mammoth checkpoint (the checkpoint carries its own model config)."""
+    from mammoth.training.module import MammothModule
+
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    module = MammothModule.load_from_checkpoint(str(path), map_location=device, weights_only=False)
+    policy = module.eval_policy.eval().to(device)
+    return policy, module.hparams
+
+
+def _feed(navigator, obs: Mapping[str, np.ndarray], now: float) -> None:
+    """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
+    mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
+    for m in navigator.modalities:
+        if not mask.get(m, 0):
+            continue
+        data = obs[m]
+        if m == "lidar":
+            data = data[np.linalg.norm(data[:, :3], axis=1) > 0]  # rows without a return are zeros
+        elif m == "velocity":
+            data = float(data[0])
+        navigator.observe(m, now, data)
+
+
+def _waypoints_for_env(chosen: np.ndarray, n: int) -> np.ndarray:
+    """The env tracks ``n`` waypoints; pad by repeating the last one (a policy horizon may differ)."""
+    if chosen.shape[0] >= n:
+        return chosen[:n].astype(np.float32)
+    return np.concatenate([chosen, np.repeat(chosen[-1:], n - chosen.shape[0], 0)]).astype(np.float32)
+
+
+def sim_camera(rgb_cfg: Any):
+    """The pinhole model of the simulator's RGB camera (for drawing trajectories on its images)."""
+    from mammoth.navigation.viz import PinholeCamera
+
+    w, h = int(rgb_cfg.width), int(rgb_cfg.height)
+    f = (h / 2) / np.tan(np.radians(float(rgb_cfg.fovy)) / 2)
+    return PinholeCamera(width=w, height=h, fx=f, fy=f, cx=w / 2, cy=h / 2, position=tuple(rgb_cfg.pos), pitch_deg=0.0)
+
+
+def drive(
+    policy: Any,
+    nav_cfg: Mapping[str, Any],
+    condition: Condition,
+    world_index: int,
+    out_dir: str | Path,
+    *,
+    minutes: float,
+    nav_max_seconds: float,
+    biome: str | None = None,
+    seed: int = 0,
+    strip_frames: int = 6,
+    sim_overrides: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Drive one run and write ``run.json``, ``map.png`` and ``strip.png`` into ``out_dir``."""
+    from mammoth.navigation.navigator import Navigator
+    from mammoth.navigation.topomap import TopoMap, TopoPlanner
+    from mammoth.navigation.viz import draw_trajectories
+    from mammoth.sim import maps
+    from mammoth.sim.env import OffRoadEnv
+    from mammoth.sim.world import split_seed
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    world_seed, world_biome = split_seed("test", world_index, None)
+    biome = biome or world_biome
+    seconds = minutes * 60.0 if condition.task == "explore" else nav_max_seconds
+    env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
+                     action="waypoint", faults=condition.faults(), episode_seconds=seconds,
+                     overrides=dict(sim_overrides or {}))
+    try:
+        obs, info = env.reset(seed=seed)
+        sim = env.sim
+        navigator = Navigator(policy, nav_cfg, seed=seed)
+        planner = None
+        if condition.task == "nav":
+            if not navigator.backend.has_goal_encoder:
+                raise ValueError("visual-goal navigation needs a policy with a goal encoder")
+            tm = nav_cfg["topomap"]
+            planner = TopoPlanner(TopoMap.from_route(env.route), int(tm["radius"]), float(tm["close_threshold"]))
+        n_wp = int(env.action_space.shape[0])
+        camera = sim_camera(env.cfg.sensors.rgb)
+        pending = sorted(condition.switches, key=lambda s: float(s["at_s"]))
+        frames: list[tuple[np.ndarray, np.ndarray]] = []
+        steps, safe_stops, masked_steps, reached = 0, 0, 0, False
+        frame_every = max(1, int(seconds / env.cfg.env.control_period / max(strip_frames, 1)))
+        while True:
+            now = float(sim.t)
+            while pending and now >= float(pending[0]["at_s"]):
+                s = pending.pop(0)
+                env.set_fault(s["modality"], s.get("mode", "missing"), **s.get("params", {}))
+            _feed(navigator, obs, now)
+            if planner is not None:
+                result, plan = navigator.step_topological(now, planner)
+            else:
+                result, plan = navigator.step(now), None
+            steps += 1
+            safe_stops += int(result.safe_stop)
+            masked_steps += int(not all(result.mask.values()))
+            action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else _waypoints_for_env(result.chosen, n_wp)
+            if strip_frames and steps % frame_every == 1:
+                image = draw_trajectories(obs["rgb"], result.trajectories, result.chosen_index, camera, result.costs,
+                                          result.safe_stop)
+                frames.append((image, obs["thermal"]))
+            obs, _, terminated, truncated, info = env.step(action)
+            reached = reached or bool(terminated)
+            if terminated or truncated:
+                break
+        summary = sim.tracker.summary()
+        record = {
+            "condition": asdict(condition), "condition_key": condition.key, "world_index": world_index,
+            "world_seed": world_seed, "biome": biome, "seed": seed, "steps": steps, "safe_stops": safe_stops,
+            "steps_with_masked_modality": masked_steps, "metrics": summary, "events": sim.tracker.events_as_dicts(),
+            "path": [[float(x), float(y)] for _, x, y in sim.tracker.path[:: max(1, len(sim.tracker.path) // 400)]],
+        }
+        if condition.task == "nav":
+            record["success"] = reached
+            record["goal"] = [float(v) for v in env.goal]
+        maps.plot_run(sim, out / "map.png", goal=env.goal, route=None if env.route is None else env.route.poses[:, :2])
+        if frames:
+            from mammoth.sim.sensors import thermal_to_uint8
+
+            rgb_row = [f[0] for f in frames]
+            th_row = [np.repeat(thermal_to_uint8(f[1])[..., None], 3, -1) for f in frames]
+            maps.save_strip([rgb_row, th_row], out / "strip.png", row_labels=["rgb + trajectories", "thermal"])
+        atomic_write_text(out / "run.json", json.dumps(record, indent=1))
+        return record
+    finally:
+        env.close()
+
+
+def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Condition-level figures: CR = collisions / autonomous minutes over all runs; UB per minute likewise;
+    SR = share of navigation runs that reached the goal."""
+    minutes = sum(r["metrics"]["autonomous_minutes"] for r in records)
+    coll = sum(r["metrics"]["collisions"] for r in records)
+    ub = sum(r["metrics"]["UB"] for r in records)
+    out = {"runs": len(records), "autonomous_minutes": minutes, "collisions": coll, "ub_events": ub,
+           "CR": coll / minutes if minutes else float("nan"), "UB": ub / minutes if minutes else float("nan"),
+           "safe_stops": sum(r["safe_stops"] for r in records), "steps": sum(r["steps"] for r in records)}
+    nav = [r for r in records if "success" in r]
+    if nav:
+        out["SR"] = float(np.mean([r["success"] for r in nav]))
+    return out
+
+
+def evaluate_condition(
+    policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out_dir: str | Path, *, worlds: Sequence[int],
+    reuse: bool = True, **drive_kw: Any,
+) -> dict[str, Any]:
+    """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``."""
+    out = Path(out_dir)
+    records = []
+    for w in worlds:
+        run_dir = out / f"world{w:03d}"
+        done = run_dir / "run.json"
+        if reuse and done.is_file():
+            records.append(json.loads(done.read_text()))
+            log.info("reusing %s", done)
+            continue
+        torch.manual_seed(drive_kw.get("seed", 0) + w)
+        records.append(drive(policy, nav_cfg, condition, w, run_dir, **drive_kw))
+    summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
+               "worlds": list(worlds)}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    return summary

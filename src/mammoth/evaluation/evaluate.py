@@ -1,0 +1,77 @@
+"""``mammoth-eval``: closed-loop evaluation of a checkpoint in held-out simulator worlds (Hydra).
+
+    mammoth-eval checkpoint=outputs/mammoth/.../checkpoints/last.ckpt lighting=night 'missing=[rgb]'
+    mammoth-eval -m checkpoint=... lighting=day,night task=explore,nav
+
+Results: ``<results_dir>/<table>/<experiment>/<condition>/world###/{run.json,map.png,strip.png}`` and a
+``summary.json`` per condition, which ``mammoth-report`` turns into the paper's tables.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy
+from mammoth.training.callbacks import atomic_write_text
+from mammoth.training.train import CONF_DIR
+
+log = logging.getLogger(__name__)
+
+
+def experiment_of(checkpoint: str) -> str:
+    """The experiment name recorded by train.py beside the checkpoint (else the run folder's name)."""
+    run_dir = Path(checkpoint).resolve().parents[1]
+    saved = run_dir / "config.yaml"
+    if saved.is_file():
+        name = OmegaConf.load(saved).get("experiment_name")
+        if name:
+            return str(name)
+    return run_dir.name
+
+
+def condition_from_config(cfg: DictConfig) -> Condition:
+    if cfg.lighting not in ("day", "night"):
+        raise ValueError(f"lighting={cfg.lighting!r}; allowed: day, night")
+    return Condition(task=str(cfg.task), night=cfg.lighting == "night", missing=list(cfg.missing),
+                     degraded=OmegaConf.to_container(cfg.degraded, resolve=True),
+                     switches=OmegaConf.to_container(cfg.switches, resolve=True))
+
+
+def run(cfg: DictConfig) -> dict:
+    """Evaluate one checkpoint under one condition; returns the condition summary."""
+    condition = condition_from_config(cfg)
+    policy, hparams = load_policy(cfg.checkpoint)
+    experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
+    out = Path(cfg.results_dir) / (cfg.table or "adhoc") / experiment / condition.key
+    nav_cfg = OmegaConf.to_container(cfg.navigation, resolve=True)
+    worlds = list(range(int(cfg.world_offset), int(cfg.world_offset) + int(cfg.worlds)))
+    summary = evaluate_condition(
+        policy, nav_cfg, condition, out, worlds=worlds, reuse=bool(cfg.reuse), minutes=float(cfg.minutes),
+        nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, seed=int(cfg.seed),
+        strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
+    )
+    summary.update({"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint),
+                    "scale": cfg.scale_label, "modalities": list(policy.modalities)})
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+    log.info("%s %s: CR %.2f/min, UB %.2f/min%s -> %s", experiment, condition.key, summary["CR"], summary["UB"],
+             f", SR {summary['SR']:.0%}" if "SR" in summary else "", out)
+    if cfg.wandb:
+        import wandb
+
+        wandb.init(project="mammoth", group=cfg.table or experiment, job_type="eval", name=f"{experiment}/{condition.key}",
+                   mode="offline" if cfg.wandb_offline else "online", dir=str(out),
+                   tags=[f"experiment={experiment}", f"condition={condition.key}", f"scale={cfg.scale_label}"],
+                   config={"condition": condition.key, "experiment": experiment})
+        wandb.log({k: v for k, v in summary.items() if isinstance(v, (int, float))})
+        wandb.finish()
+    return summary
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
+def main(cfg: DictConfig) -> float:
+    return float(run(cfg)["CR"])

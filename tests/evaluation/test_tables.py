@@ -1,0 +1,58 @@
+"""A miniature `make table2`: train (tiny, synthetic), drive every condition in the simulator, report."""
+
+import json
+import re
+
+import pytest
+
+from mammoth.evaluation.closed_loop import Condition, aggregate
+from mammoth.evaluation.tables import run_table, table_specs
+
+from framework.helpers import small_model_overrides
+
+
+def test_table_specs_cover_the_papers_rows():
+    specs = table_specs()
+    assert len(specs["table1"].experiments) == 8 and len(specs["table4"].experiments) == 8
+    t2 = {label for label, _ in specs["table2"].conditions}
+    assert t2 == {"rgb", "thermal", "lidar", "velocity", "none"}
+    t3 = {label: c.missing for label, c in specs["table3"].conditions if not c.night}
+    assert t3["rgb"] == ["lidar", "thermal", "velocity"] and t3["all"] == []
+
+
+def test_condition_validation_and_keys():
+    assert Condition(missing=["rgb", "lidar"], night=True).key == "explore-night-missing_lidar+rgb"
+    with pytest.raises(ValueError, match="sonar"):
+        Condition(missing=["sonar"])
+    with pytest.raises(ValueError, match="task"):
+        Condition(task="fly")
+
+
+def test_aggregate_pools_minutes():
+    recs = [{"metrics": {"autonomous_minutes": 1.0, "collisions": 1, "UB": 2}, "safe_stops": 0, "steps": 4},
+            {"metrics": {"autonomous_minutes": 3.0, "collisions": 1, "UB": 0}, "safe_stops": 1, "steps": 4,
+             "success": True}]
+    a = aggregate(recs)
+    assert a["CR"] == 0.5 and a["UB"] == 0.5 and a["SR"] == 1.0
+
+
+@pytest.mark.slow
+def test_miniature_table2_end_to_end(tmp_path):
+    train = ["data=synthetic", "data.batch_size=2", "data.points_per_scan=32", "trainer.max_steps=2",
+             "trainer.limit_val_batches=1", "logger=none", "callbacks.lr_monitor=null", *small_model_overrides()]
+    ev = {"worlds": 1, "minutes": 0.05, "strip_frames": 2,
+          "sim_overrides": {"env.lidar_points": 1000, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
+                            "sensors.thermal.width": 64, "sensors.thermal.height": 48}}
+    index = run_table("table2", tmp_path, "smoke", train, ev)
+    text = index.read_text()
+    assert "SMOKE SCALE" in text
+    rows = {m.group(1): m.group(2) for m in re.finditer(r"^\| (rgb|thermal|lidar|velocity|none) \| (.*) \|$", text, re.M)}
+    assert set(rows) == {"rgb", "thermal", "lidar", "velocity", "none"}
+    # every cell is computed from the run summaries: check one against its summary.json
+    s = json.loads((tmp_path / "results/smoke/table2/mammoth/explore-night-missing_lidar/summary.json").read_text())
+    assert rows["lidar"].split(" | ")[2].startswith(f"{s['CR']:.2f} (0.90)")
+    assert (index.parent / "table2_bars.png").stat().st_size > 0
+    # a rerun reuses the trained model and every finished run
+    before = (tmp_path / "runs/smoke/mammoth/metrics.json").stat().st_mtime
+    run_table("table2", tmp_path, "smoke", train, ev)
+    assert (tmp_path / "runs/smoke/mammoth/metrics.json").stat().st_mtime == before
