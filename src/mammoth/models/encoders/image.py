@@ -32,12 +32,12 @@ def _load_local_weights(net: nn.Module, path: str | Path) -> None:
     if not features:
         raise PretrainedWeightsError(f"{path} holds no 'features.*' tensors: not an EfficientNet-B0 state dict")
     first = "0.0.weight"
-    target = net.state_dict()[first]
+    target = net.features.state_dict()[first]
     if first in features and features[first].shape[1] != target.shape[1]:
         # Adapt the stem to a different channel count: average over the pretrained RGB filters and tile.
         w = features[first].mean(dim=1, keepdim=True)
         features[first] = w.repeat(1, target.shape[1], 1, 1) * (3.0 / target.shape[1])
-    missing, unexpected = net.load_state_dict(features, strict=False)
+    missing, unexpected = net.features.load_state_dict(features, strict=False)
     if missing or unexpected:
         raise PretrainedWeightsError(f"{path} does not fit EfficientNet-B0: missing {missing[:3]}, unexpected {unexpected[:3]}")
 
