@@ -5,7 +5,7 @@ SCALE   ?= smoke
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 
-.PHONY: install test test-fast bench demo lint clean
+.PHONY: install test test-fast bench demo lint clean table1 table2 table3 table4 tables
 
 install: .venv/.installed
 
@@ -24,7 +24,19 @@ test-fast: install
 	$(PY) -m pytest -n 2 -m "not slow" tests
 
 bench: install
-	$(PY) -m benchmarks.run
+	$(PY) benchmarks/run.py
+
+# Paper tables: train what each needs (reusing finished runs), drive it in closed loop, write report/$(SCALE)/.
+# SCALE=smoke (default; minutes on 2 CPU cores, same code path) or SCALE=paper (20 epochs, batch 100, GPU).
+table1 table2 table3 table4: install
+	$(PY) -m mammoth.evaluation.tables $@ --scale $(SCALE)
+
+tables: install
+	$(PY) -m mammoth.evaluation.tables table1 table2 table3 table4 --scale $(SCALE)
+
+# The main job on a fresh machine: embedded simulator data -> train MAMMOTH -> closed loop day and night -> report.
+demo: install
+	$(PY) -m mammoth.evaluation.demo
 
 lint: install
 	$(PY) -m ruff check src tests

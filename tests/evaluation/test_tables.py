@@ -40,7 +40,7 @@ def test_aggregate_pools_minutes():
 def test_miniature_table2_end_to_end(tmp_path):
     train = ["data=synthetic", "data.batch_size=2", "data.points_per_scan=32", "trainer.max_steps=2",
              "trainer.limit_val_batches=1", "logger=none", "callbacks.lr_monitor=null", *small_model_overrides()]
-    ev = {"worlds": 1, "minutes": 0.05, "strip_frames": 2,
+    ev = {"worlds": 1, "minutes": 0.05, "strip_frames": 2, "wandb": False,
           "sim_overrides": {"env.lidar_points": 1000, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
                             "sensors.thermal.width": 64, "sensors.thermal.height": 48}}
     index = run_table("table2", tmp_path, "smoke", train, ev)

@@ -157,7 +157,7 @@ def drive(
         camera = sim_camera(env.cfg.sensors.rgb)
         pending = sorted(condition.switches, key=lambda s: float(s["at_s"]))
         frames: list[tuple[np.ndarray, np.ndarray]] = []
-        steps, safe_stops, masked_steps, reached = 0, 0, 0, False
+        steps, safe_stops, masked_steps, reached, nonfinite = 0, 0, 0, False, 0
         frame_every = max(1, int(seconds / env.cfg.env.control_period / max(strip_frames, 1)))
         while True:
             now = float(sim.t)
@@ -173,6 +173,7 @@ def drive(
             safe_stops += int(result.safe_stop)
             masked_steps += int(not all(result.mask.values()))
             action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else _waypoints_for_env(result.chosen, n_wp)
+            nonfinite += int(not (np.isfinite(action).all() and np.isfinite(result.trajectories).all()))
             if strip_frames and steps % frame_every == 1:
                 image = draw_trajectories(obs["rgb"], result.trajectories, result.chosen_index, camera, result.costs,
                                           result.safe_stop)
@@ -185,7 +186,7 @@ def drive(
         record = {
             "condition": asdict(condition), "condition_key": condition.key, "world_index": world_index,
             "world_seed": world_seed, "biome": biome, "seed": seed, "steps": steps, "safe_stops": safe_stops,
-            "steps_with_masked_modality": masked_steps, "metrics": summary, "events": sim.tracker.events_as_dicts(),
+            "steps_with_masked_modality": masked_steps, "nonfinite_outputs": nonfinite, "metrics": summary, "events": sim.tracker.events_as_dicts(),
             "path": [[float(x), float(y)] for _, x, y in sim.tracker.path[:: max(1, len(sim.tracker.path) // 400)]],
         }
         if condition.task == "nav":
@@ -239,3 +240,16 @@ def evaluate_condition(
                "worlds": list(worlds)}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
+
+
+def log_summary_to_wandb(summary: Mapping[str, Any], out_dir: str | Path, offline: bool = True) -> None:
+    """One W&B run per (experiment, condition): ``group`` = table, ``job_type`` = eval, tags per axis."""
+    import wandb
+
+    exp, cond = summary.get("experiment", "?"), summary["condition_key"]
+    run = wandb.init(project="mammoth", group=summary.get("table") or exp, job_type="eval", name=f"{exp}/{cond}",
+                     mode="offline" if offline else "online", dir=str(out_dir), reinit=True,
+                     tags=[f"experiment={exp}", f"condition={cond}", f"scale={summary.get('scale')}"],
+                     config={"experiment": exp, "condition": cond, "scale": summary.get("scale")})
+    run.log({k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    run.finish()

@@ -16,7 +16,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy, log_summary_to_wandb
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.train import CONF_DIR
 
@@ -61,14 +61,7 @@ def run(cfg: DictConfig) -> dict:
     log.info("%s %s: CR %.2f/min, UB %.2f/min%s -> %s", experiment, condition.key, summary["CR"], summary["UB"],
              f", SR {summary['SR']:.0%}" if "SR" in summary else "", out)
     if cfg.wandb:
-        import wandb
-
-        wandb.init(project="mammoth", group=cfg.table or experiment, job_type="eval", name=f"{experiment}/{condition.key}",
-                   mode="offline" if cfg.wandb_offline else "online", dir=str(out),
-                   tags=[f"experiment={experiment}", f"condition={condition.key}", f"scale={cfg.scale_label}"],
-                   config={"condition": condition.key, "experiment": experiment})
-        wandb.log({k: v for k, v in summary.items() if isinstance(v, (int, float))})
-        wandb.finish()
+        log_summary_to_wandb(summary, out, offline=bool(cfg.wandb_offline))
     return summary
 
 

@@ -11,6 +11,7 @@ Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/las
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import subprocess
@@ -20,7 +21,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy, log_summary_to_wandb
+from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.train import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -69,8 +71,10 @@ def table_specs() -> dict[str, TableSpec]:
 FT_BASE = {"nomad_ft": "nomad", "flownav_ft": "flownav"}
 
 SCALES = {
-    "smoke": {"train": ["scale=smoke"], "eval": {"worlds": 1, "minutes": 0.5, "nav_max_seconds": 60.0}},
-    "paper": {"train": ["scale=paper", "trainer=gpu"], "eval": {"worlds": 5, "minutes": 8.0, "nav_max_seconds": 300.0}},
+    "smoke": {"train": ["scale=smoke", "trainer.limit_train_batches=20", "logger=wandb"],
+              "eval": {"worlds": 1, "minutes": 0.5, "nav_max_seconds": 60.0}},
+    "demo": {"train": ["scale=smoke", "logger=wandb"], "eval": {"worlds": 1, "minutes": 1.5, "nav_max_seconds": 60.0}},
+    "paper": {"train": ["scale=paper", "trainer=gpu", "logger=wandb"], "eval": {"worlds": 5, "minutes": 8.0, "nav_max_seconds": 300.0}},
 }
 
 
@@ -105,12 +109,13 @@ def ensure_trained(root: Path, scale: str, experiment: str, table: str, extra: l
 
 
 def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list[str] | None = None,
-              eval_overrides: dict | None = None) -> Path:
-    """Train and evaluate everything ``name`` needs, then write the report; returns the report path."""
+              eval_overrides: dict | None = None, spec: TableSpec | None = None) -> Path:
+    """Train and evaluate everything table ``name`` needs (or ``spec``, a subset of it), then write the
+    report; returns the report path."""
     from mammoth.evaluation.report import write_report
     from mammoth.navigation.config import load_navigation_config
 
-    spec = table_specs()[name]
+    spec = spec or table_specs()[name]
     ev = {**SCALES[scale]["eval"], **(eval_overrides or {})}
     nav_cfg = OmegaConf.to_container(load_navigation_config(), resolve=True)
     for exp in spec.experiments:
@@ -130,10 +135,9 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
                                          sim_overrides=ev.get("sim_overrides") or {})
             summary.update({"experiment": exp_name, "table": name, "scale": scale, "checkpoint": str(ckpt),
                             "modalities": list(policy.modalities)})
-            from mammoth.training.callbacks import atomic_write_text
-            import json
-
             atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+            if ev.get("wandb", True):
+                log_summary_to_wandb(summary, out, offline=bool(ev.get("wandb_offline", True)))
             log.info("%s | %s | %s: CR %.2f UB %.2f%s", name, exp_name, cond.key, summary["CR"], summary["UB"],
                      f" SR {summary['SR']:.0%}" if "SR" in summary else "")
     return write_report(root / "results" / scale, root / "runs" / scale, root / "report" / scale, scale=scale)

@@ -48,7 +48,9 @@ def build_logger(cfg: DictConfig):
     if cfg.logger is None or cfg.logger.get("_target_") is None:
         return False
     if cfg.logger._target_.endswith("WandbLogger"):
-        return instantiate(cfg.logger, tags=run_tags(cfg), config=OmegaConf.to_container(cfg, resolve=True))
+        logger = instantiate(cfg.logger, tags=run_tags(cfg))
+        logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
+        return logger
     return instantiate(cfg.logger)
 
 

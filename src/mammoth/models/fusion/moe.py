@@ -154,7 +154,7 @@ class SparseMoE(nn.Module):
         h = nn.functional.gelu(torch.baddbmm(self.b1.unsqueeze(1), buf, self.w1))
         y = torch.baddbmm(self.b2.unsqueeze(1), h, self.w2)
         contrib = y[expert_sorted, pos] * gates.reshape(-1)[order].unsqueeze(1).to(y.dtype)
-        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib)
+        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib.to(x.dtype))  # bf16 autocast: y may differ
 
     def experts_dense_reference(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
         """Every expert on every token, combined with the sparse gates: a slow reference for tests only."""
