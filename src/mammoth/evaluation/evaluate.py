@@ -68,3 +68,7 @@ def run(cfg: DictConfig) -> dict:
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="eval")
 def main(cfg: DictConfig) -> float:
     return float(run(cfg)["CR"])
+
+
+if __name__ == "__main__":
+    main()

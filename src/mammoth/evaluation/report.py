@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -172,7 +173,7 @@ def write_report(results_root: Path, runs_root: Path, out_dir: Path, scale: str 
         for (t, exp, cond), s in runs:
             maps = sorted(Path(s["_dir"]).glob("world*/map.png"))
             if maps:
-                rel = maps[0].resolve()
+                rel = os.path.relpath(maps[0].resolve(), out_dir.resolve())
                 gallery.append(f"[{exp} / {cond}]({rel})")
         if gallery:
             parts += ["Driven paths (top-down maps with collisions and terrain events marked): " + ", ".join(gallery), ""]
