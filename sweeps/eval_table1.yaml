@@ -4,7 +4,10 @@
 program: mammoth-eval
 method: grid
 name: eval_table1
-command: [${env}, ${program}, ${args_no_hyphens}]
+command:
+  - ${env}
+  - ${program}
+  - ${args_no_hyphens}
 parameters:
   checkpoint: {values: [runs/paper/nomad/checkpoints/last.ckpt, runs/paper/nomad_ft/checkpoints/last.ckpt,
                         runs/paper/flownav/checkpoints/last.ckpt, runs/paper/flownav_ft/checkpoints/last.ckpt,

@@ -6,7 +6,11 @@
 program: train.py
 method: grid
 name: table1
-command: [${env}, ${interpreter}, ${program}, ${args_no_hyphens}]
+command:
+  - ${env}
+  - ${interpreter}
+  - ${program}
+  - ${args_no_hyphens}
 parameters:
   experiment:
     values: [nomad, flownav, concat_fusion, modified_nomad, mammoth_no_heuristic, mammoth]

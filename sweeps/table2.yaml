@@ -5,7 +5,10 @@
 program: mammoth-eval
 method: grid
 name: table2
-command: [${env}, ${program}, ${args_no_hyphens}]
+command:
+  - ${env}
+  - ${program}
+  - ${args_no_hyphens}
 parameters:
   checkpoint: {value: runs/paper/mammoth/checkpoints/last.ckpt}
   table: {value: table2}

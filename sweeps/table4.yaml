@@ -5,7 +5,11 @@
 program: train.py
 method: grid
 name: table4
-command: [${env}, ${interpreter}, ${program}, ${args_no_hyphens}]
+command:
+  - ${env}
+  - ${interpreter}
+  - ${program}
+  - ${args_no_hyphens}
 parameters:
   experiment:
     values: [ablation/pretrained, ablation/experts_8, ablation/experts_32, ablation/top2, ablation/top8,
