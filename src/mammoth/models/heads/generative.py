@@ -20,6 +20,18 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -
     return (per_sample * w).sum() / w.sum().clamp_min(1.0)
 
 
+def sampling_noise(head: nn.Module, cond: torch.Tensor, num_samples: int, noise: torch.Tensor | None,
+                   generator: torch.Generator | None) -> torch.Tensor:
+    """All the noise one sampling run consumes, ``[head.noise_shape_steps, B*S, T, C]``: the given tensor
+    (checked) or fresh draws (from ``generator`` on the CPU when one is given, for reproducibility)."""
+    shape = (head.noise_shape_steps, cond.shape[0] * num_samples, head.horizon, head.action_dim)
+    if noise is None:
+        return torch.randn(shape, generator=generator, device=cond.device if generator is None else "cpu").to(cond.device)
+    if tuple(noise.shape) != shape:
+        raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape}")
+    return noise
+
+
 class DDPMHead(nn.Module):
     """Conditional DDPM over action sequences with epsilon prediction.
 
@@ -93,9 +105,7 @@ class DDPMHead(nn.Module):
     ) -> torch.Tensor:
         """Draw ``num_samples`` action sequences per condition row -> ``[B, S, T, C]`` (normalised)."""
         b = cond.shape[0]
-        shape = (self.noise_shape_steps, b * num_samples, self.horizon, self.action_dim)
-        if noise is None:
-            noise = torch.randn(shape, generator=generator, device=cond.device if generator is None else "cpu").to(cond.device)
+        noise = sampling_noise(self, cond, num_samples, noise, generator)
         cond = cond.repeat_interleave(num_samples, dim=0)
         x = noise[0]
         for i, t in enumerate(range(self.steps - 1, -1, -1)):
@@ -141,9 +151,7 @@ class FlowMatchingHead(nn.Module):
         generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         b = cond.shape[0]
-        shape = (1, b * num_samples, self.horizon, self.action_dim)
-        if noise is None:
-            noise = torch.randn(shape, generator=generator, device=cond.device if generator is None else "cpu").to(cond.device)
+        noise = sampling_noise(self, cond, num_samples, noise, generator)
         cond = cond.repeat_interleave(num_samples, dim=0)
         x, dt = noise[0], 1.0 / self.steps
         for i in range(self.steps):
