@@ -9,5 +9,5 @@ val_size: 8
 image_size: 96
 points_per_scan: 256
 thermal_available: 0.5
-with_depth: true
+include_depth: true
 seed: ${seed}

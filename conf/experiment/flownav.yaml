@@ -10,3 +10,5 @@ model:
   modalities: [rgb, depth]
 trainer:
   max_epochs: 30            # paper: baselines trained 30 epochs from scratch
+data:
+  include_depth: true       # the depth key (zeros where a dataset has none; see README)

@@ -12,10 +12,10 @@ mask_history_on_fault: true
 
 health:
   # A modality's newest observation older than this (s) at step time is stale -> masked.
-  max_age_s: {rgb: 0.5, thermal: 0.5, lidar: 0.5, velocity: 0.5}
+  max_age_s: {rgb: 0.5, thermal: 0.5, lidar: 0.5, velocity: 0.5, depth: 0.5}
   # Identical data for this many consecutive observations -> frozen driver -> masked (0 disables).
   # Velocity is exempt by default: a standing robot legitimately reports 0.0 m/s for many steps.
-  frozen_count: {rgb: 5, thermal: 5, lidar: 5, velocity: 0}
+  frozen_count: {rgb: 5, thermal: 5, lidar: 5, velocity: 0, depth: 5}
   min_lidar_points: 1          # fewer points than this after cropping counts as missing
 
 # 16-bit thermal counts -> uint8 exactly as the data pipeline does (mammoth.data.preprocess.thermal_to_u8):
@@ -24,6 +24,9 @@ thermal:
   min_kelvin: 253.15
   max_kelvin: 323.15
   counts_per_kelvin: 100.0
+
+# Depth prior (FlowNav): metres 0..depth_max_m -> 0..255, as conf/data/source/*.yaml depth_max_m.
+depth_max_m: 20.0
 
 safe_stop:
   cost: 1.0                    # predicted cost reported for every waypoint of a safe stop (max = untraversable)

@@ -48,3 +48,23 @@ def test_random_faults_for_simulated_minutes(tmp_path, monkeypatch):
     assert record["nonfinite_outputs"] == 0
     assert record["steps_with_masked_modality"] > 0  # the faults really reached the runtime
     assert np.isfinite(record["metrics"]["CR"])
+
+
+@pytest.mark.slow
+def test_flownav_drives_with_the_simulators_depth(tmp_path, monkeypatch):
+    """FlowNav's depth-prior token is fed from the simulator's depth camera in closed loop."""
+    torch.manual_seed(0)
+    policy = build_policy(compose_config(["experiment=flownav", *small_model_overrides()]).model).eval()
+    seen = []
+    real_step = Navigator.step
+
+    def spy(self, now, noise=None):
+        out = real_step(self, now, noise)
+        seen.append(out.mask)
+        return out
+
+    monkeypatch.setattr(Navigator, "step", spy)
+    record = drive(policy, dict(load_navigation_config()), Condition(), 0, tmp_path, minutes=0.05,
+                   nav_max_seconds=0.0, strip_frames=0, sim_overrides=SMALL_SIM)
+    assert record["steps"] >= 5 and record["nonfinite_outputs"] == 0
+    assert any(m["depth"] for m in seen[1:]), "the depth modality was never used"

@@ -31,5 +31,5 @@ def small_model_overrides() -> list[str]:
 
 
 def synthetic_batch(size: int = 4, seed: int = 0, context: int = 4, horizon: int = 8, **kw) -> dict[str, torch.Tensor]:
-    ds = SyntheticNavigationDataset(size, context, horizon, seed=seed, with_depth=True, points_per_scan=64, **kw)
+    ds = SyntheticNavigationDataset(size, context, horizon, seed=seed, include_depth=True, points_per_scan=64, **kw)
     return collate([ds[i] for i in range(size)])

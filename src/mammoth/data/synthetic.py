@@ -28,12 +28,12 @@ class SyntheticNavigationDataset(Dataset):
         image_size: int = 96,
         points_per_scan: int = 256,
         thermal_available: float = 1.0,
-        with_depth: bool = False,
+        include_depth: bool = False,
         seed: int = 0,
         step_m: float = 0.2,
     ) -> None:
         self.size, self.k, self.t, self.hw = size, context, horizon, image_size
-        self.points, self.thermal_available, self.with_depth = points_per_scan, thermal_available, with_depth
+        self.points, self.thermal_available, self.include_depth = points_per_scan, thermal_available, include_depth
         self.seed, self.step_m = seed, step_m
 
     def __len__(self) -> int:
@@ -67,7 +67,7 @@ class SyntheticNavigationDataset(Dataset):
             "distance": torch.tensor(float(rng.integers(0, 21)), dtype=torch.float32),
             "action_valid": torch.tensor(bool(rng.uniform() < 0.9)),
         }
-        if self.with_depth:
+        if self.include_depth:
             sample["depth"] = torch.from_numpy(rng.integers(0, 256, (k, 1, hw, hw), dtype=np.uint8))
         return sample
 
@@ -86,12 +86,12 @@ class SyntheticDataModule(L.LightningDataModule):
         image_size: int = 96,
         points_per_scan: int = 256,
         thermal_available: float = 1.0,
-        with_depth: bool = False,
+        include_depth: bool = False,
         seed: int = 0,
     ) -> None:
         super().__init__()
         kw = dict(context=context, horizon=horizon, image_size=image_size, points_per_scan=points_per_scan,
-                  thermal_available=thermal_available, with_depth=with_depth)
+                  thermal_available=thermal_available, include_depth=include_depth)
         self.train_set = SyntheticNavigationDataset(train_size, seed=seed, **kw)
         self.val_set = SyntheticNavigationDataset(val_size, seed=seed + 1, **kw)
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed

@@ -87,6 +87,10 @@ def _feed(navigator, obs: Mapping[str, np.ndarray], now: float) -> None:
     """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
     mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
     for m in navigator.modalities:
+        if m == "depth":  # rendered from the RGB camera; it has no availability flag of its own
+            if mask["rgb"] and "depth" in obs:
+                navigator.observe(m, now, obs["depth"].astype(np.float32))
+            continue
         if not mask.get(m, 0):
             continue
         data = obs[m]
@@ -142,7 +146,7 @@ def drive(
     seconds = minutes * 60.0 if condition.task == "explore" else nav_max_seconds
     env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
                      action="waypoint", faults=condition.faults(), episode_seconds=seconds,
-                     overrides=dict(sim_overrides or {}))
+                     overrides=dict(sim_overrides or {}), depth="depth" in policy.modalities)
     try:
         obs, info = env.reset(seed=seed)
         sim = env.sim

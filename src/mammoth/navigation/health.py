@@ -88,6 +88,12 @@ def validate_raw(modality: str, data: Any, min_points: int = 1) -> tuple[str, st
         if data.dtype == np.float32 and not np.isfinite(data).all():
             return NON_FINITE, "thermal has non-finite pixels"
         return OK, ""
+    if modality == "depth":
+        if data.ndim != 2 or data.dtype not in (np.float32, np.uint16) or min(data.shape) < 1:
+            return BAD_SHAPE, f"depth must be HxW float32 metres or uint16 millimetres, got {data.shape} {data.dtype}"
+        if data.dtype == np.float32 and not np.isfinite(data).all():
+            return NON_FINITE, "depth has non-finite pixels"
+        return OK, ""
     if modality == "lidar":
         if data.ndim != 2 or data.shape[1] != 4:
             return BAD_SHAPE, f"lidar must be (N, 4) x, y, z, intensity, got {data.shape}"

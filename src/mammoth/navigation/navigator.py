@@ -36,8 +36,8 @@ from mammoth.models.policy import MammothPolicy
 from mammoth.navigation.config import as_plain
 from mammoth.navigation.health import OK, HealthReport, SensorHealth, validate_raw
 
-PERCEPTION = ("rgb", "thermal", "lidar")
-RUNTIME_MODALITIES = MODALITIES  # rgb, thermal, lidar, velocity: what the runtime accepts
+PERCEPTION = ("rgb", "thermal", "lidar", "depth")
+RUNTIME_MODALITIES = (*MODALITIES, "depth")  # rgb, thermal, lidar, velocity + FlowNav's depth prior
 
 
 # ------------------------------------------------------------------------------------------ preprocessing
@@ -51,6 +51,14 @@ def resize_image(img: np.ndarray, size: int) -> np.ndarray:
 def prepare_rgb(img: np.ndarray, size: int) -> np.ndarray:
     """HxWx3 uint8 RGB -> ``[3, size, size]`` uint8."""
     return np.ascontiguousarray(resize_image(img, size).transpose(2, 0, 1))
+
+
+def prepare_depth(img: np.ndarray, size: int, max_m: float) -> np.ndarray:
+    """HxW float32 metres (or uint16 millimetres) -> ``[1, size, size]`` uint8, 0..max_m -> 0..255 as the data
+    pipeline stores depth (:func:`mammoth.data.preprocess.depth_to_u8`)."""
+    d = img.astype(np.float32) / (1000.0 if img.dtype == np.uint16 else 1.0)
+    u8 = np.clip(d / max_m * 255.0, 0, 255).astype(np.uint8)
+    return resize_image(u8, size)[None]
 
 
 def prepare_thermal(img: np.ndarray, size: int, norm: ThermalNormalisation) -> np.ndarray:
@@ -221,6 +229,7 @@ class Navigator:
         self.health = SensorHealth(h["max_age_s"], h["frozen_count"], int(h.get("min_lidar_points", 1)))
         self.thermal_norm = ThermalNormalisation(**{k: float(v) for k, v in cfg["thermal"].items()})
         self.safe_cost = float(cfg["safe_stop"]["cost"])
+        self.depth_max_m = float(cfg.get("depth_max_m", 20.0))
         self.generator = torch.Generator().manual_seed(seed)
         self.reset()
 
@@ -261,6 +270,9 @@ class Navigator:
             return torch.from_numpy(arr), arr
         if modality == "thermal":
             arr = prepare_thermal(np.asarray(data), s, self.thermal_norm)
+            return torch.from_numpy(arr), arr
+        if modality == "depth":
+            arr = prepare_depth(np.asarray(data), s, self.depth_max_m)
             return torch.from_numpy(arr), arr
         if modality == "lidar":
             arr = np.ascontiguousarray(data, dtype=np.float32)
@@ -377,13 +389,16 @@ class Navigator:
             "velocity": torch.zeros(1, K, 1),
             "available": torch.zeros(1, len(MODALITIES), K, dtype=torch.bool),
         }
+        if "depth" in self.modalities:
+            batch["depth"] = torch.zeros(1, K, 1, s, s, dtype=torch.uint8)
         pts, frames = [torch.zeros(0, 4)], [torch.zeros(0, dtype=torch.long)]
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
                 if oid is None or not keep[r, k]:
                     continue
                 t = self._frames[oid]
-                batch["available"][0, MODALITIES.index(m), k] = True
+                if m in MODALITIES:  # depth has no availability row; the keep mask passed to predict rules
+                    batch["available"][0, MODALITIES.index(m), k] = True
                 if m == "lidar":
                     pts.append(t)
                     frames.append(torch.full((t.shape[0],), k, dtype=torch.long))
