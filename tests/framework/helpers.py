@@ -8,7 +8,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-from mammoth.data.batch import collate
+from mammoth.data.dataset import collate
 from mammoth.data.synthetic import SyntheticNavigationDataset
 from mammoth.training.train import CONF_DIR
 

@@ -12,6 +12,7 @@ import torch
 from framework.helpers import compose_config, small_model_overrides
 from mammoth.data.bags.writer import BagWriter
 from mammoth.data.sources import load_source
+from mammoth.training.module import load_eval_policy
 from mammoth.navigation import replay as replay_mod
 from mammoth.navigation.viz import PinholeCamera
 
@@ -69,7 +70,7 @@ def test_replay_writes_png_strip_with_trajectories(checkpoint, bag, tmp_path, ca
 
 
 def test_replay_mp4_with_modality_subset(checkpoint, bag, tmp_path):
-    policy = replay_mod.load_policy(checkpoint)
+    policy = load_eval_policy(checkpoint)
     out = tmp_path / "run.mp4"
     res = replay_mod.replay(policy, bag, out, modalities=["rgb", "velocity"], max_steps=6)
     assert res.steps == 6 and out.stat().st_size > 1000
@@ -82,7 +83,7 @@ def test_replay_mp4_with_modality_subset(checkpoint, bag, tmp_path):
 
 
 def test_replay_lidar_only_and_all_missing(checkpoint, bag, tmp_path):
-    policy = replay_mod.load_policy(checkpoint)
+    policy = load_eval_policy(checkpoint)
     res = replay_mod.replay(policy, bag, tmp_path / "l.png", modalities=["lidar"], max_steps=3)
     assert res.safe_stops == 0
     res = replay_mod.replay(policy, bag, tmp_path / "v.png", modalities=["velocity"], max_steps=3)

@@ -91,29 +91,3 @@ def validate_batch(batch: Mapping[str, torch.Tensor], context: int, horizon: int
     if frames.numel() and (int(frames.min()) < 0 or int(frames.max()) >= b * context):
         raise BatchError(f"batch['lidar_frame'] must lie in [0, {b * context}), got {int(frames.max())}")
 
-
-def collate(samples: list[Mapping[str, object]]) -> dict[str, torch.Tensor]:
-    """Stack per-sample dictionaries into a contract batch.
-
-    Each sample holds the batch keys without the leading ``B`` dimension, except that LiDAR comes as
-    ``lidar``: a list of ``K`` float32 ``[P_k, 4]`` tensors (one per context frame), which is flattened into
-    ``lidar_points`` with ``lidar_frame = b * K + k``.
-    """
-    if not samples:
-        raise BatchError("cannot collate an empty list of samples")
-    out: dict[str, torch.Tensor] = {}
-    skip = {"lidar"}
-    for key in samples[0]:
-        if key in skip:
-            continue
-        out[key] = torch.stack([torch.as_tensor(s[key]) for s in samples])
-    points, frames = [], []
-    k = len(samples[0]["lidar"])  # type: ignore[arg-type]
-    for b, s in enumerate(samples):
-        for j, p in enumerate(s["lidar"]):  # type: ignore[union-attr]
-            p = torch.as_tensor(p, dtype=torch.float32)
-            points.append(p)
-            frames.append(torch.full((p.shape[0],), b * k + j, dtype=torch.int64))
-    out["lidar_points"] = torch.cat(points) if points else torch.zeros(0, 4)
-    out["lidar_frame"] = torch.cat(frames) if frames else torch.zeros(0, dtype=torch.int64)
-    return out

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from mammoth.data.batch import MODALITIES, collate
+from mammoth.data.batch import MODALITIES
+from mammoth.data.dataset import collate
 from mammoth.training.resume import EpochSeededSampler, ResumableDataLoader
 
 

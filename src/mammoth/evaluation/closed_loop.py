@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -71,18 +70,6 @@ class Condition:
         return spec
 
 
-def load_policy(checkpoint: str | Path, device: str = "cpu"):
-    """The EMA policy of a mammoth checkpoint (the checkpoint carries its own model config)."""
-    from mammoth.training.module import MammothModule
-
-    path = Path(checkpoint)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    module = MammothModule.load_from_checkpoint(str(path), map_location=device, weights_only=False)
-    policy = module.eval_policy.eval().to(device)
-    return policy, module.hparams
-
-
 def _feed(navigator, obs: Mapping[str, np.ndarray], now: float) -> None:
     """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
     mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
@@ -93,12 +80,8 @@ def _feed(navigator, obs: Mapping[str, np.ndarray], now: float) -> None:
             continue
         if not mask.get(m, 0):
             continue
-        data = obs[m]
-        if m == "lidar":
-            data = data[np.linalg.norm(data[:, :3], axis=1) > 0]  # rows without a return are zeros
-        elif m == "velocity":
-            data = float(data[0])
-        navigator.observe(m, now, data)
+        # the Navigator drops the all-zero rows that mark LiDAR rays without a return
+        navigator.observe(m, now, float(obs[m][0]) if m == "velocity" else obs[m])
 
 
 def _waypoints_for_env(chosen: np.ndarray, n: int) -> np.ndarray:
@@ -169,10 +152,7 @@ def drive(
                 s = pending.pop(0)
                 env.set_fault(s["modality"], s.get("mode", "missing"), **s.get("params", {}))
             _feed(navigator, obs, now)
-            if planner is not None:
-                result, plan = navigator.step_topological(now, planner)
-            else:
-                result, plan = navigator.step(now), None
+            result = navigator.step_topological(now, planner)[0] if planner is not None else navigator.step(now)
             steps += 1
             safe_stops += int(result.safe_stop)
             masked_steps += int(not all(result.mask.values()))
@@ -226,9 +206,10 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 def evaluate_condition(
     policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out_dir: str | Path, *, worlds: Sequence[int],
-    reuse: bool = True, **drive_kw: Any,
+    reuse: bool = True, meta: Mapping[str, Any] | None = None, **drive_kw: Any,
 ) -> dict[str, Any]:
-    """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``."""
+    """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``, which also
+    holds ``meta`` (experiment, table, scale, checkpoint ...)."""
     out = Path(out_dir)
     records = []
     for w in worlds:
@@ -241,7 +222,7 @@ def evaluate_condition(
         torch.manual_seed(drive_kw.get("seed", 0) + w)
         records.append(drive(policy, nav_cfg, condition, w, run_dir, **drive_kw))
     summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
-               "worlds": list(worlds)}
+               "worlds": list(worlds), "modalities": list(policy.modalities), **dict(meta or {})}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
 

@@ -9,15 +9,14 @@ Results: ``<results_dir>/<table>/<experiment>/<condition>/world###/{run.json,map
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy, log_summary_to_wandb
-from mammoth.training.callbacks import atomic_write_text
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.training.module import load_eval_policy
 from mammoth.training.train import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -45,7 +44,7 @@ def condition_from_config(cfg: DictConfig) -> Condition:
 def run(cfg: DictConfig) -> dict:
     """Evaluate one checkpoint under one condition; returns the condition summary."""
     condition = condition_from_config(cfg)
-    policy, hparams = load_policy(cfg.checkpoint)
+    policy = load_eval_policy(cfg.checkpoint)
     experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
     out = Path(cfg.results_dir) / (cfg.table or "adhoc") / experiment / condition.key
     nav_cfg = OmegaConf.to_container(cfg.navigation, resolve=True)
@@ -54,10 +53,8 @@ def run(cfg: DictConfig) -> dict:
         policy, nav_cfg, condition, out, worlds=worlds, reuse=bool(cfg.reuse), minutes=float(cfg.minutes),
         nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, seed=int(cfg.seed),
         strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
+        meta={"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint), "scale": cfg.scale_label},
     )
-    summary.update({"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint),
-                    "scale": cfg.scale_label, "modalities": list(policy.modalities)})
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     log.info("%s %s: CR %.2f/min, UB %.2f/min%s -> %s", experiment, condition.key, summary["CR"], summary["UB"],
              f", SR {summary['SR']:.0%}" if "SR" in summary else "", out)
     if cfg.wandb:

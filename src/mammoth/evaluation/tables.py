@@ -11,7 +11,6 @@ Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/las
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import subprocess
@@ -21,8 +20,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from mammoth.evaluation.closed_loop import Condition, evaluate_condition, load_policy, log_summary_to_wandb
-from mammoth.training.callbacks import atomic_write_text
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.training.module import load_eval_policy
 from mammoth.training.train import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -122,7 +121,7 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
         ckpt = ensure_trained(root, scale, exp, name, list(train_overrides or []))
         if ckpt is None:
             continue
-        policy, _ = load_policy(ckpt)
+        policy = load_eval_policy(ckpt)
         exp_name = OmegaConf.load(run_dir(root, scale, exp) / "config.yaml").experiment_name
         for _, cond in spec.conditions:
             if cond.task == "nav" and policy.goal_encoder is None:
@@ -132,10 +131,9 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
             summary = evaluate_condition(policy, nav_cfg, cond, out, worlds=worlds, minutes=float(ev["minutes"]),
                                          nav_max_seconds=float(ev["nav_max_seconds"]), seed=int(ev.get("seed", 0)),
                                          strip_frames=int(ev.get("strip_frames", 6)),
-                                         sim_overrides=ev.get("sim_overrides") or {})
-            summary.update({"experiment": exp_name, "table": name, "scale": scale, "checkpoint": str(ckpt),
-                            "modalities": list(policy.modalities)})
-            atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
+                                         sim_overrides=ev.get("sim_overrides") or {},
+                                         meta={"experiment": exp_name, "table": name, "scale": scale,
+                                               "checkpoint": str(ckpt)})
             if ev.get("wandb", True):
                 log_summary_to_wandb(summary, out, offline=bool(ev.get("wandb_offline", True)))
             log.info("%s | %s | %s: CR %.2f UB %.2f%s", name, exp_name, cond.key, summary["CR"], summary["UB"],

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from mammoth.data.batch import MODALITIES
-from mammoth.data.preprocess import thermal_to_u8
+from mammoth.data.preprocess import depth_to_u8, thermal_to_u8
 from mammoth.data.sources import ThermalNormalisation
 from mammoth.models.fusion.transformer import FusionOutput
 from mammoth.models.policy import MammothPolicy
@@ -54,11 +54,9 @@ def prepare_rgb(img: np.ndarray, size: int) -> np.ndarray:
 
 
 def prepare_depth(img: np.ndarray, size: int, max_m: float) -> np.ndarray:
-    """HxW float32 metres (or uint16 millimetres) -> ``[1, size, size]`` uint8, 0..max_m -> 0..255 as the data
-    pipeline stores depth (:func:`mammoth.data.preprocess.depth_to_u8`)."""
-    d = img.astype(np.float32) / (1000.0 if img.dtype == np.uint16 else 1.0)
-    u8 = np.clip(d / max_m * 255.0, 0, 255).astype(np.uint8)
-    return resize_image(u8, size)[None]
+    """HxW float32 metres (or uint16 millimetres) -> ``[1, size, size]`` uint8, exactly as the data pipeline
+    stores depth (:func:`mammoth.data.preprocess.depth_to_u8`) before resizing."""
+    return resize_image(depth_to_u8(img, str(img.dtype), max_m), size)[None]
 
 
 def prepare_thermal(img: np.ndarray, size: int, norm: ThermalNormalisation) -> np.ndarray:

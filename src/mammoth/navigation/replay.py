@@ -35,16 +35,9 @@ from mammoth.data.sources import load_source
 from mammoth.navigation.config import as_plain, load_navigation_config
 from mammoth.navigation.navigator import Navigator
 from mammoth.navigation.viz import PinholeCamera, image_strip, render_step
+from mammoth.training.module import load_eval_policy
 
 log = logging.getLogger("mammoth.replay")
-
-
-def load_policy(checkpoint: str | Path):
-    """The EMA (else live) policy of a mammoth checkpoint, in eval mode on the CPU."""
-    from mammoth.training.module import MammothModule
-
-    module = MammothModule.load_from_checkpoint(str(checkpoint), map_location="cpu")
-    return module.eval_policy.eval()
 
 
 def decode_sensor(modality: str, msgtype: str, msg: Any) -> Any:
@@ -254,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         policy: Any = TracedBackend.load(ckpt)
     else:
-        policy = load_policy(ckpt)
+        policy = load_eval_policy(ckpt)
     goal = None
     if args.goal_image:
         g = cv2.imread(args.goal_image, cv2.IMREAD_COLOR)

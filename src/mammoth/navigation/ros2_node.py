@@ -146,9 +146,9 @@ def build_logic(checkpoint: str, cfg: Any, topomap: str | None = None) -> NodeLo
 
         policy: Any = TracedBackend.load(checkpoint)
     else:
-        from mammoth.navigation.replay import load_policy
+        from mammoth.training.module import load_eval_policy
 
-        policy = load_policy(checkpoint)
+        policy = load_eval_policy(checkpoint)
     planner = None
     if topomap:
         from mammoth.navigation.topomap import TopoMap, TopoPlanner

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+from pathlib import Path
 from typing import Any, Mapping
 
 import lightning as L
@@ -226,3 +227,12 @@ class MammothModule(L.LightningModule):
             log.warning("init_from=%s: ignoring %d unexpected keys, e.g. %s", path, len(unexpected), unexpected[:3])
         if self.ema is not None:
             self.ema.shadow.load_state_dict(self.policy.state_dict())
+
+
+def load_eval_policy(checkpoint: str | Path, device: str = "cpu") -> MammothPolicy:
+    """The EMA (else live) policy of a mammoth checkpoint in eval mode; the checkpoint carries its model config."""
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    module = MammothModule.load_from_checkpoint(str(path), map_location=device, weights_only=False)
+    return module.eval_policy.eval().to(device)
