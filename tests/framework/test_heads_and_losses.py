@@ -80,11 +80,17 @@ def test_moe_balance_loss_reaches_the_total_loss():
     terms["loss"].backward()
     router = module.policy.fusion.layers[0].ffn.router.weight
     assert router.grad is not None and router.grad.abs().sum() > 0
-    module.zero_grad()
-    # With beta = 1 the MoE term carries no weight, so only the diffusion/distance paths move the router.
-    module.hparams.loss["beta"] = 1.0
-    g1 = torch.autograd.grad(module.losses(synthetic_batch(4))["moe"], router)[0]
-    assert g1.abs().sum() > 0
+    # The total is exactly alpha*L_dist + (1-alpha)*beta*L_diff + (1-beta)*L_MoE with L_MoE = lambda_aux * aux:
+    # with the same random draws, raising lambda_aux raises the total by (1-beta) * the added MoE term.
+    batch = synthetic_batch(4)
+    torch.manual_seed(3)
+    a = module.losses(batch)
+    module.hparams.loss["lambda_aux"] = 3.0
+    torch.manual_seed(3)
+    b = module.losses(batch)
+    beta = module.hparams.loss["beta"]
+    assert torch.isclose(b["moe"], 3.0 * a["moe"], rtol=1e-5)
+    assert torch.isclose(b["loss"] - a["loss"], (1 - beta) * (b["moe"] - a["moe"]), rtol=1e-4, atol=1e-7)
 
 
 def test_training_step_skips_non_finite_loss():

@@ -55,7 +55,7 @@ def test_masked_inputs_do_not_change_the_output(policy, mask, train, seed):
     """Max abs difference exactly 0 when a masked modality's (or masked goal's) input changes."""
     policy.train(train)
     batch = synthetic_batch(3, seed=seed)
-    b, k = 3, 4
+    b = 3
     keep = policy.availability(batch).clone()
     keep[:, 1] = True  # make every modality available, then mask by the drawn pattern
     for i, m in enumerate(mask[:4]):
