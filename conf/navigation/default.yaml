@@ -40,7 +40,10 @@ topomap:
 inference:
   backend: eager               # eager | traced (frozen TorchScript components, mammoth.navigation.export)
   threads: null                # torch intra-op threads; null keeps torch's default
+  encoder_threads: 2           # encode a step's new frames + goal concurrently on this many threads (0/1: in turn)
   channels_last: true          # traced backend: convolutional encoders in channels-last (oneDNN's layout)
+  dense_head: true             # eager backend: sample with the head's exact dense-map form (DenseSampler, ~3x faster
+                               # at horizon 8); the traced backend always does. false = the training-time U-Net
   bf16: false                  # eager backend: bf16 autocast of encoders and head on CPU (needs AMX to pay off); accuracy vs fp32 in the benchmark
 
 # Pinhole camera used to draw trajectories on the image (replay / viz). Vehicle frame: x forward, y left, z up.

@@ -168,3 +168,27 @@ def test_thermal_mono16_normalised_like_the_data_pipeline(nav_cfg):
     src = load_source("sim")
     ours = prepare_thermal(img, 96, SimpleNamespace(**nav_cfg.thermal))
     assert np.array_equal(ours[0], thermal_to_u8(img, src))
+
+
+@pytest.mark.parametrize("backend", ["eager", "traced"])
+def test_encoder_threads_change_nothing(policy, nav_cfg, backend):
+    """Encoding a step's new frames and goal on worker threads gives exactly the sequential result."""
+    navs = []
+    for threads in (0, 2):
+        cfg = {**dict(nav_cfg), "inference": {**dict(nav_cfg.inference), "encoder_threads": threads, "backend": backend}}
+        navs.append(Navigator(policy, cfg))
+    assert navs[0]._pool is None and navs[1]._pool is not None
+    rngs = [np.random.default_rng(5), np.random.default_rng(5)]
+    goal = np.random.default_rng(2).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    for nav in navs:
+        nav.set_goal(goal, goal_id=7)
+    for s in range(5):
+        noise = torch.randn(navs[0].noise_shape(), generator=torch.Generator().manual_seed(s))
+        outs = []
+        for nav, rng in zip(navs, rngs):
+            feed(nav, 0.25 * s, rng, skip=("thermal",) if s == 2 else ())
+            outs.append(nav.step(0.25 * s, noise=noise))
+        assert np.array_equal(outs[0].trajectories, outs[1].trajectories)
+        assert outs[0].distance == outs[1].distance and outs[0].chosen_index == outs[1].chosen_index
+    assert navs[0].stats == navs[1].stats
+    navs[1].close()

@@ -3,15 +3,17 @@
 The policy is cut where the runtime caches: one module per frame encoder (``[1, C, 96, 96]`` uint8 image,
 ``[P, 4]`` scan or ``[1, 1]`` speed -> token), the goal encoder (current + goal image -> token), ``fuse``
 (frame tokens ``[B, M, K, D]`` + masks + goal token -> context ``[B, D]``), ``sample`` (context ``[1, D]`` +
-explicit noise -> trajectories, costs, chosen index) and ``distance``. Each is traced and frozen, saved to
+explicit noise -> trajectories, costs, chosen index; the head in its exact dense-map form,
+:class:`~mammoth.models.heads.dense_sampler.DenseSampler`) and ``distance``. Each is traced (and all but
+``sample`` frozen), saved to
 a folder with a ``manifest.json``; :class:`TracedBackend` loads them and plugs into the
 :class:`~mammoth.navigation.navigator.Navigator`, so a robot needs torch and this package only.
 
 Tracing bakes Python integers into the graph. The only data-dependent integer on the policy's path is the
-MoE's padded capacity (``int(counts.max())`` in ``SparseMoE._experts_sparse``), so ``fuse`` is traced from
-:class:`StaticFusion`, which computes the same function with a loop over experts whose token selection
-is a traced ``nonzero`` (every shape follows the data at run time; per token the expert contributions are
-accumulated in the same order as the original). Everything else is traced from the policy's own modules.
+MoE's padded capacity, which ``SparseMoE._experts_sparse`` takes as the length of a tensor so that the
+trace sizes it at run time (tested: a trace evaluated on tokens routed differently from its example
+input equals the eager fusion). ``fuse`` is traced from :class:`StaticFusion`, the fusion without the
+training-only routing statistics; everything else is traced from the policy's own modules.
 The round trip is tested: same context and noise -> same trajectories (1e-4 m) as ``policy.predict``.
 """
 
@@ -27,6 +29,7 @@ import torch
 from torch import nn
 
 from mammoth.models.fusion.moe import SparseMoE
+from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer, masked_mean
 from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
 
@@ -35,7 +38,7 @@ COMPONENTS = ("fuse", "sample", "distance")
 
 # ------------------------------------------------------------------------------------------ traceable pieces
 class StaticMoE(nn.Module):
-    """``SparseMoE`` inference with a per-expert loop instead of sort-and-pad (no baked capacity)."""
+    """``SparseMoE`` inference without the routing statistics (training-only outputs)."""
 
     def __init__(self, moe: SparseMoE) -> None:
         super().__init__()
@@ -46,13 +49,7 @@ class StaticMoE(nn.Module):
         if moe.num_routers == 1:
             router_ids = torch.zeros_like(router_ids)
         topk_idx, gates, _, _ = moe.route(x, router_ids)
-        y = torch.zeros_like(x)
-        for e in range(moe.num_experts):
-            tok, slot = (topk_idx == e).nonzero(as_tuple=True)
-            h = nn.functional.gelu(torch.addmm(moe.b1[e], x[tok], moe.w1[e]))
-            out = torch.addmm(moe.b2[e], h, moe.w2[e]) * gates[tok, slot].unsqueeze(1).to(x.dtype)
-            y = y.index_add(0, tok, out)
-        return y
+        return moe._experts_sparse(x, topk_idx, gates)
 
 
 class StaticFusion(nn.Module):
@@ -92,15 +89,17 @@ class StaticFusion(nn.Module):
 
 
 class _Sampler(nn.Module):
-    """``predict_from_context`` without the distance: context ``[1, D]`` + noise -> (traj, costs, index)."""
+    """``predict_from_context`` without the distance: context ``[1, D]`` + noise -> (traj, costs, index),
+    sampling with the head's :class:`~mammoth.models.heads.dense_sampler.DenseSampler` form."""
 
     def __init__(self, policy: MammothPolicy, num_samples: int) -> None:
         super().__init__()
         self.policy, self.num_samples = policy, num_samples
+        self.sampler = DenseSampler(policy.head, policy.horizon)
 
     def forward(self, context: torch.Tensor, noise: torch.Tensor):
         p = self.policy
-        z = p.head.sample(context, self.num_samples, noise=noise)
+        z = self.sampler(context, noise)
         waypoints, costs = p.codec.decode(z)
         if costs is None:
             costs = torch.zeros_like(waypoints[..., 0])
@@ -154,11 +153,11 @@ class _Goal(nn.Module):
         return self.enc(stacked)
 
 
-def _freeze(module: nn.Module, example: tuple) -> torch.jit.ScriptModule:
+def _freeze(module: nn.Module, example: tuple, freeze: bool = True) -> torch.jit.ScriptModule:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer and deprecation chatter; the round-trip test is the check
         traced = torch.jit.trace(module.eval(), example, check_trace=False)
-        return torch.jit.freeze(traced)
+        return torch.jit.freeze(traced) if freeze else traced
 
 
 def _example_points(n: int = 512) -> torch.Tensor:
@@ -196,7 +195,9 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
         ex = (torch.randn(2, n, k, d), torch.ones(2, n, k, dtype=torch.bool), torch.randn(2, d), torch.ones(2, dtype=torch.bool))
         mods["fuse"] = _freeze(StaticFusion(policy), ex)
         noise = torch.randn(policy.head.noise_shape_steps, num_samples, policy.horizon, policy.codec.dim)
-        mods["sample"] = _freeze(_Sampler(policy, num_samples), (torch.randn(1, d), noise))
+        # traced, not frozen: with torch 2.14 the frozen DenseSampler graph fails at run time with a wrong view
+        # shape (a freeze pass rewrites its addmm chains); traced alone it runs ~3.5x faster than the frozen U-Net
+        mods["sample"] = _freeze(_Sampler(policy, num_samples), (torch.randn(1, d), noise), freeze=False)
         mods["distance"] = _freeze(_Distance(policy), (torch.randn(2, d),))
     manifest = {
         "format": "mammoth-torchscript-v1", "modalities": list(policy.modalities), "context": k, "embed_dim": d,

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict, deque
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import SimpleNamespace
@@ -32,6 +33,7 @@ from mammoth.data.batch import MODALITIES
 from mammoth.data.preprocess import depth_to_u8, thermal_to_u8
 from mammoth.data.sources import ThermalNormalisation
 from mammoth.models.fusion.transformer import FusionOutput
+from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.policy import MammothPolicy
 from mammoth.navigation.config import as_plain
 from mammoth.navigation.health import OK, HealthReport, SensorHealth, validate_raw
@@ -66,6 +68,11 @@ def prepare_thermal(img: np.ndarray, size: int, norm: ThermalNormalisation) -> n
         img = img[:, :, 0]
     u8 = thermal_to_u8(img, SimpleNamespace(thermal=norm))  # type: ignore[arg-type]
     return resize_image(u8, size)[None]
+
+
+def _in_inference_mode(work):
+    with torch.inference_mode():  # grad mode is per thread
+        return work()
 
 
 # ------------------------------------------------------------------------------------------ outputs
@@ -126,8 +133,10 @@ def frame_batch(modality: str, frame: torch.Tensor) -> dict[str, torch.Tensor]:
 class EagerBackend:
     """The policy's own modules, called piece by piece (the reference the cache is tested against)."""
 
-    def __init__(self, policy: MammothPolicy, bf16: bool = False) -> None:
+    def __init__(self, policy: MammothPolicy, bf16: bool = False, dense_head: bool = False) -> None:
         self.policy = policy.eval()
+        # the head's exact dense-map form (mammoth.models.heads.dense_sampler); snapshots the weights now
+        self.sampler = DenseSampler(policy.head, policy.horizon) if dense_head else None
         self.modalities = list(policy.modalities)
         self.context, self.embed_dim, self.horizon = policy.context, policy.embed_dim, policy.horizon
         self.action_dim = policy.codec.dim
@@ -163,6 +172,10 @@ class EagerBackend:
 
     def sample(self, context, noise):
         p = self.policy
+        if self.sampler is not None:
+            z = self.sampler(context, noise.to(self.device))
+            waypoints, costs = p.codec.decode(z)
+            return waypoints, costs, p.rank(costs, z.shape[1], z.shape[0], z.device)
         with self._autocast():
             pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0],
                                           noise.to(self.device))
@@ -209,7 +222,8 @@ class Navigator:
                 self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]),
                                                               bool(inf.get("channels_last", True)))
             else:
-                self.backend = EagerBackend(policy, bf16=bool(inf.get("bf16", False)))
+                self.backend = EagerBackend(policy, bf16=bool(inf.get("bf16", False)),
+                                            dense_head=bool(inf.get("dense_head", False)))
             self.policy: MammothPolicy | None = policy
         else:
             self.backend, self.policy = policy, None
@@ -229,7 +243,27 @@ class Navigator:
         self.safe_cost = float(cfg["safe_stop"]["cost"])
         self.depth_max_m = float(cfg.get("depth_max_m", 20.0))
         self.generator = torch.Generator().manual_seed(seed)
+        self._pool = self._encoder_pool(int(inf.get("encoder_threads") or 0))
         self.reset()
+
+    @staticmethod
+    def _encoder_pool(workers: int) -> ThreadPoolExecutor | None:
+        """Worker threads that encode a step's new frames and goal concurrently, one intra-op thread each.
+
+        The per-frame encoders are small (EfficientNet-B0 at 96x96, PointPillars) and scale poorly over
+        intra-op threads, so running independent ones side by side uses the cores better (measured in
+        benchmarks/bench_policy.py). Results are identical: each encoder runs exactly as it would alone.
+        """
+        if workers <= 1:
+            return None
+        return ThreadPoolExecutor(workers, thread_name_prefix="mammoth-encoder", initializer=torch.set_num_threads,
+                                  initargs=(1,))
+
+    def close(self) -> None:
+        """Stop the encoder threads (if any); the Navigator must not be stepped afterwards."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     # ------------------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -321,6 +355,42 @@ class Navigator:
                 if not report.modalities[m].ok:
                     keep[r] = False
         return report, keep
+
+    def _encode_missing(self, keep: np.ndarray, goals: Sequence[tuple[int, torch.Tensor]]) -> None:
+        """Encode every kept frame and goal that is not cached yet, concurrently on the encoder threads
+        (a no-op without them: ``_frame_tokens`` / ``_goal_tokens`` then encode sequentially)."""
+        if self._pool is None:
+            return
+        jobs: list[tuple[Any, Any]] = []  # (store, work), longest work first so the threads finish together
+        for r, m in enumerate(self.modalities):
+            for k, oid in enumerate(self._rings[m]):
+                if keep[r, k] and oid not in self._tokens and all(j[0] != ("frame", oid) for j in jobs):
+                    frame = self._frames[oid]
+                    jobs.append((("frame", oid), lambda m=m, frame=frame: self.backend.encode_frame(m, frame)))
+        if goals and self.use_cache:
+            current, ckeep, cid = self._current_rgb(keep)
+            miss = [(gid, t) for gid, t in goals if (gid, cid, ckeep) not in self._goal_tokens_cache]
+            if miss:
+                stacked = torch.stack([t for _, t in miss])
+                jobs.append((("goals", [(gid, cid, ckeep) for gid, _ in miss]),
+                             lambda: self.backend.encode_goals(current, stacked, ckeep)))
+        if not jobs:
+            return
+        order = {"lidar": 0, "goals": 1}
+        jobs.sort(key=lambda j: order.get(j[0][0] if j[0][0] == "goals" else self._modality_of(j[0][1]), 2))
+        futures = [self._pool.submit(_in_inference_mode, work) for _, work in jobs]
+        for (store, _), fut in zip(jobs, futures):
+            out = fut.result()
+            if store[0] == "frame":
+                self._tokens[store[1]] = out
+                self.stats["frames_encoded"] += 1
+            else:
+                for key, tok in zip(store[1], out):
+                    self._goal_tokens_cache[key] = tok
+                self.stats["goals_encoded"] += len(store[1])
+
+    def _modality_of(self, oid: int) -> str:
+        return next(m for m in self.modalities if oid in self._rings[m])
 
     def _frame_tokens(self, keep: np.ndarray) -> torch.Tensor:
         """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere), encoding only new frames."""
@@ -425,6 +495,7 @@ class Navigator:
         timings: dict[str, float] = {}
         with torch.inference_mode():
             if self.use_cache or self.policy is None:
+                self._encode_missing(keep, [self._goal] if goal_used else [])  # type: ignore[list-item]
                 tokens = self._frame_tokens(keep)
                 t1 = time.perf_counter()
                 if goal_used:
@@ -460,8 +531,10 @@ class Navigator:
         if not self.backend.has_goal_encoder:
             raise ValueError("this policy has no goal encoder, so it cannot localise against goal images")
         with torch.inference_mode():
+            goal_list = [(gid, self._goal_tensor(gid, img)) for gid, img in goals]
+            self._encode_missing(keep, goal_list)
             tokens = self._frame_tokens(keep)
-            goal_toks = self._goal_tokens([(gid, self._goal_tensor(gid, img)) for gid, img in goals], keep)
+            goal_toks = self._goal_tokens(goal_list, keep)
             b = goal_toks.shape[0]
             context = self.backend.fuse(tokens.expand(b, -1, -1, -1), torch.from_numpy(keep)[None].expand(b, -1, -1),
                                         goal_toks, torch.ones(b, dtype=torch.bool))
@@ -495,6 +568,7 @@ class Navigator:
         if noise is None:
             noise = torch.randn(self.noise_shape(), generator=self.generator)
         with torch.inference_mode():
+            self._encode_missing(keep, [self._goal])  # type: ignore[list-item]
             tokens = self._frame_tokens(keep)
             goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
             context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([True]))

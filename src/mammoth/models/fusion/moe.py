@@ -148,8 +148,10 @@ class SparseMoE(nn.Module):
         counts = torch.bincount(expert_sorted, minlength=self.num_experts)
         starts = torch.cumsum(counts, 0) - counts
         pos = torch.arange(t * k, device=x.device) - starts[expert_sorted]
-        capacity = int(counts.max())
-        buf = x.new_zeros(self.num_experts, capacity, x.shape[1])
+        # The padded capacity is the largest group. It is taken as the length of a tensor (not int(...)), so a
+        # TorchScript trace of this method sizes the buffer at run time instead of baking the example's value.
+        slots = (torch.arange(t, device=x.device) < counts.max()).nonzero().squeeze(1)
+        buf = x.new_zeros(self.num_experts, slots.shape[0], x.shape[1])
         buf[expert_sorted, pos] = x[token_sorted]
         h = nn.functional.gelu(torch.baddbmm(self.b1.unsqueeze(1), buf, self.w1))
         y = torch.baddbmm(self.b2.unsqueeze(1), h, self.w2)
