@@ -196,11 +196,19 @@ def bench_policy_step(repeats: int, results: dict) -> None:
     mammoth, _ = make_policy([])
     nomad, _ = make_policy(["experiment=nomad"])
     cpu = DEVICE.type == "cpu"  # the traced (TorchScript) backend is the CPU/robot-computer path
-    runners = {"mammoth_cached": StepRunner(mammoth, [])}
+    # the levers one by one: dense-map head (inference.dense_head), encoder threads (inference.encoder_threads),
+    # traced + frozen components (inference.backend=traced); "eager_baseline" is the runtime before all three
+    runners = {"mammoth_cached": StepRunner(mammoth, []),
+               "mammoth_cached_eager_baseline": StepRunner(mammoth, ["inference.dense_head=false",
+                                                                     "inference.encoder_threads=0"])}
     if cpu:
         runners["mammoth_cached_traced"] = StepRunner(mammoth, ["inference.backend=traced"])
+        runners["mammoth_cached_traced_no_threads"] = StepRunner(mammoth, ["inference.backend=traced",
+                                                                           "inference.encoder_threads=0"])
     runners["mammoth_uncached"] = StepRunner(mammoth, ["cache=false"])
     runners["nomad_cached"] = StepRunner(nomad, [])
+    if cpu:
+        runners["nomad_cached_traced"] = StepRunner(nomad, ["inference.backend=traced"])
     runners["nomad_uncached"] = StepRunner(nomad, ["cache=false"])
     progress("policy step: runners built")
     out = {}
@@ -232,9 +240,11 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         pts = frames["lidar"].to(DEVICE)
         fr = torch.zeros(pts.shape[0], dtype=torch.long, device=DEVICE)
         bev = lid.bev(pts, fr, 1)
-        enc["lidar.bev_pillarise"] = stats([timed(lambda: lid.bev(pts, fr, 1)) for _ in range(5)])
-        enc["lidar.bev_dense_prototype"] = stats([timed(lambda: bev_dense(lid, pts, fr, 1)) for _ in range(5)])
-        enc["lidar.bev_dense_equal"] = bool(torch.equal(bev_dense(lid, pts, fr, 1), bev))
+        enc["lidar.bev_folded_inference"] = stats([timed(lambda: lid.bev(pts, fr, 1)) for _ in range(5)])
+        lid.training = True  # the decorated pillar net (training's), BatchNorm kept on running statistics
+        enc["lidar.bev_decorated"] = stats([timed(lambda: lid.bev(pts, fr, 1)) for _ in range(5)])
+        enc["lidar.bev_folded_max_abs_diff"] = float(f"{(lid.bev(pts, fr, 1) - bev).abs().max():.2e}")
+        lid.training = False
         enc["lidar.backbone"] = stats([timed(lambda: lid.backbone(bev)) for _ in range(5)])
         ctx = torch.randn(1, mammoth.embed_dim, device=DEVICE)
         noise = torch.randn(mammoth.head.noise_shape_steps, 8, mammoth.horizon, mammoth.codec.dim, device=DEVICE)
@@ -243,7 +253,7 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         enc["head.unet_call"] = stats([timed(lambda: mammoth.head.net(x, t, cond)) for _ in range(10)])
     out["profile"] = {"mammoth_cached_parts": per_part, "components": enc,
                       "top_ops": top_ops(run)}
-    out["requested_change_prototypes"] = {"ddpm_head_fast_unet": bench_head_prototype(mammoth, max(3, repeats // 2))}
+    out["head_dense_sampler"] = bench_dense_sampler(mammoth, max(3, repeats // 2))
     progress("policy step: profile done")
     # FLOPs of one cached and one uncached step
     with torch.inference_mode():
@@ -268,7 +278,7 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         results["policy_step"] = out
         return
     # traced backend accuracy vs eager with the same noise
-    e = StepRunner(mammoth, [], seed=7)
+    e = StepRunner(mammoth, ["inference.dense_head=false"], seed=7)  # the training-time U-Net
     tr = StepRunner(mammoth, [], seed=7, backend=runners["mammoth_cached_traced"].nav.backend)  # reuse the trace
     d = []
     for s in range(3):
@@ -291,106 +301,28 @@ def top_ops(run: StepRunner, rows: int = 10) -> list[dict]:
              "share": round(e.self_cpu_time_total / total, 3)} for e in ev]
 
 
-def bev_dense(enc, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
-    """Prototype of the requested PointPillars change: scatter straight into the dense canvas by cell index
-    (bincount / index_add / scatter_reduce over ``num_frames * ny * nx`` cells) instead of ``torch.unique``."""
-    points, frame = enc.crop(points.float(), frame)
-    ncell = num_frames * enc.ny * enc.nx
-    ix = ((points[:, 0] - enc.x_range[0]) / enc.vx).long().clamp_(0, enc.nx - 1)
-    iy = ((points[:, 1] - enc.y_range[0]) / enc.vy).long().clamp_(0, enc.ny - 1)
-    cell = (frame * enc.ny + iy) * enc.nx + ix
-    counts = torch.bincount(cell, minlength=ncell).to(points.dtype)
-    sums = torch.zeros(ncell, 3, dtype=points.dtype, device=points.device).index_add_(0, cell, points[:, :3])
-    mean = sums / counts.clamp_min(1).unsqueeze(1)
-    centre_x = (ix.float() + 0.5) * enc.vx + enc.x_range[0]
-    centre_y = (iy.float() + 0.5) * enc.vy + enc.y_range[0]
-    decorated = torch.cat([points, points[:, :3] - mean[cell], (points[:, 0] - centre_x).unsqueeze(1),
-                           (points[:, 1] - centre_y).unsqueeze(1)], dim=1)
-    feat = torch.relu(enc.pfn_norm(enc.pfn(decorated)))
-    # relu output is >= 0, so a zero-initialised canvas with include_self gives the same amax
-    canvas = torch.zeros(ncell, enc.pillar_channels, dtype=feat.dtype, device=feat.device)
-    canvas.scatter_reduce_(0, cell.unsqueeze(1).expand_as(feat), feat, reduce="amax", include_self=True)
-    return canvas.view(num_frames, enc.ny, enc.nx, -1).permute(0, 3, 1, 2)
+def bench_dense_sampler(policy, repeats: int) -> dict:
+    """The head alone: ``head.sample`` (training-time U-Net) vs its exact dense-map form, eager and traced."""
+    from mammoth.models.heads.dense_sampler import DenseSampler
 
-
-# ------------------------------------------------------------------------------------------ U-Net prototype
-def _conv_mm(x: torch.Tensor, conv: torch.nn.Conv1d) -> torch.Tensor:
-    """Stride-1 Conv1d as one matmul over unfolded windows ``[B*T, C*k] @ [C*k, Cout]`` (oneDNN's small-conv
-    dispatch costs more than the arithmetic at T <= 8)."""
-    k = conv.kernel_size[0]
-    b, c, t = x.shape
-    if k == 1:
-        cols = x.transpose(1, 2).reshape(b * t, c)
-    else:
-        p = conv.padding[0]
-        cols = torch.nn.functional.pad(x, (p, p)).unfold(2, k, 1).permute(0, 2, 1, 3).reshape(b * t, c * k)
-    return torch.addmm(conv.bias, cols, conv.weight.reshape(conv.out_channels, -1).t()).view(b, t, -1).transpose(1, 2)
-
-
-class FastHeadPrototype:
-    """Prototype of the requested U-Net change (not used by the runtime): FiLM split into a step part
-    precomputed for the 10 steps and a context part computed once per sampling run on the single context row
-    (instead of 10 x 19 linears on 8 repeated rows), and convolutions as unfold + one matmul."""
-
-    def __init__(self, head) -> None:
-        net = self.net = head.net
-        self.head = head
-        self.blocks = [b for lvl in net.down for b in lvl[:2]] + list(net.mid) + [b for lvl in net.up for b in lvl[:2]]
-        se_dim = net.step_embed[0].dim
-        self.split = se_dim
-        with torch.no_grad():
-            self.step_part = {}
-            for t in range(head.steps):
-                se = torch.nn.functional.mish(net.step_embed(torch.full((1,), t, dtype=torch.long)))
-                self.step_part[t] = [torch.addmm(b.film[1].bias, se, b.film[1].weight[:, :se_dim].t()) for b in self.blocks]
-
-    def _block(self, x, seq):
-        conv, gn, _ = seq
-        return torch.nn.functional.mish(gn(_conv_mm(x, conv)))
-
-    def _net(self, x, films):
-        net, it = self.net, iter(films)
-
-        def res(blk, h):
-            scale, bias = next(it)
-            out = self._block(self._block(h, blk.block1) * scale + bias, blk.block2)
-            return out + (h if isinstance(blk.skip, torch.nn.Identity) else _conv_mm(h, blk.skip))
-
-        h, skips = x.transpose(1, 2), []
-        for r1, r2, down in net.down:
-            h = res(r2, res(r1, h))
-            skips.append(h)
-            h = down(h)
-        for blk in net.mid:
-            h = res(blk, h)
-        for r1, r2, up in net.up:
-            h = up(res(r2, res(r1, torch.cat([h, skips.pop()], dim=1))))
-        return _conv_mm(self._block(h, net.final[0]), net.final[1]).transpose(1, 2)
-
-    def sample(self, context: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Same as ``DDPMHead.sample(context [1, D], S, noise)``."""
-        ctx = torch.nn.functional.mish(context)
-        ctx_part = [ctx @ b.film[1].weight[:, self.split:].t() for b in self.blocks]
-        x = noise[0]
-        for i, t in enumerate(range(self.head.steps - 1, -1, -1)):
-            films = [(sp + cp).unsqueeze(-1).chunk(2, dim=1) for sp, cp in zip(self.step_part[t], ctx_part)]
-            x = self.head.step(self._net(x, films), t, x, noise[i + 1])
-        return x.view(1, noise.shape[1], self.head.horizon, self.head.action_dim)
-
-
-def bench_head_prototype(policy, repeats: int) -> dict:
     head = policy.head
-    proto = FastHeadPrototype(head)
-    ctx = torch.randn(1, policy.embed_dim)
-    noise = torch.randn(head.noise_shape_steps, 8, policy.horizon, policy.codec.dim)
-    ctx, noise = ctx.to(DEVICE), noise.to(DEVICE)
+    fast = DenseSampler(head, policy.horizon)
+    ctx = torch.randn(1, policy.embed_dim, device=DEVICE)
+    noise = torch.randn(head.noise_shape_steps, 8, policy.horizon, policy.codec.dim, device=DEVICE)
     with torch.inference_mode():
-        diff = float((proto.sample(ctx, noise) - head.sample(ctx, 8, noise=noise)).abs().max())
+        diff = float((fast(ctx, noise) - head.sample(ctx, 8, noise=noise)).abs().max())
+    with torch.no_grad():
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            traced = torch.jit.trace(fast, (ctx, noise), check_trace=False)
         t = interleave({"head_sample": lambda: head.sample(ctx, 8, noise=noise),
-                        "prototype_sample": lambda: proto.sample(ctx, noise)}, repeats, warmup=2)
+                        "dense_sampler": lambda: fast(ctx, noise),
+                        "dense_sampler_traced": lambda: traced(ctx, noise)}, repeats, warmup=2)
     r = {k: stats(v) for k, v in t.items()}
     r["max_abs_diff"] = float(f"{diff:.2e}")
-    r["speedup"] = round(r["head_sample"]["median_ms"] / r["prototype_sample"]["median_ms"], 2)
+    r["speedup_traced"] = round(r["head_sample"]["median_ms"] / r["dense_sampler_traced"]["median_ms"], 2)
     return r
 
 
@@ -423,34 +355,17 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
             moe.zero_grad(set_to_none=True)
         return run
 
-    def segment_fn(xx, i, g):
-        """Requested-change prototype: sort once, then one matmul per expert on its contiguous segment (no
-        padding to the largest expert, so the work is exactly top_k / num_experts of dense)."""
-        k_ = i.shape[1]
-        flat = i.reshape(-1)
-        order = torch.argsort(flat, stable=True)
-        tok = torch.div(order, k_, rounding_mode="floor")
-        counts = torch.bincount(flat, minlength=16).tolist()
-        segs = torch.split(xx[tok], counts)
-        outs = [torch.addmm(moe.b2[e], torch.nn.functional.gelu(torch.addmm(moe.b1[e], sg, moe.w1[e])), moe.w2[e])
-                for e, sg in enumerate(segs)]
-        contrib = torch.cat(outs) * g.reshape(-1)[order].unsqueeze(1)
-        return torch.zeros_like(xx).index_add(0, tok, contrib)
-
     with torch.no_grad():
-        seg_diff = float((segment_fn(x, idx, gates) - ys).abs().max())
         counts = torch.bincount(idx.reshape(-1), minlength=16)
     t = interleave({"sparse_fwd": fwd(moe._experts_sparse), "dense_fwd": fwd(moe.experts_dense_reference),
-                    "segment_fwd": fwd(segment_fn)}, repeats, warmup=2)
+                    "padded_fwd": fwd(moe._experts_padded)}, repeats, warmup=2)
     tb = interleave({"sparse_fwd_bwd": fwd_bwd(moe._experts_sparse), "dense_fwd_bwd": fwd_bwd(moe.experts_dense_reference),
-                     "segment_fwd_bwd": fwd_bwd(segment_fn)}, max(3, repeats // 2), warmup=1)
+                     "padded_fwd_bwd": fwd_bwd(moe._experts_padded)}, max(3, repeats // 2), warmup=1)
     t.update(tb)
     r = {k: stats(v) for k, v in t.items()}
+    r["dispatch_at_this_shape"] = "segments" if idx.numel() >= moe.segment_min_pairs else "padded"
     r["routing_load"] = {"max_over_mean": round(float(counts.max()) / float(counts.float().mean()), 2),
                          "counts": counts.tolist()}
-    r["segment_equals_sparse_max_abs"] = float(f"{seg_diff:.2e}")
-    r["speedup_fwd_segment"] = round(r["dense_fwd"]["median_ms"] / r["segment_fwd"]["median_ms"], 2)
-    r["speedup_fwd_bwd_segment"] = round(r["dense_fwd_bwd"]["median_ms"] / r["segment_fwd_bwd"]["median_ms"], 2)
     # the same layer with perfectly balanced routing (what the balance loss drives a trained router to)
     bal_idx = torch.stack([torch.randperm(16, device=DEVICE)[:4] for _ in range(tokens)])
     tbal = interleave({"sparse_fwd": fwd(lambda a, _i, g: moe._experts_sparse(a, bal_idx, g)),
@@ -469,7 +384,8 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
         i1, g1, _, _ = moe.route(x1, r1)
         t1 = interleave({"sparse": lambda: moe._experts_sparse(x1, i1, g1),
                          "dense": lambda: moe.experts_dense_reference(x1, i1, g1),
-                         "per_expert_loop_export": lambda: loop(x1, r1)}, repeats, warmup=2)
+                         "segments": lambda: moe._experts_segments(x1, i1, g1),
+                         "export_static_moe": lambda: loop(x1, r1)}, repeats, warmup=2)
     r["inference_18_tokens"] = {k: stats(v) for k, v in t1.items()}
     with torch.no_grad():
         r["gflop_sparse_fwd"] = round(count_flops(lambda: moe._experts_sparse(x, idx, gates)) / 1e9, 2)
@@ -551,15 +467,17 @@ def goals(results: dict) -> list[dict]:
         add("MAMMOTH step, caches on (best backend), median ms", best, "<= 60 ms", best <= 60)
         add("MAMMOTH step, caches on (eager), median ms", p["mammoth_cached"]["median_ms"], "<= 60 ms",
             p["mammoth_cached"]["median_ms"] <= 60)
+        add("MAMMOTH step, caches on, eager before this issue's levers, median ms",
+            p["mammoth_cached_eager_baseline"]["median_ms"], "(reference)", True)
         add("MAMMOTH step, caches off, median ms", p["mammoth_uncached"]["median_ms"], "(reference)", True)
-        add("NoMaD step, caches on, median ms", p["nomad_cached"]["median_ms"], "(reference)", True)
+        nomad = min(p["nomad_cached"]["median_ms"], p.get("nomad_cached_traced", {}).get("median_ms", 1e9))
+        add("NoMaD step, caches on (best backend), median ms", nomad, "(reference)", True)
+        peak = p.get("mammoth_cached_traced", p["mammoth_cached"]).get("peak_rss_mb")
+        add("MAMMOTH step, caches on (best backend), peak RSS MB", peak, "(report)", True)
     m = results.get("moe", {})
     if m:
         add("MoE sparse vs dense speed-up, forward", m["speedup_fwd"], ">= 3x", m["speedup_fwd"] >= 3)
         add("MoE sparse vs dense speed-up, forward+backward", m["speedup_fwd_bwd"], ">= 3x", m["speedup_fwd_bwd"] >= 3)
-        add("MoE segment prototype vs dense, forward", m["speedup_fwd_segment"], ">= 3x", m["speedup_fwd_segment"] >= 3)
-        add("MoE segment prototype vs dense, forward+backward", m["speedup_fwd_bwd_segment"], ">= 3x",
-            m["speedup_fwd_bwd_segment"] >= 3)
     h = results.get("heuristic", {})
     if h:
         add("heuristic on vs off, relative difference (paired median of ratios)", h["paired_relative_difference"],

@@ -10,5 +10,6 @@ top_k: 4
 noisy_gating: true          # Shazeer's noisy top-k, training only
 noise_eps: 0.01
 router_init_std: 1.0        # random, never zero, so experts start untied
+segment_min_pairs: 1024     # (token, expert) pairs from which per-expert matmuls beat the padded batch (CPU crossover)
 router: per_modality        # overwritten by the router group
 gating: laplace             # overwritten by the gating group

@@ -26,11 +26,24 @@ def test_sparse_equals_dense_reference(tokens, experts, k_frac, gating, routers)
     x = torch.randn(tokens, 32)
     rid = torch.randint(0, routers, (tokens,))
     idx, gates, _, _ = moe.route(x, rid)
-    sparse = moe._experts_sparse(x, idx, gates)
     dense = moe.experts_dense_reference(x, idx, gates)
-    assert (sparse - dense).abs().max() < 1e-5
+    # both dispatch forms (padded batched matmul for few pairs, per-expert segments for many)
+    assert (moe._experts_padded(x, idx, gates) - dense).abs().max() < 1e-5
+    assert (moe._experts_segments(x, idx, gates) - dense).abs().max() < 1e-5
+    sparse = moe._experts_sparse(x, idx, gates)
     y, _ = moe(x, rid)
     assert torch.allclose(y, sparse)
+
+
+def test_dispatch_switches_to_segments_at_the_configured_size():
+    moe = make().eval()
+    calls = []
+    moe._experts_segments = lambda *a: calls.append("segments") or SparseMoE._experts_segments(moe, *a)
+    moe._experts_padded = lambda *a: calls.append("padded") or SparseMoE._experts_padded(moe, *a)
+    for tokens in (moe.segment_min_pairs // moe.top_k - 1, moe.segment_min_pairs // moe.top_k):
+        x = torch.randn(tokens, 32)
+        moe(x, torch.zeros(tokens, dtype=torch.long))
+    assert calls == ["padded", "segments"]
 
 
 def test_gates_are_softmax_over_kept_k_and_laplace_logits_are_negative_distances():

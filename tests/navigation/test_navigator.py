@@ -157,17 +157,31 @@ def test_non_finite_output_becomes_safe_stop(nav_cfg):
     assert np.isfinite(out.trajectories).all()
 
 
-def test_thermal_mono16_normalised_like_the_data_pipeline(nav_cfg):
+@pytest.mark.parametrize("shape", [(96, 96), (150, 200), (480, 640), (512, 640), (1024, 1280)])
+def test_runtime_frames_equal_the_data_pipelines(nav_cfg, shape):
+    """What the runtime feeds the encoders is bit-identical to what preprocessing stored for training
+    (same resize, including its decimation stage; per-pixel normalisation after decimation commutes)."""
     from types import SimpleNamespace
 
-    from mammoth.data.preprocess import thermal_to_u8
+    from mammoth.data.preprocess import depth_to_u8, resize_frame, thermal_to_u8
     from mammoth.data.sources import load_source
-    from mammoth.navigation.navigator import prepare_thermal
+    from mammoth.navigation.navigator import prepare_depth, prepare_rgb, prepare_thermal
 
-    img = np.random.default_rng(0).integers(25000, 33000, (96, 96), dtype=np.uint16)
+    rng = np.random.default_rng(0)
     src = load_source("sim")
-    ours = prepare_thermal(img, 96, SimpleNamespace(**nav_cfg.thermal))
-    assert np.array_equal(ours[0], thermal_to_u8(img, src))
+    norm = SimpleNamespace(**nav_cfg.thermal)
+    rgb = rng.integers(0, 256, (*shape, 3), dtype=np.uint8)
+    assert np.array_equal(prepare_rgb(rgb, 96), resize_frame(rgb, 96).transpose(2, 0, 1))
+    counts = rng.integers(25000, 33000, shape, dtype=np.uint16)
+    kelvin = rng.uniform(240.0, 330.0, shape).astype(np.float32)
+    for img in (counts, kelvin):
+        assert np.array_equal(prepare_thermal(img, 96, norm)[0], resize_frame(thermal_to_u8(img, src), 96))
+    metres = rng.uniform(0.0, 30.0, shape).astype(np.float32)
+    metres[0, :5] = np.nan
+    millimetres = (metres * 1000).astype(np.uint16)
+    for img in (metres, millimetres):
+        ref = resize_frame(depth_to_u8(img, str(img.dtype), nav_cfg.depth_max_m), 96)
+        assert np.array_equal(prepare_depth(img, 96, nav_cfg.depth_max_m)[0], ref)
 
 
 @pytest.mark.parametrize("backend", ["eager", "traced"])

@@ -264,12 +264,20 @@ def _decode_image_msg(msg: Any, msgtype: str) -> np.ndarray:
     return dec.decode_image(msg)
 
 
-def _resize(img: np.ndarray, size: int) -> np.ndarray:
-    """Area-average resize to ``size`` x ``size``; large frames are first decimated by an integer stride
-    (still >= 2x the target, so the area filter keeps anti-aliasing) to halve the work."""
+def decimate(img: np.ndarray, size: int) -> np.ndarray:
+    """Integer-stride decimation of a large frame, keeping it >= 2x ``size`` (the first stage of
+    :func:`resize_frame`; per-pixel normalisations commute with it, so the runtime applies them after it)."""
     stride = min(img.shape[0], img.shape[1]) // (2 * size)
-    if stride >= 2:
-        img = img[::stride, ::stride]
+    return img[::stride, ::stride] if stride >= 2 else img
+
+
+def resize_frame(img: np.ndarray, size: int) -> np.ndarray:
+    """Area-average resize to ``size`` x ``size``; large frames are first decimated by an integer stride
+    (still >= 2x the target, so the area filter keeps anti-aliasing) to halve the work. The training data
+    and the runtime both resize with this function, so a robot sees what the policy was trained on."""
+    img = decimate(img, size)
+    if img.shape[0] == size and img.shape[1] == size:
+        return np.ascontiguousarray(img)
     return cv2.resize(np.ascontiguousarray(img), (size, size), interpolation=cv2.INTER_AREA)
 
 
@@ -391,11 +399,11 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                 msg = reader.deserialize(raw, msgtype)
                 img = _decode_image_msg(msg, msgtype)
                 if modality == "rgb":
-                    return ("image", "rgb", k, _resize(_to_rgb(img), size))
+                    return ("image", "rgb", k, resize_frame(_to_rgb(img), size))
                 if modality == "thermal":
-                    return ("image", "thermal", k, _resize(thermal_to_u8(img, source), size)[:, :, None])
+                    return ("image", "thermal", k, resize_frame(thermal_to_u8(img, source), size)[:, :, None])
                 enc = getattr(msg, "encoding", getattr(msg, "format", ""))
-                return ("image", "depth", k, _resize(depth_to_u8(img, str(enc), source.depth_max_m), size)[:, :, None])
+                return ("image", "depth", k, resize_frame(depth_to_u8(img, str(enc), source.depth_max_m), size)[:, :, None])
             except dec.DecodeError as err:
                 return ("problem", topic, k, str(err))
             except Exception as err:  # noqa: BLE001 - a malformed message must not kill the bag

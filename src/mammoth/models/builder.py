@@ -14,7 +14,7 @@ from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy
 
 FUSION_TYPES = ("moe", "transformer", "concat")
 ROUTER_TYPES = ("per_modality", "joint")
-MOE_KEYS = ("num_experts", "top_k", "gating", "noisy_gating", "noise_eps", "router_init_std")
+MOE_KEYS = ("num_experts", "top_k", "gating", "noisy_gating", "noise_eps", "router_init_std", "segment_min_pairs")
 
 
 class ConfigError(ValueError):

@@ -25,12 +25,11 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any, Protocol
 
-import cv2
 import numpy as np
 import torch
 
 from mammoth.data.batch import MODALITIES
-from mammoth.data.preprocess import depth_to_u8, thermal_to_u8
+from mammoth.data.preprocess import decimate, depth_to_u8, resize_frame, thermal_to_u8
 from mammoth.data.sources import ThermalNormalisation
 from mammoth.models.fusion.transformer import FusionOutput
 from mammoth.models.heads.dense_sampler import DenseSampler
@@ -44,30 +43,29 @@ RUNTIME_MODALITIES = (*MODALITIES, "depth")  # rgb, thermal, lidar, velocity + F
 
 # ------------------------------------------------------------------------------------------ preprocessing
 def resize_image(img: np.ndarray, size: int) -> np.ndarray:
-    """Area-average resize to ``size`` x ``size`` (cv2.INTER_AREA), any input size."""
-    if img.shape[0] == size and img.shape[1] == size:
-        return np.ascontiguousarray(img)
-    return cv2.resize(np.ascontiguousarray(img), (size, size), interpolation=cv2.INTER_AREA)
+    """Resize to ``size`` x ``size`` exactly as the data pipeline does (:func:`mammoth.data.preprocess.resize_frame`)."""
+    return resize_frame(img, size)
 
 
 def prepare_rgb(img: np.ndarray, size: int) -> np.ndarray:
     """HxWx3 uint8 RGB -> ``[3, size, size]`` uint8."""
-    return np.ascontiguousarray(resize_image(img, size).transpose(2, 0, 1))
+    return np.ascontiguousarray(resize_frame(img, size).transpose(2, 0, 1))
 
 
 def prepare_depth(img: np.ndarray, size: int, max_m: float) -> np.ndarray:
     """HxW float32 metres (or uint16 millimetres) -> ``[1, size, size]`` uint8, exactly as the data pipeline
-    stores depth (:func:`mammoth.data.preprocess.depth_to_u8`) before resizing."""
-    return resize_image(depth_to_u8(img, str(img.dtype), max_m), size)[None]
+    stores depth (:func:`mammoth.data.preprocess.depth_to_u8`, then ``resize_frame``). The per-pixel
+    conversion runs after the resize's decimation stage, which it commutes with (fewer pixels, same result)."""
+    small = decimate(img, size)
+    return resize_frame(depth_to_u8(small, str(small.dtype), max_m), size)[None]
 
 
 def prepare_thermal(img: np.ndarray, size: int, norm: ThermalNormalisation) -> np.ndarray:
     """HxW uint8 (passed through) / uint16 counts / float32 kelvin -> ``[1, size, size]`` uint8, normalised
-    exactly as the data pipeline does (:func:`mammoth.data.preprocess.thermal_to_u8`) before resizing."""
-    if img.ndim == 3:
-        img = img[:, :, 0]
-    u8 = thermal_to_u8(img, SimpleNamespace(thermal=norm))  # type: ignore[arg-type]
-    return resize_image(u8, size)[None]
+    exactly as the data pipeline does (:func:`mammoth.data.preprocess.thermal_to_u8`, then ``resize_frame``;
+    the normalisation is per pixel, so it runs after the decimation stage)."""
+    u8 = thermal_to_u8(decimate(img, size), SimpleNamespace(thermal=norm))  # type: ignore[arg-type]
+    return resize_frame(u8, size)[None]
 
 
 def _in_inference_mode(work):

@@ -7,7 +7,8 @@ Known traps of public copies that this module avoids, each covered by a test:
 * the balance loss is returned (and added to the total loss by the LightningModule), never dropped;
 * the noise scale is only used in training, so eval mode never divides by a zero noise std;
 * routers start from random (not zero) weights, so experts are not tied at initialisation;
-* only the chosen experts compute for a token (sort-and-pad + one batched matmul), never compute-all-then-mask.
+* only the chosen experts compute for a token (sorted segments, or sort-and-pad under a trace), never
+  compute-all-then-mask.
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ class SparseMoE(nn.Module):
         noisy_gating: add Shazeer's learned Gaussian noise to the logits in training.
         noise_eps: floor of the noise std.
         router_init_std: std of the random router initialisation.
+        segment_min_pairs: (token, expert) pairs from which per-expert segments replace the padded batched
+            matmul (CPU crossover measured between 720 and 1440 pairs: 18 tokens padded 2x faster, 1800
+            tokens segments 1.2x faster).
     """
 
     def __init__(
@@ -87,8 +91,10 @@ class SparseMoE(nn.Module):
         noisy_gating: bool = True,
         noise_eps: float = 1e-2,
         router_init_std: float = 1.0,
+        segment_min_pairs: int = 1024,
     ) -> None:
         super().__init__()
+        self.segment_min_pairs = segment_min_pairs
         if not 1 <= top_k <= num_experts:
             raise ValueError(f"model.fusion.top_k={top_k} must be in [1, num_experts={num_experts}]")
         self.num_experts, self.top_k, self.noisy_gating, self.noise_eps = num_experts, top_k, noisy_gating, noise_eps
@@ -139,6 +145,29 @@ class SparseMoE(nn.Module):
 
     # ----------------------------------------------------------------------------------------- experts
     def _experts_sparse(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
+        """Only the chosen experts compute: per-expert segments for many tokens, the padded batched matmul for few
+        tokens (one robot step) and under a trace (segment sizes would be baked into the graph)."""
+        if torch.jit.is_tracing() or topk_idx.numel() < self.segment_min_pairs:
+            return self._experts_padded(x, topk_idx, gates)
+        return self._experts_segments(x, topk_idx, gates)
+
+    def _experts_segments(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
+        """Sort (token, expert) pairs by expert once, then one matmul pair per expert on its contiguous segment:
+        exactly ``top_k / num_experts`` of the dense work, no padding (measured in benchmarks/bench_policy.py)."""
+        k = topk_idx.shape[1]
+        flat_expert = topk_idx.reshape(-1)
+        order = torch.argsort(flat_expert, stable=True)
+        token_sorted = torch.div(order, k, rounding_mode="floor")
+        counts = torch.bincount(flat_expert, minlength=self.num_experts).tolist()
+        outs = []
+        for e, seg in enumerate(torch.split(x[token_sorted], counts)):
+            if counts[e]:
+                h = nn.functional.gelu(torch.addmm(self.b1[e], seg, self.w1[e]))
+                outs.append(torch.addmm(self.b2[e], h, self.w2[e]))
+        contrib = torch.cat(outs) * gates.reshape(-1)[order].unsqueeze(1).to(outs[0].dtype)
+        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib.to(x.dtype))  # bf16 autocast: y may differ
+
+    def _experts_padded(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
         """Sort tokens by expert, pad each expert's group to the largest one and run one batched matmul."""
         t, k = topk_idx.shape
         flat_expert = topk_idx.reshape(-1)
