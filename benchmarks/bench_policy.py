@@ -205,6 +205,8 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         runners["mammoth_cached_traced"] = StepRunner(mammoth, ["inference.backend=traced"])
         runners["mammoth_cached_traced_no_threads"] = StepRunner(mammoth, ["inference.backend=traced",
                                                                            "inference.encoder_threads=0"])
+        runners["mammoth_cached_traced_mixed_bf16"] = StepRunner(mammoth, ["inference.backend=traced",
+                                                                           "inference.mixed_bf16=true"])
     runners["mammoth_uncached"] = StepRunner(mammoth, ["cache=false"])
     runners["nomad_cached"] = StepRunner(nomad, [])
     if cpu:
@@ -261,19 +263,6 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         out["mammoth_uncached"]["gflop"] = round(count_flops(runners["mammoth_uncached"]) / 1e9, 3)
         out["nomad_cached"]["gflop"] = round(count_flops(runners["nomad_cached"]) / 1e9, 3)
     progress("flops counted")
-    # bf16 autocast (eager, cached) vs fp32 side by side, plus its accuracy with the same noise
-    fp32, bf16 = StepRunner(mammoth, [], seed=5), StepRunner(mammoth, ["inference.bf16=true"], seed=5)
-    diffs, agree = [], 0
-    for s in range(3):
-        n = torch.randn(fp32.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
-        a, c = fp32(n), bf16(n)
-        diffs.append(float(np.abs(a.trajectories - c.trajectories).max()))
-        agree += int(a.chosen_index == c.chosen_index)
-    progress("bf16 accuracy done")
-    tb = interleave({"fp32": fp32, "bf16": bf16}, max(3, repeats // 2), warmup=1)
-    out["mammoth_cached_bf16"] = {**stats(tb["bf16"]), "fp32_side_by_side": stats(tb["fp32"]),
-                                  "max_abs_traj_diff_m_vs_fp32": round(max(diffs), 5),
-                                  "chosen_index_agreement": f"{agree}/3"}
     if not cpu:
         results["policy_step"] = out
         return
@@ -285,6 +274,19 @@ def bench_policy_step(repeats: int, results: dict) -> None:
         n = torch.randn(e.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
         d.append(float(np.abs(e(n).trajectories - tr(n).trajectories).max()))
     out["mammoth_cached_traced"]["max_abs_traj_diff_m_vs_eager"] = float(f"{max(d):.2e}")
+    # mixed bf16 (LiDAR backbone + MoE experts) against the exact fp32 trace, same inputs and noise
+    f32 = StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced"].nav.backend)
+    mix = StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced_mixed_bf16"].nav.backend)
+    d, agree, dist = [], 0, []
+    for s in range(6):
+        n = torch.randn(f32.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
+        a, c = f32(n), mix(n)
+        d.append(float(np.abs(a.trajectories - c.trajectories).max()))
+        agree += int(a.chosen_index == c.chosen_index)
+        dist.append(abs(a.distance - c.distance))
+    out["mammoth_cached_traced_mixed_bf16"].update({
+        "max_abs_traj_diff_m_vs_fp32": round(max(d), 4), "chosen_index_agreement": f"{agree}/6",
+        "max_abs_distance_diff_vs_fp32": round(max(dist), 4)})
     progress("policy step done")
     results["policy_step"] = out
 
@@ -464,7 +466,7 @@ def goals(results: dict) -> list[dict]:
     p = results.get("policy_step", {})
     if p:
         best = min(p["mammoth_cached"]["median_ms"], p.get("mammoth_cached_traced", {}).get("median_ms", 1e9))
-        add("MAMMOTH step, caches on (best backend), median ms", best, "<= 60 ms", best <= 60)
+        add("MAMMOTH step, caches on, exact fp32 (best backend), median ms", best, "<= 60 ms", best <= 60)
         add("MAMMOTH step, caches on (eager), median ms", p["mammoth_cached"]["median_ms"], "<= 60 ms",
             p["mammoth_cached"]["median_ms"] <= 60)
         add("MAMMOTH step, caches on, eager before this issue's levers, median ms",
@@ -472,6 +474,12 @@ def goals(results: dict) -> list[dict]:
         add("MAMMOTH step, caches off, median ms", p["mammoth_uncached"]["median_ms"], "(reference)", True)
         nomad = min(p["nomad_cached"]["median_ms"], p.get("nomad_cached_traced", {}).get("median_ms", 1e9))
         add("NoMaD step, caches on (best backend), median ms", nomad, "(reference)", True)
+        mixed = p.get("mammoth_cached_traced_mixed_bf16")
+        if mixed:
+            add("MAMMOTH step, caches on, traced + mixed bf16 (LiDAR backbone, MoE experts), median ms",
+                mixed["median_ms"], "<= 60 ms", mixed["median_ms"] <= 60)
+            add("  its max trajectory difference vs fp32 (m), same noise", mixed.get("max_abs_traj_diff_m_vs_fp32"),
+                "(report)", True)
         peak = p.get("mammoth_cached_traced", p["mammoth_cached"]).get("peak_rss_mb")
         add("MAMMOTH step, caches on (best backend), peak RSS MB", peak, "(report)", True)
     m = results.get("moe", {})

@@ -44,7 +44,8 @@ inference:
   channels_last: true          # traced backend: convolutional encoders in channels-last (oneDNN's layout)
   dense_head: true             # eager backend: sample with the head's exact dense-map form (DenseSampler, ~3x faster
                                # at horizon 8); the traced backend always does. false = the training-time U-Net
-  bf16: false                  # eager backend: bf16 autocast of encoders and head on CPU (needs AMX to pay off); accuracy vs fp32 in the benchmark
+  mixed_bf16: false            # traced backend: LiDAR BEV backbone + MoE expert weights in bf16 (AMX), the rest fp32;
+                               # not exact: accuracy vs fp32 in benchmarks/results/policy.json and a test bound
 
 # Pinhole camera used to draw trajectories on the image (replay / viz). Vehicle frame: x forward, y left, z up.
 camera:

@@ -51,6 +51,34 @@ def test_export_handles_empty_scan_and_batched_fuse(policy, exported):
     assert torch.allclose(got, ref, atol=1e-5)
 
 
+def test_mixed_bf16_export_stays_close_to_fp32(policy, exported, nav_cfg, tmp_path):
+    """The opt-in mixed-precision export (LiDAR backbone + MoE experts in bf16, heads fp32) is not exact;
+    bound it: the same inputs and noise give trajectories within a few centimetres of the exact export."""
+    mixed = TracedBackend.load(export_policy(policy, tmp_path, num_samples=8, mixed_bf16=True))
+    assert mixed.manifest["mixed_bf16"] is True and exported.manifest["mixed_bf16"] is False
+    navs = [Navigator(b, nav_cfg) for b in (exported, mixed)]
+    rngs = [np.random.default_rng(6), np.random.default_rng(6)]
+    worst = 0.0
+    for s in range(4):
+        noise = torch.randn(navs[0].noise_shape(), generator=torch.Generator().manual_seed(s))
+        outs = []
+        for nav, rng in zip(navs, rngs):
+            feed(nav, 0.25 * s, rng)
+            outs.append(nav.step(0.25 * s, noise=noise))
+        worst = max(worst, float(np.abs(outs[0].trajectories - outs[1].trajectories).max()))
+    pts = torch.from_numpy(np.random.default_rng(1).uniform(0, 20, (500, 4)).astype(np.float32))
+    a, b = exported.encode_frame("lidar", pts), mixed.encode_frame("lidar", pts)
+    rel = float((a - b).norm() / a.norm())
+    assert 0 < rel < 0.05  # bf16 really ran, and stayed within bf16's few-per-mille rounding (amplified by depth)
+    assert worst < 0.05
+
+
+def test_mixed_bf16_needs_the_traced_backend(policy, nav_cfg):
+    cfg = {**dict(nav_cfg), "inference": {**dict(nav_cfg.inference), "mixed_bf16": True, "backend": "eager"}}
+    with pytest.raises(ValueError, match="traced"):
+        Navigator(policy, cfg)
+
+
 # ------------------------------------------------------------------------------------------ topological map
 def _route_map(n: int = 12) -> TopoMap:
     imgs = np.stack([np.full((8, 8, 3), 10 * i, np.uint8) for i in range(n)])

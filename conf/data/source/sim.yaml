@@ -6,7 +6,7 @@ topics:
   lidar: /livox/lidar
   imu: /imu/data
   odom: /odom
-  depth: null                    # set to the depth Image topic if the recorder writes one
+  depth: /camera/depth/image     # 32FC1 metres from the RGB camera (registered to it), 0 = no return
 yaw_offset: 0.0
 imu_vertical_axis: z
 thermal:

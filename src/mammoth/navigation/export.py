@@ -38,29 +38,40 @@ COMPONENTS = ("fuse", "sample", "distance")
 
 # ------------------------------------------------------------------------------------------ traceable pieces
 class StaticMoE(nn.Module):
-    """``SparseMoE`` inference without the routing statistics (training-only outputs)."""
+    """``SparseMoE`` inference without the routing statistics (training-only outputs).
 
-    def __init__(self, moe: SparseMoE) -> None:
+    With ``bf16`` the expert weights are stored and multiplied in bfloat16 (AMX on this CPU) while routing,
+    gating and the sum over a token's experts stay fp32: at one robot step the layer is bound by reading
+    16 experts' weights from memory, which bf16 halves (accuracy against fp32 in the benchmark).
+    """
+
+    def __init__(self, moe: SparseMoE, bf16: bool = False) -> None:
         super().__init__()
-        self.moe = moe
+        self.moe, self.bf16 = moe, bf16
+        if bf16:
+            for name in ("w1", "b1", "w2", "b2"):
+                self.register_buffer(f"{name}_bf16", getattr(moe, name).detach().to(torch.bfloat16))
 
     def forward(self, x: torch.Tensor, router_ids: torch.Tensor) -> torch.Tensor:
         moe = self.moe
         if moe.num_routers == 1:
             router_ids = torch.zeros_like(router_ids)
         topk_idx, gates, _, _ = moe.route(x, router_ids)
-        return moe._experts_sparse(x, topk_idx, gates)
+        if not self.bf16:
+            return moe._experts_sparse(x, topk_idx, gates)
+        weights = (self.w1_bf16, self.b1_bf16, self.w2_bf16, self.b2_bf16)
+        return moe._experts_padded(x, topk_idx, gates, weights=weights)
 
 
 class StaticFusion(nn.Module):
     """``policy.assemble`` + ``policy.fusion`` on ``[B, M, K, D]`` frame tokens, traceable."""
 
-    def __init__(self, policy: MammothPolicy) -> None:
+    def __init__(self, policy: MammothPolicy, bf16_experts: bool = False) -> None:
         super().__init__()
         self.policy = policy
         f = policy.fusion
         self.moes = nn.ModuleList(
-            [StaticMoE(layer.ffn) for layer in f.layers if isinstance(layer.ffn, SparseMoE)]
+            [StaticMoE(layer.ffn, bf16_experts) for layer in f.layers if isinstance(layer.ffn, SparseMoE)]
         ) if isinstance(f, FusionTransformer) else nn.ModuleList()
 
     def forward(self, frame_tokens: torch.Tensor, keep: torch.Tensor, goal_tok: torch.Tensor, goal_keep: torch.Tensor) -> torch.Tensor:
@@ -132,12 +143,19 @@ class _Image(nn.Module):
 
 
 class _Lidar(nn.Module):
-    def __init__(self, enc: nn.Module) -> None:
+    """One scan -> token. With ``bf16`` the BEV backbone (the step's most arithmetic-heavy part, ~0.8 GFLOP)
+    runs in bfloat16 on a bf16 copy of its weights; pillarisation, pooling and projection stay fp32."""
+
+    def __init__(self, enc: nn.Module, bf16: bool = False) -> None:
         super().__init__()
-        self.enc = enc  # its BEV canvas is a permuted NHWC buffer already: channels-last weights fit it
+        self.enc, self.bf16 = enc, bf16  # its BEV canvas is a permuted NHWC buffer already: channels-last fits it
+        self.backbone_bf16 = copy.deepcopy(enc.backbone).to(torch.bfloat16) if bf16 else None
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        return self.enc(points, torch.zeros(points.shape[0], dtype=torch.long), 1)
+        if self.backbone_bf16 is None:
+            return self.enc(points, torch.zeros(points.shape[0], dtype=torch.long), 1)
+        bev = self.enc.bev(points, torch.zeros(points.shape[0], dtype=torch.long), 1)
+        return self.enc.pool(self.backbone_bf16(bev.to(torch.bfloat16)).float())
 
 
 class _Goal(nn.Module):
@@ -172,8 +190,13 @@ def _conv_copy(module: nn.Module, channels_last: bool) -> nn.Module:
 
 
 def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
-                 channels_last: bool = True) -> tuple[dict[str, Any], dict]:
-    """Trace and freeze every component; returns ``(modules, manifest)``."""
+                 channels_last: bool = True, mixed_bf16: bool = False) -> tuple[dict[str, Any], dict]:
+    """Trace and freeze every component; returns ``(modules, manifest)``.
+
+    ``mixed_bf16``: the LiDAR BEV backbone and the MoE expert weights in bfloat16 (see :class:`_Lidar`,
+    :class:`StaticMoE`); everything else, the heads included, stays fp32. Not exact: its effect on the
+    trajectories is measured in benchmarks/bench_policy.py and bounded in the tests.
+    """
     policy = policy.eval()
     cl = channels_last
     s, d, k = image_size, policy.embed_dim, policy.context
@@ -185,7 +208,7 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
                 ch = 3 if m == "rgb" else 1
                 mods[f"enc_{m}"] = _freeze(_Image(_conv_copy(enc, cl), cl), (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
             elif m == "lidar":
-                mods["enc_lidar"] = _freeze(_Lidar(_conv_copy(enc, cl)), (_example_points(),))
+                mods["enc_lidar"] = _freeze(_Lidar(_conv_copy(enc, cl), mixed_bf16), (_example_points(),))
             else:
                 mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, 1),))
         if policy.goal_encoder is not None:
@@ -193,7 +216,7 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
             mods["goal"] = _freeze(_Goal(_conv_copy(policy.goal_encoder, cl), cl), (img, img, torch.ones(1, dtype=torch.bool)))
         n = len(policy.modalities)
         ex = (torch.randn(2, n, k, d), torch.ones(2, n, k, dtype=torch.bool), torch.randn(2, d), torch.ones(2, dtype=torch.bool))
-        mods["fuse"] = _freeze(StaticFusion(policy), ex)
+        mods["fuse"] = _freeze(StaticFusion(policy, bf16_experts=mixed_bf16), ex)
         noise = torch.randn(policy.head.noise_shape_steps, num_samples, policy.horizon, policy.codec.dim)
         # traced, not frozen: with torch 2.14 the frozen DenseSampler graph fails at run time with a wrong view
         # shape (a freeze pass rewrites its addmm chains); traced alone it runs ~3.5x faster than the frozen U-Net
@@ -204,7 +227,7 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
         "horizon": policy.horizon, "action_dim": policy.codec.dim, "noise_steps": policy.head.noise_shape_steps,
         "num_samples": num_samples, "image_size": s, "has_goal_encoder": policy.goal_encoder is not None,
         "heuristic": policy.codec.heuristic, "ranking": policy.ranking,
-        "channels_last": cl, "lidar_range": _lidar_range(policy),
+        "channels_last": cl, "mixed_bf16": mixed_bf16, "lidar_range": _lidar_range(policy),
         "empty_lidar_token": _empty_lidar_token(policy),
     }
     return mods, manifest
@@ -225,11 +248,11 @@ def _lidar_range(policy: MammothPolicy) -> list | None:
 
 
 def export_policy(policy: MammothPolicy, out_dir: str | Path, num_samples: int = 8, image_size: int = 96,
-                  channels_last: bool = True) -> Path:
+                  channels_last: bool = True, mixed_bf16: bool = False) -> Path:
     """Write the frozen TorchScript components and ``manifest.json`` to ``out_dir``; returns the folder."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    mods, manifest = trace_policy(policy, num_samples, image_size, channels_last)
+    mods, manifest = trace_policy(policy, num_samples, image_size, channels_last, mixed_bf16)
     for name, mod in mods.items():
         torch.jit.save(mod, str(out / f"{name}.pt"))
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
@@ -251,8 +274,8 @@ class TracedBackend:
 
     @classmethod
     def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
-                    channels_last: bool = True) -> TracedBackend:
-        mods, manifest = trace_policy(policy, num_samples, image_size, channels_last)
+                    channels_last: bool = True, mixed_bf16: bool = False) -> TracedBackend:
+        mods, manifest = trace_policy(policy, num_samples, image_size, channels_last, mixed_bf16)
         return cls(mods, manifest)
 
     @classmethod

@@ -131,7 +131,7 @@ def frame_batch(modality: str, frame: torch.Tensor) -> dict[str, torch.Tensor]:
 class EagerBackend:
     """The policy's own modules, called piece by piece (the reference the cache is tested against)."""
 
-    def __init__(self, policy: MammothPolicy, bf16: bool = False, dense_head: bool = False) -> None:
+    def __init__(self, policy: MammothPolicy, dense_head: bool = False) -> None:
         self.policy = policy.eval()
         # the head's exact dense-map form (mammoth.models.heads.dense_sampler); snapshots the weights now
         self.sampler = DenseSampler(policy.head, policy.horizon) if dense_head else None
@@ -141,32 +141,25 @@ class EagerBackend:
         self.noise_steps = policy.head.noise_shape_steps
         self.has_goal_encoder = policy.goal_encoder is not None
         self.heuristic = policy.codec.heuristic
-        self.bf16 = bf16
         self.device = next(policy.parameters()).device
         self._one = torch.ones(1, 1, dtype=torch.bool, device=self.device)
 
-    def _autocast(self):
-        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
-
     def encode_frame(self, modality: str, frame: torch.Tensor) -> torch.Tensor:
         batch = {k: v.to(self.device, non_blocking=True) for k, v in frame_batch(modality, frame).items()}
-        with self._autocast():
-            return self.policy.encode_frames(modality, batch, self._one)[0, 0].float()
+        return self.policy.encode_frames(modality, batch, self._one)[0, 0]
 
     def encode_goals(self, current: torch.Tensor, goals: torch.Tensor, current_keep: bool) -> torch.Tensor:
         """Goal tokens ``[N, D]`` of ``N`` goal images with the same current frame, in one forward."""
         n, dev = goals.shape[0], self.device
         keep = torch.full((n,), bool(current_keep), device=dev)
-        with self._autocast():
-            cur = current.to(dev)[None].expand(n, -1, -1, -1)
-            return self.policy.encode_goal(cur, goals.to(dev), keep, torch.ones(n, dtype=torch.bool, device=dev)).float()
+        cur = current.to(dev)[None].expand(n, -1, -1, -1)
+        return self.policy.encode_goal(cur, goals.to(dev), keep, torch.ones(n, dtype=torch.bool, device=dev))
 
     def fuse(self, frame_tokens, keep, goal_tok, goal_keep) -> torch.Tensor:
         p, dev = self.policy, self.device
         frame_tokens, keep, goal_tok, goal_keep = (t.to(dev) for t in (frame_tokens, keep, goal_tok, goal_keep))
         tokens, valid = p.assemble([frame_tokens[:, i] for i in range(len(self.modalities))], goal_tok, keep, goal_keep)
-        # fp32 even with bf16 on: SparseMoE's index_add_ rejects bf16 expert outputs into an fp32 buffer
-        return p.fusion(tokens, valid, p.router_ids).context.float()
+        return p.fusion(tokens, valid, p.router_ids).context
 
     def sample(self, context, noise):
         p = self.policy
@@ -174,14 +167,12 @@ class EagerBackend:
             z = self.sampler(context, noise.to(self.device))
             waypoints, costs = p.codec.decode(z)
             return waypoints, costs, p.rank(costs, z.shape[1], z.shape[0], z.device)
-        with self._autocast():
-            pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0],
-                                          noise.to(self.device))
-        return pred.trajectories.float(), None if pred.costs is None else pred.costs.float(), pred.chosen_index
+        pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0],
+                                      noise.to(self.device))
+        return pred.trajectories, pred.costs, pred.chosen_index
 
     def distance(self, context) -> torch.Tensor:
-        with self._autocast():
-            return self.policy.distance_head(context).squeeze(-1).float()
+        return self.policy.distance_head(context).squeeze(-1)
 
 
 # ------------------------------------------------------------------------------------------ runtime
@@ -218,10 +209,12 @@ class Navigator:
                 from mammoth.navigation.export import TracedBackend
 
                 self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]),
-                                                              bool(inf.get("channels_last", True)))
+                                                              bool(inf.get("channels_last", True)),
+                                                              bool(inf.get("mixed_bf16", False)))
             else:
-                self.backend = EagerBackend(policy, bf16=bool(inf.get("bf16", False)),
-                                            dense_head=bool(inf.get("dense_head", False)))
+                if inf.get("mixed_bf16"):
+                    raise ValueError("inference.mixed_bf16 needs inference.backend=traced (the eager backend is exact fp32)")
+                self.backend = EagerBackend(policy, dense_head=bool(inf.get("dense_head", False)))
             self.policy: MammothPolicy | None = policy
         else:
             self.backend, self.policy = policy, None

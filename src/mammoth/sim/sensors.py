@@ -83,6 +83,27 @@ class Cameras:
         d[d > self.cfg.sensors.depth.max_range] = 0.0
         return d
 
+    def rgb_depth(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`rgb` and :meth:`depth` from one render pass (the depth camera is the RGB camera's depth
+        buffer): the same two arrays, bit for bit, at the cost of one render instead of two."""
+        assert self.has["rgb"] and self.rgb_r is not None and self.depth_r is self.rgb_r, "rgb/depth camera disabled"
+        r = self.rgb_r
+        r.disable_depth_rendering()
+        r.disable_segmentation_rendering()
+        r.update_scene(data, camera="rgb")
+        if r._gl_context:
+            r._gl_context.make_current()
+        rgb = np.empty((r.height, r.width, 3), np.uint8)
+        z = np.empty((r.height, r.width), np.float32)
+        mujoco.mjr_render(r._rect, r._scene, r._mjr_context)
+        mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
+        d = z_to_metres(r._model, z)
+        if r._gl_context:  # EGL / OSMesa images come out upside down
+            rgb, d = rgb[::-1], d[::-1]
+        d = np.ascontiguousarray(d)
+        d[d > self.cfg.sensors.depth.max_range] = 0.0
+        return np.ascontiguousarray(rgb), d
+
     def _rays(self, h: int, w: int, fovy: float) -> np.ndarray:
         key = (h, w, fovy)
         if key not in self._pix_dirs:
@@ -127,6 +148,16 @@ class Cameras:
             r.close()
 
 
+def z_to_metres(m: mujoco.MjModel, z: np.ndarray) -> np.ndarray:
+    """Depth buffer of a perspective camera -> metric depth (float32), decoded exactly as
+    :meth:`mujoco.Renderer.render` in depth mode does (reversed-Z perspective, MuJoCo >= 3.3)."""
+    zfar = np.float32(m.vis.map.zfar * m.stat.extent)
+    znear = np.float32(m.vis.map.znear * m.stat.extent)
+    c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
+    d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
+    return (d / (z.astype(np.float64) + c)).astype(np.float32)
+
+
 def seg_depth(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One segmentation render read back with its depth buffer: (object id, object type, metric depth).
 
@@ -147,12 +178,7 @@ def seg_depth(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> tuple[np.
         mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
     finally:
         np.copyto(scene.flags, flags)
-    m = r._model
-    zfar = np.float32(m.vis.map.zfar * m.stat.extent)
-    znear = np.float32(m.vis.map.znear * m.stat.extent)
-    c = np.float32(-0.5) * (-(zfar + znear) / (zfar - znear)) - np.float32(0.5)
-    d = np.float32(-0.5) * (-(np.float32(2) * zfar * znear) / (zfar - znear))
-    depth = (d / (z.astype(np.float64) + c)).astype(np.float32)  # reversed-Z perspective (MuJoCo >= 3.3)
+    depth = z_to_metres(r._model, z)
     im = rgb.astype(np.uint32)
     segimage = im[..., 0] + im[..., 1] * 256 + im[..., 2] * 65536
     n = scene.ngeom

@@ -69,6 +69,8 @@ class Simulator:
         self.controller = TwistController(cfg)
         self.tracker = MetricTracker(world, cfg)
         self.dt = float(self.model.opt.timestep)
+        #: depth read back with the last RGB frame, for a depth read at the same state (:meth:`read`)
+        self._depth_cache: tuple[tuple[float, bytes], np.ndarray] | None = None
         self._obstacle = np.zeros(self.model.ngeom, bool)
         self._obstacle[self.info.obstacle_geoms] = True
         self._vehicle = np.zeros(self.model.ngeom, bool)
@@ -241,10 +243,17 @@ class Simulator:
         """Read one sensor now: rgb (H,W,3 uint8), thermal (H,W uint16 centikelvin), depth (H,W float32 m),
         lidar ((N,4) float32, LiDAR frame), imu (acc, gyro, quat_xyzw), odom (dict)."""
         if modality == "rgb":
+            if "depth" in self.enabled:  # one render gives both; depth is kept for a read at the same state
+                rgb, depth = self.cameras.rgb_depth(self.data)
+                self._depth_cache = (self._render_key(), depth)
+                return self.lighting.process_rgb(rgb)
             return self.lighting.process_rgb(self.cameras.rgb(self.data))
         if modality == "thermal":
             return self.cameras.thermal(self.data)
         if modality == "depth":
+            cached, self._depth_cache = self._depth_cache, None
+            if cached is not None and cached[0] == self._render_key():
+                return cached[1]
             return self.cameras.depth(self.data)
         if modality == "lidar":
             assert self.lidar is not None, "lidar disabled"
@@ -254,6 +263,10 @@ class Simulator:
         if modality == "odom":
             return odometry(self.model, self.data, self.info.base_body)
         raise ValueError(modality)
+
+    def _render_key(self) -> tuple[float, bytes]:
+        """What a camera image depends on that changes (time and the vehicle's configuration); obstacles are static."""
+        return float(self.data.time), self.data.qpos.tobytes()
 
     def reset_to_safe_pose(self, reason: str = "collision") -> np.ndarray:
         """Reset after a collision or intervention, as an operator would: back along the driven path by at

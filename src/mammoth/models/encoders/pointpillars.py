@@ -136,6 +136,8 @@ class PointPillarsEncoder(nn.Module):
         """``points [P,4]``, ``frame [P]`` in ``[0, num_frames)`` -> ``[num_frames, embed_dim]``."""
         if num_frames == 0:
             return points.new_zeros((0, self.proj.out_features))
-        x = self.backbone(self.bev(points, frame, num_frames))
-        pooled = torch.cat([x.amax(dim=(2, 3)), x.mean(dim=(2, 3))], dim=1)
-        return self.proj(pooled)
+        return self.pool(self.backbone(self.bev(points, frame, num_frames)))
+
+    def pool(self, features: torch.Tensor) -> torch.Tensor:
+        """Backbone features ``[F, C, h, w]`` -> tokens ``[F, embed_dim]`` (max and mean over the grid)."""
+        return self.proj(torch.cat([features.amax(dim=(2, 3)), features.mean(dim=(2, 3))], dim=1))

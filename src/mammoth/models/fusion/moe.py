@@ -165,10 +165,16 @@ class SparseMoE(nn.Module):
                 h = nn.functional.gelu(torch.addmm(self.b1[e], seg, self.w1[e]))
                 outs.append(torch.addmm(self.b2[e], h, self.w2[e]))
         contrib = torch.cat(outs) * gates.reshape(-1)[order].unsqueeze(1).to(outs[0].dtype)
-        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib.to(x.dtype))  # bf16 autocast: y may differ
+        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib.to(x.dtype))
 
-    def _experts_padded(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
-        """Sort tokens by expert, pad each expert's group to the largest one and run one batched matmul."""
+    def _experts_padded(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor,
+                        weights: tuple[torch.Tensor, ...] | None = None) -> torch.Tensor:
+        """Sort tokens by expert, pad each expert's group to the largest one and run one batched matmul.
+
+        ``weights``: ``(w1, b1, w2, b2)`` to use instead of the parameters (the runtime's bf16 copies); the
+        matmuls then run in their dtype and the per-token sum of the gated expert outputs stays in ``x``'s.
+        """
+        w1, b1, w2, b2 = weights if weights is not None else (self.w1, self.b1, self.w2, self.b2)
         t, k = topk_idx.shape
         flat_expert = topk_idx.reshape(-1)
         order = torch.argsort(flat_expert, stable=True)
@@ -180,12 +186,12 @@ class SparseMoE(nn.Module):
         # The padded capacity is the largest group. It is taken as the length of a tensor (not int(...)), so a
         # TorchScript trace of this method sizes the buffer at run time instead of baking the example's value.
         slots = (torch.arange(t, device=x.device) < counts.max()).nonzero().squeeze(1)
-        buf = x.new_zeros(self.num_experts, slots.shape[0], x.shape[1])
-        buf[expert_sorted, pos] = x[token_sorted]
-        h = nn.functional.gelu(torch.baddbmm(self.b1.unsqueeze(1), buf, self.w1))
-        y = torch.baddbmm(self.b2.unsqueeze(1), h, self.w2)
-        contrib = y[expert_sorted, pos] * gates.reshape(-1)[order].unsqueeze(1).to(y.dtype)
-        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib.to(x.dtype))  # bf16 autocast: y may differ
+        buf = x.new_zeros(self.num_experts, slots.shape[0], x.shape[1], dtype=w1.dtype)
+        buf[expert_sorted, pos] = x[token_sorted].to(w1.dtype)
+        h = nn.functional.gelu(torch.baddbmm(b1.unsqueeze(1), buf, w1))
+        y = torch.baddbmm(b2.unsqueeze(1), h, w2)
+        contrib = y[expert_sorted, pos].to(x.dtype) * gates.reshape(-1)[order].unsqueeze(1).to(x.dtype)
+        return x.new_zeros(x.shape).index_add_(0, token_sorted, contrib)
 
     def experts_dense_reference(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
         """Every expert on every token, combined with the sparse gates: a slow reference for tests only."""
