@@ -65,7 +65,7 @@ def test_cli_inspect_and_preprocess(tmp_path: Path, capsys) -> None:
     out = capsys.readouterr().out
     assert "/camera/rgb/image_raw" in out and "sensor_msgs/msg/Image" in out and "10.00" in out
     assert "thermal  MISSING (/thermal/image_raw)" in out and "rgb      found /camera/rgb/image_raw" in out
-    assert "depth    not on this platform" in out
+    assert "depth    MISSING (/camera/depth/image)" in out  # the simulator records depth; this bag has none
     bad = tmp_path / "bad.bag"
     bad.write_bytes(b"#ROSBAG V2.0\n garbage")
     assert main(["preprocess", str(bag), str(bad), "--source", "sim", "--out", str(tmp_path / "ds"),

@@ -24,6 +24,7 @@ def test_recorded_bag_reads_back(tmp_path, fmt, name, layout):
         src.topic("lidar"): ("sensor_msgs/msg/PointCloud2", 10),
         src.topic("imu"): ("sensor_msgs/msg/Imu", 200),
         src.topic("odom"): ("nav_msgs/msg/Odometry", 50),
+        src.topic("depth"): ("sensor_msgs/msg/Image", 10),
     }
     with AnyReader([res.path]) as rd:
         got = {c.topic: (c.msgtype, c.msgcount) for c in rd.connections}
@@ -37,6 +38,13 @@ def test_recorded_bag_reads_back(tmp_path, fmt, name, layout):
         assert msg.encoding == "mono16" and msg.height == FAST_REC["sensors.thermal.height"]
         kelvin = np.frombuffer(msg.data, "<u2") / src.thermal.counts_per_kelvin
         assert 250 < kelvin.mean() < 310
+        conn = [c for c in rd.connections if c.topic == src.topic("depth")]
+        _, _, raw = next(rd.messages(connections=conn))
+        msg = rd.deserialize(raw, conn[0].msgtype)
+        assert msg.encoding == "32FC1" and msg.header.frame_id == "camera"
+        assert (msg.height, msg.width) == (FAST_REC["sensors.rgb.height"], FAST_REC["sensors.rgb.width"])
+        metres = np.frombuffer(msg.data, "<f4")
+        assert metres.max() > 0 and metres.min() >= 0
 
 
 def test_tartandrive2_source_rotates_yaw_and_omits_thermal(tmp_path):

@@ -13,13 +13,26 @@ from typing import Any
 from mammoth.sim.config import load_config
 
 #: bump when the simulator changes in a way that should invalidate cached datasets
-EMBEDDED_VERSION = 1
+#: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth)
+EMBEDDED_VERSION = 2
+
+
+def _source_fingerprint() -> dict[str, Any]:
+    """The parts of the ``sim`` topic map (conf/data/source/sim.yaml) that decide what a dataset holds: a
+    topic added or removed there (as depth was) or a changed normalisation regenerates the dataset."""
+    from mammoth.data.sources import load_source
+
+    src = load_source("sim")
+    return {"topics": dict(sorted(src.topics.items())), "depth_max_m": float(src.depth_max_m),
+            "thermal": [float(src.thermal.min_kelvin), float(src.thermal.max_kelvin),
+                        float(src.thermal.counts_per_kelvin)]}
 
 
 def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dict[str, Any]:
     ec = load_config().embedded
     return {
         "version": EMBEDDED_VERSION,
+        "source": _source_fingerprint(),
         "minutes": float(minutes),
         "worlds": int(worlds),
         "seed": int(seed),
