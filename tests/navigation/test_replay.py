@@ -100,3 +100,32 @@ def test_camera_projection_geometry():
     down = PinholeCamera(640, 480, 320, 320, 320, 240, (0.0, 0.0, 1.0), pitch_deg=20.0)
     assert down.project(np.array([[10.0, 0, 1.0]]))[0][0, 1] < 240  # tilting down moves the horizon up
     assert np.allclose(cam.scaled(320, 240).project(np.array([[5.0, 0, 0]]))[0], (160, 120 + 160 / 5))
+
+
+def test_replay_feeds_depth_to_a_flownav_checkpoint(tmp_path):
+    """FlowNav's depth prior is read from the bag's depth topic (32FC1 metres) and used, not masked."""
+    import lightning
+
+    from mammoth.training.module import MammothModule
+
+    torch.manual_seed(0)
+    cfg = compose_config([*small_model_overrides(), "experiment=flownav"])
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
+    ckpt = tmp_path / "flownav.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, ckpt)
+    topics = load_source("sim").topics
+    bag_path = tmp_path / "depth.bag"
+    t0 = 1_700_000_000 * 10**9
+    with BagWriter(bag_path, "ros1") as w:
+        for i in range(12):
+            t = t0 + i * 100_000_000
+            w.write_image(topics["rgb"], t, np.full((120, 160, 3), 20 * i, np.uint8), "rgb8")
+            depth = np.full((120, 160), 3.0 + 0.5 * i, np.float32)
+            w.write_image(topics["depth"], t, depth, "32FC1")
+            w.write_odometry(topics["odom"], t, (0.1 * i, 0, 0), (0, 0, 0, 1), (0.8, 0, 0), (0, 0, 0, 0))
+    policy = load_eval_policy(ckpt)
+    assert "depth" in policy.modalities
+    res = replay_mod.replay(policy, bag_path, tmp_path / "f.png", max_steps=4)
+    assert res.steps == 4 and res.safe_stops == 0
+    assert all("depth" not in s["masked"] for s in res.summary[1:])

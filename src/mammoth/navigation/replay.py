@@ -33,7 +33,7 @@ from mammoth.data.bags import decoders as dec
 from mammoth.data.bags.reader import iter_raw, open_bag
 from mammoth.data.sources import load_source
 from mammoth.navigation.config import as_plain, load_navigation_config
-from mammoth.navigation.navigator import Navigator
+from mammoth.navigation.navigator import RUNTIME_MODALITIES, Navigator
 from mammoth.navigation.viz import PinholeCamera, image_strip, render_step
 from mammoth.training.module import load_eval_policy
 
@@ -49,6 +49,8 @@ def decode_sensor(modality: str, msgtype: str, msg: Any) -> Any:
         if modality == "thermal" and img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         return img
+    if modality == "depth":  # 32FC1 metres or 16UC1 millimetres; the Navigator converts as the pipeline does
+        return dec.decode_image(msg)
     if modality == "lidar":
         if msgtype.endswith("PointCloud2"):
             return dec.decode_pointcloud2(msg)
@@ -144,9 +146,9 @@ def replay(
     max_steps = max_steps if max_steps is not None else rc.get("max_steps")
     nav = Navigator(policy, cfg, seed=int(rc.get("seed", 0)))
     wanted = list(modalities or rc.get("modalities") or nav.modalities)
-    unknown = [m for m in wanted if m not in ("rgb", "thermal", "lidar", "velocity")]
+    unknown = [m for m in wanted if m not in RUNTIME_MODALITIES]
     if unknown:
-        raise ValueError(f"--modalities: unknown {unknown}; choose from rgb, thermal, lidar, velocity")
+        raise ValueError(f"--modalities: unknown {unknown}; choose from {', '.join(RUNTIME_MODALITIES)}")
     topics = {}
     for m in wanted:
         key = "odom" if m == "velocity" else m
