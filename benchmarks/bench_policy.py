@@ -400,7 +400,8 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
 def bench_heuristic(repeats: int, results: dict) -> None:
     on, _ = make_policy(["heuristic=on"], seed=0)
     off, _ = make_policy(["heuristic=off"], seed=0)
-    runs = {"on": StepRunner(on, []), "off": StepRunner(off, [])}
+    backend = ["inference.backend=traced"] if DEVICE.type == "cpu" else []  # the deployed configuration
+    runs = {"on": StepRunner(on, backend), "off": StepRunner(off, backend)}
     t = interleave(runs, repeats, warmup=2)
     r = {k: stats(v) for k, v in t.items()}
     r["relative_difference"] = round(abs(r["on"]["median_ms"] - r["off"]["median_ms"]) / r["off"]["median_ms"], 4)
@@ -414,7 +415,7 @@ def bench_heuristic(repeats: int, results: dict) -> None:
 
 # ------------------------------------------------------------------------------------------ 4. training
 def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS) -> None:
-    from mammoth.data.batch import collate
+    from mammoth.data.dataset import collate
     from mammoth.data.synthetic import SyntheticNavigationDataset
     from mammoth.training.module import MammothModule
 

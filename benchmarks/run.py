@@ -17,7 +17,7 @@ RUNS = {
     "data": ["bench_data.py", "--seconds", "30", "--repeat", "2"],
     "sim": ["bench_sim.py", "--test-worlds", "3", "--minutes", "1", "--throughput-seconds", "10", "--skip-embedded",
             "--skip-pictures"],
-    "policy": ["bench_policy.py", "--repeats", "6"],
+    "policy": ["bench_policy.py", "--repeats", "14"],
 }
 
 
@@ -69,9 +69,12 @@ def main() -> int:
     failed = []
     for name, args in RUNS.items():
         print(f"== {name}: {' '.join(args)}", flush=True)
+        stale = RESULTS / f"{name}.json"
+        stale.unlink(missing_ok=True)  # a failed suite must not leave the last run's figures in the summary
         if subprocess.run([sys.executable, str(HERE / args[0]), *args[1:]]).returncode:
             failed.append(name)
-    out = write_summary(collect(), time.perf_counter() - t0)
+    rows = collect() + [_row(f"{name} benchmark suite", "FAILED (see its output above)", "runs", False) for name in failed]
+    out = write_summary(rows, time.perf_counter() - t0)
     print(out.read_text())
     print(f"written: {out}")
     return 1 if failed else 0

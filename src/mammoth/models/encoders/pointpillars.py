@@ -126,11 +126,13 @@ class PointPillarsEncoder(nn.Module):
         u = points @ (a * s.unsqueeze(1)).t()  # [P, C]
         top = u.new_full((ncell, self.pillar_channels), float("-inf"))
         top.scatter_reduce_(0, cell.unsqueeze(1).expand_as(u), u, reduce="amax", include_self=True)
+        # per pillar s*b + t = [mean, centre, 1] @ W_pillar, one small matmul over all cells
         cells = torch.arange(ncell, device=points.device) % (self.ny * self.nx)
         centre_x = ((cells % self.nx).to(points.dtype) + 0.5) * self.vx + self.x_range[0]
         centre_y = ((cells // self.nx).to(points.dtype) + 0.5) * self.vy + self.y_range[0]
-        b = -(mean @ w[:, 4:7].t() + centre_x.unsqueeze(1) * w[:, 7] + centre_y.unsqueeze(1) * w[:, 8])
-        return torch.relu(top + b * s + t)  # empty cells: relu(-inf + finite) = 0, as in the decorated path
+        per_cell = torch.cat([mean, centre_x.unsqueeze(1), centre_y.unsqueeze(1), torch.ones_like(centre_x).unsqueeze(1)], 1)
+        w_pillar = torch.cat([-(w[:, 4:9] * s.unsqueeze(1)).t(), t.unsqueeze(0)], 0)  # [6, C]
+        return torch.relu(torch.addmm(top, per_cell, w_pillar))  # empty cells: relu(-inf + finite) = 0
 
     def forward(self, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
         """``points [P,4]``, ``frame [P]`` in ``[0, num_frames)`` -> ``[num_frames, embed_dim]``."""
