@@ -5,8 +5,9 @@
 
 1. One full MAMMOTH step through the :class:`~mammoth.navigation.navigator.Navigator` in goal mode: all
    modalities (RGB 640x480 -> 96x96, thermal 640x512 mono16, a 48,000-point scan, speed), 8 trajectories x
-   10 DDPM steps, ranking by predicted cost; with the rolling caches (eager and traced/frozen backends,
-   and eager under bf16 autocast, with its accuracy against fp32) and without them (``policy.predict`` on
+   10 DDPM steps, ranking by predicted cost; with the rolling caches (eager, eager before the speed levers,
+   traced/frozen with and without encoder threads, traced with the opt-in mixed bf16 and its accuracy
+   against fp32) and without them (``policy.predict`` on
    the whole context); the NoMaD configuration (RGB, dense transformer) the same way. Every figure includes
    the per-step observation preprocessing (resize, thermal normalisation). Peak memory = peak RSS of the
    process during that phase (``VmHWM`` after resetting it via ``/proc/self/clear_refs``).
@@ -20,15 +21,20 @@
 Plus the floor: FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one cached policy step and one
 training step next to the measured time and this machine's measured fp32/bf16 matmul rate.
 
-Profile (where the time of a cached step goes; figures in the JSON under ``profile``). Measured 2026-12-13 on
-this 2-core AMX Xeon (shared, load ~2-3), eager cached MAMMOTH step ~200 ms: DDPM head 116 ms (10 U-Net calls
-of ~11 ms on 8 sequences of length 8: ~35 tiny Conv1d/GroupNorm/Mish ops per call whose oneDNN dispatch
-costs more than their 183 MFLOP; ``aten::mkldnn_convolution`` is 44% of all self time), new-frame encoders
-52 ms (LiDAR 20 = pillarisation 11 + BEV CNN 6; RGB 12; thermal 12.5; speed 0.1), fusion 22 ms, goal
-encoder 16 ms (every step: it stacks the current RGB frame). Caching removes 3/4 of the encoder work
-(uncached 313 ms); tracing+freezing with channels-last encoders takes the step to ~153 ms; bf16 autocast
-is slower (weights re-cast per call) and moves trajectories by up to 0.16 m, so it stays off. The FLOP
-floor (3.8 GFLOP/step at the measured 134 GFLOP/s fp32 matmul rate) is ~28 ms: the gap is per-op overhead.
+Profile (where the time of a cached step goes; figures in the JSON under ``profile``). Before issue 7's levers
+(2026-12-13, eager cached step ~200 ms): DDPM head 116 ms (10 U-Net calls of ~11 ms, ~35 tiny
+Conv1d/GroupNorm/Mish ops each whose oneDNN dispatch cost more than their arithmetic), new-frame encoders
+52 ms (LiDAR 20, RGB 12, thermal 12.5), fusion 22 ms, goal encoder 16 ms (every step: it stacks the current
+RGB frame). Levers applied since, each tested equal to the plain path: the head's dense-map sampler
+(``DenseSampler``: 108 -> ~20 ms traced), the folded PointPillars net with cell-indexed scatters
+(pillarisation 11 -> ~5 ms), encoding the step's new frames and goal on two threads, MoE sort-and-pad
+with a run-time capacity in the trace (the per-expert loop cost 4.5 ms/layer at 18 tokens, now 1.5), and
+the runtime's images decimated like the pipeline's. 2026-12-14, traced cached step ~65-80 ms: encoders
+~25 ms (critical path: the LiDAR encoder, ~14 ms on one thread, ~0.8 GFLOP of BEV CNN), fusion ~18 ms
+(bound by reading 134 MB of fp32 expert weights per step), head ~20-27 ms (10 passes over 27 MB of dense
+maps). bf16 autocast of the eager model was slower (weights re-cast per call) and moved trajectories by
+0.16 m, so it is gone; the traced mixed-bf16 option (LiDAR backbone + experts only) is faster but not exact.
+FLOP floor: the ``gflop`` figures next to the measured matmul rate.
 
 Timings are medians over ``--repeats`` with min and max; ratios are measured side by side (interleaved) in
 this one run. Shared machines: the 1-minute load average at start and end is recorded next to the figures.
