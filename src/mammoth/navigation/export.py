@@ -5,9 +5,9 @@ The policy is cut where the runtime caches: one module per frame encoder (``[1, 
 (frame tokens ``[B, M, K, D]`` + masks + goal token -> context ``[B, D]``), ``sample`` (context ``[1, D]`` +
 explicit noise -> trajectories, costs, chosen index; the head in its exact dense-map form,
 :class:`~mammoth.models.heads.dense_sampler.DenseSampler`) and ``distance``. Each is traced (and all but
-``sample`` frozen), saved to
-a folder with a ``manifest.json``; :class:`TracedBackend` loads them and plugs into the
-:class:`~mammoth.navigation.navigator.Navigator`, so a robot needs torch and this package only.
+``sample`` frozen) and saved to a folder with a ``manifest.json``; :class:`TracedBackend` loads them and
+plugs into the :class:`~mammoth.navigation.navigator.Navigator`, so a robot needs torch and this package
+only. ``mixed_bf16`` (opt-in, not exact) traces the LiDAR BEV backbone and the MoE experts in bf16.
 
 Tracing bakes Python integers into the graph. The only data-dependent integer on the policy's path is the
 MoE's padded capacity, which ``SparseMoE._experts_sparse`` takes as the length of a tensor so that the

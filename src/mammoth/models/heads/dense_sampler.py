@@ -16,8 +16,11 @@ rewrites remove most of that work and keep the function:
    DDPM/Euler update all work on views of it); only the noise going in and the sample coming out are
    transposed.
 
-``DenseSampler(head, horizon)(context, noise)`` equals ``head.sample(context, S, noise=noise)`` (tested to
-1e-5) and traces to TorchScript. It snapshots the head's weights: rebuild it after changing them.
+``DenseSampler(head, horizon)(context, noise)`` equals ``head.sample(context, S, noise=noise)`` up to float
+rounding (tested: 1e-5 on the paper's head; 1e-4 over random small heads, where the first DDPM step's
+division by sqrt(alpha_bar) = 0.005 magnifies rounding) and traces to TorchScript (not freezable with
+torch 2.14, see :mod:`mammoth.navigation.export`). It snapshots the head's weights: rebuild it after
+changing them.
 """
 
 from __future__ import annotations
