@@ -352,36 +352,33 @@ class Navigator:
         (a no-op without them: ``_frame_tokens`` / ``_goal_tokens`` then encode sequentially)."""
         if self._pool is None:
             return
-        jobs: list[tuple[Any, Any]] = []  # (store, work), longest work first so the threads finish together
+        frames: dict[int, str] = {}  # observation id -> modality, each new frame once
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
-                if keep[r, k] and oid not in self._tokens and all(j[0] != ("frame", oid) for j in jobs):
-                    frame = self._frames[oid]
-                    jobs.append((("frame", oid), lambda m=m, frame=frame: self.backend.encode_frame(m, frame)))
+                if keep[r, k] and oid not in self._tokens:
+                    frames.setdefault(oid, m)
+        goal_keys: list[tuple] = []
         if goals and self.use_cache:
             current, ckeep, cid = self._current_rgb(keep)
             miss = [(gid, t) for gid, t in goals if (gid, cid, ckeep) not in self._goal_tokens_cache]
-            if miss:
-                stacked = torch.stack([t for _, t in miss])
-                jobs.append((("goals", [(gid, cid, ckeep) for gid, _ in miss]),
-                             lambda: self.backend.encode_goals(current, stacked, ckeep)))
-        if not jobs:
-            return
-        order = {"lidar": 0, "goals": 1}
-        jobs.sort(key=lambda j: order.get(j[0][0] if j[0][0] == "goals" else self._modality_of(j[0][1]), 2))
-        futures = [self._pool.submit(_in_inference_mode, work) for _, work in jobs]
-        for (store, _), fut in zip(jobs, futures):
-            out = fut.result()
-            if store[0] == "frame":
-                self._tokens[store[1]] = out
-                self.stats["frames_encoded"] += 1
-            else:
-                for key, tok in zip(store[1], out):
-                    self._goal_tokens_cache[key] = tok
-                self.stats["goals_encoded"] += len(store[1])
-
-    def _modality_of(self, oid: int) -> str:
-        return next(m for m in self.modalities if oid in self._rings[m])
+            goal_keys = [(gid, cid, ckeep) for gid, _ in miss]
+        # longest work first (LiDAR, then the goal encoder) so that the threads finish together
+        order = sorted(frames, key=lambda oid: frames[oid] != "lidar")
+        futures = {oid: self._pool.submit(_in_inference_mode, lambda oid=oid: self.backend.encode_frame(
+            frames[oid], self._frames[oid])) for oid in order[:1]}
+        if goal_keys:
+            stacked = torch.stack([t for _, t in miss])
+            goal_future = self._pool.submit(_in_inference_mode, lambda: self.backend.encode_goals(current, stacked, ckeep))
+        for oid in order[1:]:
+            futures[oid] = self._pool.submit(_in_inference_mode, lambda oid=oid: self.backend.encode_frame(
+                frames[oid], self._frames[oid]))
+        for oid, fut in futures.items():
+            self._tokens[oid] = fut.result()
+            self.stats["frames_encoded"] += 1
+        if goal_keys:
+            for key, tok in zip(goal_keys, goal_future.result()):
+                self._goal_tokens_cache[key] = tok
+            self.stats["goals_encoded"] += len(goal_keys)
 
     def _frame_tokens(self, keep: np.ndarray) -> torch.Tensor:
         """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere), encoding only new frames."""
