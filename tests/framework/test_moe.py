@@ -100,3 +100,18 @@ def test_cv_squared():
 def test_top_k_above_experts_is_rejected():
     with pytest.raises(ValueError, match="top_k"):
         SparseMoE(8, num_experts=4, top_k=5)
+
+
+def test_segment_and_padded_forms_have_the_same_gradients():
+    """Training at the paper's batch takes the segment path: its backward must match the padded form's."""
+    moe = make().train()
+    x = torch.randn(300, 32)
+    idx, gates, _, _ = moe.route(x, torch.randint(0, 5, (300,)))
+    grads = []
+    for form in (moe._experts_segments, moe._experts_padded):
+        moe.zero_grad(set_to_none=True)
+        xg, gg = x.clone().requires_grad_(True), gates.detach().clone().requires_grad_(True)
+        form(xg, idx, gg).pow(2).sum().backward()
+        grads.append([xg.grad, gg.grad, moe.w1.grad, moe.b1.grad, moe.w2.grad, moe.b2.grad])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
