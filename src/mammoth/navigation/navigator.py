@@ -42,11 +42,6 @@ RUNTIME_MODALITIES = (*MODALITIES, "depth")  # rgb, thermal, lidar, velocity + F
 
 
 # ------------------------------------------------------------------------------------------ preprocessing
-def resize_image(img: np.ndarray, size: int) -> np.ndarray:
-    """Resize to ``size`` x ``size`` exactly as the data pipeline does (:func:`mammoth.data.preprocess.resize_frame`)."""
-    return resize_frame(img, size)
-
-
 def prepare_rgb(img: np.ndarray, size: int) -> np.ndarray:
     """HxWx3 uint8 RGB -> ``[3, size, size]`` uint8."""
     return np.ascontiguousarray(resize_frame(img, size).transpose(2, 0, 1))
@@ -347,52 +342,57 @@ class Navigator:
                     keep[r] = False
         return report, keep
 
-    def _encode_missing(self, keep: np.ndarray, goals: Sequence[tuple[int, torch.Tensor]]) -> None:
-        """Encode every kept frame and goal that is not cached yet, concurrently on the encoder threads
-        (a no-op without them: ``_frame_tokens`` / ``_goal_tokens`` then encode sequentially)."""
-        if self._pool is None:
-            return
-        frames: dict[int, str] = {}  # observation id -> modality, each new frame once
+    def _encode(self, keep: np.ndarray, goals: Sequence[tuple[int, torch.Tensor]] = ()) -> torch.Tensor | None:
+        """Encode every kept frame not cached yet and the goals' tokens not cached for the current frame, as
+        one batch of jobs (side by side on the encoder threads when there are any); returns the goal
+        tokens ``[N, D]`` in ``goals`` order (``None`` without goals)."""
+        new_frames: dict[int, str] = {}  # observation id -> modality, each new frame once
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
                 if keep[r, k] and oid not in self._tokens:
-                    frames.setdefault(oid, m)
-        goal_keys: list[tuple] = []
-        if goals and self.use_cache:
-            current, ckeep, cid = self._current_rgb(keep)
-            miss = [(gid, t) for gid, t in goals if (gid, cid, ckeep) not in self._goal_tokens_cache]
-            goal_keys = [(gid, cid, ckeep) for gid, _ in miss]
+                    new_frames.setdefault(oid, m)
         # longest work first (LiDAR, then the goal encoder) so that the threads finish together
-        order = sorted(frames, key=lambda oid: frames[oid] != "lidar")
-        futures = {oid: self._pool.submit(_in_inference_mode, lambda oid=oid: self.backend.encode_frame(
-            frames[oid], self._frames[oid])) for oid in order[:1]}
-        if goal_keys:
-            stacked = torch.stack([t for _, t in miss])
-            goal_future = self._pool.submit(_in_inference_mode, lambda: self.backend.encode_goals(current, stacked, ckeep))
-        for oid in order[1:]:
-            futures[oid] = self._pool.submit(_in_inference_mode, lambda oid=oid: self.backend.encode_frame(
-                frames[oid], self._frames[oid]))
-        for oid, fut in futures.items():
-            self._tokens[oid] = fut.result()
-            self.stats["frames_encoded"] += 1
-        if goal_keys:
-            for key, tok in zip(goal_keys, goal_future.result()):
-                self._goal_tokens_cache[key] = tok
-            self.stats["goals_encoded"] += len(goal_keys)
+        order = sorted(new_frames, key=lambda oid: new_frames[oid] != "lidar")
+        jobs = [lambda oid=oid: self.backend.encode_frame(new_frames[oid], self._frames[oid]) for oid in order]
+        toks: list[torch.Tensor | None] = []
+        miss: list[int] = []
+        goal_at = min(1, len(jobs))  # the goal job goes right after the LiDAR frame's
+        if goals:
+            current, ckeep, cid = self._current_rgb(keep)
+            keys = [(gid, cid, ckeep) for gid, _ in goals]
+            toks = [self._goal_tokens_cache.get(key) if self.use_cache else None for key in keys]
+            miss = [i for i, t in enumerate(toks) if t is None]
+            if miss:
+                stacked = torch.stack([goals[i][1] for i in miss])
+                jobs.insert(goal_at, lambda: self.backend.encode_goals(current, stacked, ckeep))
+        results = self._run(jobs)
+        goal_out = results.pop(goal_at) if miss else None
+        for oid, tok in zip(order, results):
+            self._tokens[oid] = tok
+        self.stats["frames_encoded"] += len(order)
+        if goal_out is not None:
+            self.stats["goals_encoded"] += len(miss)
+            for j, i in enumerate(miss):
+                toks[i] = goal_out[j]
+                if self.use_cache:
+                    self._goal_tokens_cache[keys[i]] = goal_out[j]
+            while len(self._goal_tokens_cache) > 64:  # bounded: topological maps query a window of goals
+                self._goal_tokens_cache.popitem(last=False)
+        return torch.stack(toks) if goals else None  # type: ignore[arg-type]
+
+    def _run(self, jobs: list) -> list:
+        """Results of ``jobs`` in order: on the encoder threads if there are any, else one after another."""
+        if self._pool is None or len(jobs) < 2:
+            return [job() for job in jobs]
+        return [f.result() for f in [self._pool.submit(_in_inference_mode, job) for job in jobs]]
 
     def _frame_tokens(self, keep: np.ndarray) -> torch.Tensor:
-        """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere), encoding only new frames."""
+        """``[1, M, K, D]`` tokens of the kept context frames (zeros elsewhere); call :meth:`_encode` first."""
         out = torch.zeros(1, len(self.modalities), self.K, self.backend.embed_dim, device=getattr(self.backend, "device", None))
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
-                if not keep[r, k]:
-                    continue
-                tok = self._tokens.get(oid)
-                if tok is None:
-                    tok = self.backend.encode_frame(m, self._frames[oid])
-                    self.stats["frames_encoded"] += 1
-                    self._tokens[oid] = tok
-                out[0, r, k] = tok
+                if keep[r, k]:
+                    out[0, r, k] = self._tokens[oid]
         return out
 
     def _current_rgb(self, keep: np.ndarray) -> tuple[torch.Tensor, bool, int]:
@@ -407,23 +407,6 @@ class Navigator:
         if obs is not None and obs.tensor is not None:
             return obs.tensor, True, obs.obs_id
         return torch.zeros(3, self.image_size, self.image_size, dtype=torch.uint8), True, -1
-
-    def _goal_tokens(self, goals: Sequence[tuple[int, torch.Tensor]], keep: np.ndarray) -> torch.Tensor:
-        """Goal tokens ``[N, D]``; the ones not cached for this current frame are encoded in one batch."""
-        current, ckeep, cid = self._current_rgb(keep)
-        keys = [(gid, cid, ckeep) for gid, _ in goals]
-        toks: list[torch.Tensor | None] = [self._goal_tokens_cache.get(k) if self.use_cache else None for k in keys]
-        miss = [i for i, t in enumerate(toks) if t is None]
-        if miss:
-            new = self.backend.encode_goals(current, torch.stack([goals[i][1] for i in miss]), ckeep)
-            self.stats["goals_encoded"] += len(miss)
-            for j, i in enumerate(miss):
-                toks[i] = new[j]
-                if self.use_cache:
-                    self._goal_tokens_cache[keys[i]] = new[j]
-            while len(self._goal_tokens_cache) > 64:  # bounded: topological maps query a window of goals
-                self._goal_tokens_cache.popitem(last=False)
-        return torch.stack(toks)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------------------ step
     def noise_shape(self, batch: int = 1) -> tuple[int, int, int, int]:
@@ -483,21 +466,17 @@ class Navigator:
         timings: dict[str, float] = {}
         with torch.inference_mode():
             if self.use_cache or self.policy is None:
-                self._encode_missing(keep, [self._goal] if goal_used else [])  # type: ignore[list-item]
-                tokens = self._frame_tokens(keep)
-                t1 = time.perf_counter()
-                if goal_used:
-                    goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
-                else:
+                goal_tok = self._encode(keep, [self._goal] if goal_used else [])  # type: ignore[list-item]
+                if goal_tok is None:
                     goal_tok = torch.zeros(1, self.backend.embed_dim, device=getattr(self.backend, "device", None))
-                t2 = time.perf_counter()
+                tokens = self._frame_tokens(keep)
+                t1 = time.perf_counter()  # frames and goal are encoded together (side by side with threads)
                 context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([goal_used]))
-                t3 = time.perf_counter()
+                t2 = time.perf_counter()
                 traj, costs, idx = self.backend.sample(context, noise)
                 dist = self.backend.distance(context)
-                t4 = time.perf_counter()
-                timings = {"encode": (t1 - t0) * 1e3, "goal": (t2 - t1) * 1e3, "fusion": (t3 - t2) * 1e3,
-                           "head": (t4 - t3) * 1e3}
+                t3 = time.perf_counter()
+                timings = {"encode": (t1 - t0) * 1e3, "fusion": (t2 - t1) * 1e3, "head": (t3 - t2) * 1e3}
             else:
                 dev = next(self.policy.parameters()).device
                 batch, k, gk = (x if isinstance(x, torch.Tensor) else {n: v.to(dev) for n, v in x.items()}
@@ -520,9 +499,8 @@ class Navigator:
             raise ValueError("this policy has no goal encoder, so it cannot localise against goal images")
         with torch.inference_mode():
             goal_list = [(gid, self._goal_tensor(gid, img)) for gid, img in goals]
-            self._encode_missing(keep, goal_list)
+            goal_toks = self._encode(keep, goal_list)
             tokens = self._frame_tokens(keep)
-            goal_toks = self._goal_tokens(goal_list, keep)
             b = goal_toks.shape[0]
             context = self.backend.fuse(tokens.expand(b, -1, -1, -1), torch.from_numpy(keep)[None].expand(b, -1, -1),
                                         goal_toks, torch.ones(b, dtype=torch.bool))
@@ -556,9 +534,8 @@ class Navigator:
         if noise is None:
             noise = torch.randn(self.noise_shape(), generator=self.generator)
         with torch.inference_mode():
-            self._encode_missing(keep, [self._goal])  # type: ignore[list-item]
+            goal_tok = self._encode(keep, [self._goal])  # type: ignore[list-item]
             tokens = self._frame_tokens(keep)
-            goal_tok = self._goal_tokens([self._goal], keep)  # type: ignore[list-item]
             context = self.backend.fuse(tokens, torch.from_numpy(keep)[None], goal_tok, torch.tensor([True]))
             traj, costs, idx = self.backend.sample(context, noise)
             dist = self.backend.distance(context)

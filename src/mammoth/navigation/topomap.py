@@ -66,7 +66,7 @@ class TopoMap:
         from mammoth.data.bags import decoders as dec
         from mammoth.data.bags.reader import iter_raw, open_bag
         from mammoth.data.sources import load_source
-        from mammoth.navigation.navigator import resize_image
+        from mammoth.data.preprocess import resize_frame
 
         src = load_source(source)
         rgb_topic, odom_topic = src.topic("rgb"), src.topic("odom")
@@ -86,7 +86,7 @@ class TopoMap:
                     img = dec.decode_compressed_image(msg) if msgtype.endswith("CompressedImage") else dec.decode_image(msg)
                     if img.ndim == 2:
                         img = np.repeat(img[:, :, None], 3, axis=2).astype(np.uint8)
-                    images.append(resize_image(img, image_size) if image_size else img)
+                    images.append(resize_frame(img, image_size) if image_size else img)
                     stamps.append(stamp)
                     last = stamp
         if not images:
