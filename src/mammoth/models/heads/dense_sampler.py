@@ -31,7 +31,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mammoth.models.heads.generative import DDPMHead, FlowMatchingHead
+from mammoth.models.heads.generative import IterativeHead
 from mammoth.models.heads.unet1d import ConditionalUnet1D, FiLMResBlock
 
 
@@ -100,34 +100,36 @@ class _Block(nn.Module):
 
 
 class DenseSampler(nn.Module):
-    """The sampling loop of a :class:`DDPMHead` or :class:`FlowMatchingHead` over a dense-map U-Net.
+    """The sampling loop of an :class:`~mammoth.models.heads.generative.IterativeHead` (DDPM, flow matching)
+    over a dense-map U-Net.
 
     Args:
         head: the trained head (its weights are copied into dense maps and step tables).
         horizon: action sequence length the maps are built for (the policy's horizon).
     """
 
-    def __init__(self, head: DDPMHead | FlowMatchingHead, horizon: int) -> None:
+    def __init__(self, head: IterativeHead, horizon: int) -> None:
         super().__init__()
-        if not isinstance(head, (DDPMHead, FlowMatchingHead)):
-            raise TypeError(f"DenseSampler supports DDPMHead and FlowMatchingHead, got {type(head).__name__}")
+        if not isinstance(head, IterativeHead) or not isinstance(head.net, ConditionalUnet1D):
+            raise TypeError(f"DenseSampler needs an IterativeHead over a ConditionalUnet1D, got {type(head).__name__}")
         net: ConditionalUnet1D = head.net
-        self.ddpm = isinstance(head, DDPMHead)
+        self.head = head  # supplies sampling_times / update / finish; its U-Net weights are copied into the maps
         self.steps, self.horizon, self.action_dim = head.steps, horizon, head.action_dim
-        self.noise_steps = head.noise_shape_steps
         res_blocks: list[FiLMResBlock] = []
         self.down, self.downsample, self.mid, self.up, self.upsample = (nn.ModuleList() for _ in range(5))
         c, t = head.action_dim, horizon
         skip_channels = []
         for r1, r2, down in net.down:
-            for blk, mods in ((r1, self.down), (r2, self.down)):
-                mods.append(_Block(blk, c, t))
-                c = mods[-1].c_out
+            for blk in (r1, r2):
+                self.down.append(_Block(blk, c, t))
+                c = self.down[-1].c_out
                 res_blocks.append(blk)
             skip_channels.append(c)
-            self.downsample.append(_Dense(down, c, t) if isinstance(down, nn.Conv1d) else nn.Identity())
             if isinstance(down, nn.Conv1d):
+                self.downsample.append(_Dense(down, c, t))
                 t = self.downsample[-1].t_out
+            else:  # the last level keeps its length
+                self.downsample.append(nn.Identity())
         for blk in net.mid:
             self.mid.append(_Block(blk, c, t))
             res_blocks.append(blk)
@@ -153,35 +155,12 @@ class DenseSampler(nn.Module):
         se_dim = net.step_embed[-1].out_features
         w = torch.cat([b.film[1].weight for b in blocks], dim=0).detach()  # [sum 2C, se_dim + G]
         bias = torch.cat([b.film[1].bias for b in blocks]).detach()
-        times = self.step_times(head)
+        times = torch.tensor(head.sampling_times(), device=w.device)  # long (DDPM) or float (flow), as in sample()
         with torch.no_grad():
             emb = F.mish(net.step_embed(times))  # [steps, se_dim]
             step_part = torch.addmm(bias, emb, w[:, :se_dim].t())
         self.register_buffer("film_step", step_part.contiguous())
         self.register_buffer("film_context_weight", w[:, se_dim:].t().contiguous())
-        if self.ddpm:
-            self._build_ddpm_tables(head)
-
-    def step_times(self, head) -> torch.Tensor:
-        """The step value the U-Net sees at each iteration of ``head.sample`` (same dtype as there)."""
-        if self.ddpm:
-            return torch.arange(self.steps - 1, -1, -1, dtype=torch.long, device=head.alphas_cumprod.device)
-        dt = 1.0 / self.steps
-        return torch.tensor([i * dt * head.time_scale for i in range(self.steps)], dtype=torch.float32)
-
-    def _build_ddpm_tables(self, head: DDPMHead) -> None:
-        """Per iteration: x0 = (x - a*eps) * b (then clipped); x_prev = c*x0 + d*x + e*noise."""
-        self.clip = bool(head.clip_sample)
-        coef = []
-        ac = head.alphas_cumprod
-        for t in range(self.steps - 1, -1, -1):
-            a_t = ac[t]
-            a_prev = ac[t - 1] if t > 0 else torch.ones((), device=ac.device)
-            beta_t, alpha_step = 1 - a_t, a_t / a_prev
-            var = ((1 - a_prev) / (1 - a_t) * (1 - alpha_step)).clamp_min(1e-20)
-            coef.append(torch.stack([beta_t.sqrt(), 1 / a_t.sqrt(), a_prev.sqrt() * (1 - alpha_step) / beta_t,
-                                     alpha_step.sqrt() * (1 - a_prev) / beta_t, var.sqrt() if t > 0 else var * 0]))
-        self.register_buffer("ddpm_coef", torch.stack(coef).float())
 
     # ------------------------------------------------------------------------------------------ forward
     def _net(self, x: torch.Tensor, films: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
@@ -224,17 +203,7 @@ class DenseSampler(nn.Module):
         z = noise.transpose(-1, -2).reshape(noise.shape[0], n, -1)  # channel-major [steps+1, N, C*T]
         x = z[0]
         for i in range(self.steps):
-            out = self._net(x, self._films(self.film_step[i], ctx_rows))
-            if self.ddpm:
-                c = self.ddpm_coef[i]
-                x0 = (x - c[0] * out) * c[1]
-                if self.clip:
-                    x0 = x0.clamp(-1.0, 1.0)
-                x = c[2] * x0 + c[3] * x
-                if i < self.steps - 1:
-                    x = x + c[4] * z[i + 1]
-            else:
-                x = x + out * (1.0 / self.steps)
-        if not self.ddpm:
-            x = x.clamp(-1.0, 1.0)
+            # the head's own update rule; it is elementwise, so it runs on the channel-major layout as is
+            x = self.head.update(self._net(x, self._films(self.film_step[i], ctx_rows)), i, x, z)
+        x = self.head.finish(x)
         return x.view(b, samples, self.action_dim, self.horizon).transpose(-1, -2)

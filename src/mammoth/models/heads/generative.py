@@ -32,7 +32,43 @@ def sampling_noise(head: nn.Module, cond: torch.Tensor, num_samples: int, noise:
     return noise
 
 
-class DDPMHead(nn.Module):
+class IterativeHead(nn.Module):
+    """The sampling loop shared by the heads: start from noise, apply the head's ``update`` once per entry of
+    ``sampling_times()`` (the step value the U-Net sees), then ``finish``. Subclasses define those and
+    ``net``; :class:`~mammoth.models.heads.dense_sampler.DenseSampler` runs the same three on its fast U-Net."""
+
+    net: ConditionalUnet1D
+    horizon: int
+    action_dim: int
+
+    def sample(
+        self,
+        cond: torch.Tensor,
+        num_samples: int,
+        noise: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Draw ``num_samples`` action sequences per condition row -> ``[B, S, T, C]`` (normalised)."""
+        b = cond.shape[0]
+        noise = sampling_noise(self, cond, num_samples, noise, generator)
+        cond = cond.repeat_interleave(num_samples, dim=0)
+        x = noise[0]
+        for i, t in enumerate(self.sampling_times()):  # int steps give a long tensor, float times a float one
+            x = self.update(self.net(x, torch.full((1,), t, device=cond.device), cond), i, x, noise)
+        return self.finish(x).view(b, num_samples, self.horizon, self.action_dim)
+
+    def sampling_times(self) -> list:
+        raise NotImplementedError
+
+    def update(self, out: torch.Tensor, i: int, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def finish(self, x: torch.Tensor) -> torch.Tensor:
+        """Applied once after the last iteration (nothing by default)."""
+        return x
+
+
+class DDPMHead(IterativeHead):
     """Conditional DDPM over action sequences with epsilon prediction.
 
     The noise schedule comes from diffusers' ``DDPMScheduler`` (``squaredcos_cap_v2``, i.e. the cosine schedule
@@ -96,25 +132,17 @@ class DDPMHead(nn.Module):
         var = ((1 - a_prev) / (1 - a_t) * (1 - alpha_step)).clamp_min(1e-20)
         return mean + var.sqrt() * noise
 
-    def sample(
-        self,
-        cond: torch.Tensor,
-        num_samples: int,
-        noise: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """Draw ``num_samples`` action sequences per condition row -> ``[B, S, T, C]`` (normalised)."""
-        b = cond.shape[0]
-        noise = sampling_noise(self, cond, num_samples, noise, generator)
-        cond = cond.repeat_interleave(num_samples, dim=0)
-        x = noise[0]
-        for i, t in enumerate(range(self.steps - 1, -1, -1)):
-            eps = self.net(x, torch.full((1,), t, device=cond.device, dtype=torch.long), cond)
-            x = self.step(eps, t, x, noise[i + 1])
-        return x.view(b, num_samples, self.horizon, self.action_dim)
+    def sampling_times(self) -> list[int]:
+        """The diffusion step the U-Net sees at each iteration of :meth:`sample`."""
+        return list(range(self.steps - 1, -1, -1))
+
+    def update(self, out: torch.Tensor, i: int, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Iteration ``i``'s update from the U-Net output (elementwise: any layout of ``x`` works)."""
+        return self.step(out, self.sampling_times()[i], x, noise[i + 1])
 
 
-class FlowMatchingHead(nn.Module):
+
+class FlowMatchingHead(IterativeHead):
     """Conditional flow matching (FlowNav): learn the velocity from noise to data, integrate with Euler steps."""
 
     def __init__(
@@ -143,18 +171,14 @@ class FlowMatchingHead(nn.Module):
         xt = (1 - t.view(-1, 1, 1)) * x0 + t.view(-1, 1, 1) * x1
         return masked_mse(self.net(xt, t * self.time_scale, cond), x1 - x0, weight)
 
-    def sample(
-        self,
-        cond: torch.Tensor,
-        num_samples: int,
-        noise: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        b = cond.shape[0]
-        noise = sampling_noise(self, cond, num_samples, noise, generator)
-        cond = cond.repeat_interleave(num_samples, dim=0)
-        x, dt = noise[0], 1.0 / self.steps
-        for i in range(self.steps):
-            t = torch.full((1,), i * dt * self.time_scale, device=cond.device)
-            x = x + dt * self.net(x, t, cond)
-        return x.clamp(-1.0, 1.0).view(b, num_samples, self.horizon, self.action_dim)
+    def sampling_times(self) -> list[float]:
+        """The (scaled) time the U-Net sees at each Euler step of :meth:`sample`."""
+        return [i * (1.0 / self.steps) * self.time_scale for i in range(self.steps)]
+
+    def update(self, out: torch.Tensor, i: int, x: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """One Euler step along the predicted velocity (elementwise: any layout of ``x`` works)."""
+        return x + (1.0 / self.steps) * out
+
+    def finish(self, x: torch.Tensor) -> torch.Tensor:
+        """Clip the integrated sample to the normalised action range."""
+        return x.clamp(-1.0, 1.0)
