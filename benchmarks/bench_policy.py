@@ -50,6 +50,7 @@ import platform
 import statistics
 import sys
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -233,7 +234,7 @@ def bench_policy_step(repeats: int, results: dict) -> None:
     for name, ts in times.items():
         out[name].update(stats(ts))
     # where the time goes in the eager cached step (Navigator timings) and per encoder
-    prof = {k: [] for k in ("encode", "goal", "fusion", "head")}
+    prof = {k: [] for k in ("encode", "fusion", "head")}  # encode includes the goal token
     run = runners["mammoth_cached"]
     for _ in range(max(3, repeats // 2)):
         o = run()
@@ -272,29 +273,29 @@ def bench_policy_step(repeats: int, results: dict) -> None:
     if not cpu:
         results["policy_step"] = out
         return
-    # traced backend accuracy vs eager with the same noise
-    e = StepRunner(mammoth, ["inference.dense_head=false"], seed=7)  # the training-time U-Net
-    tr = StepRunner(mammoth, [], seed=7, backend=runners["mammoth_cached_traced"].nav.backend)  # reuse the trace
-    d = []
-    for s in range(3):
-        n = torch.randn(e.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
-        d.append(float(np.abs(e(n).trajectories - tr(n).trajectories).max()))
-    out["mammoth_cached_traced"]["max_abs_traj_diff_m_vs_eager"] = float(f"{max(d):.2e}")
-    # mixed bf16 (LiDAR backbone + MoE experts) against the exact fp32 trace, same inputs and noise
-    f32 = StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced"].nav.backend)
-    mix = StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced_mixed_bf16"].nav.backend)
-    d, agree, dist = [], 0, []
-    for s in range(6):
-        n = torch.randn(f32.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
-        a, c = f32(n), mix(n)
-        d.append(float(np.abs(a.trajectories - c.trajectories).max()))
-        agree += int(a.chosen_index == c.chosen_index)
-        dist.append(abs(a.distance - c.distance))
-    out["mammoth_cached_traced_mixed_bf16"].update({
-        "max_abs_traj_diff_m_vs_fp32": round(max(d), 4), "chosen_index_agreement": f"{agree}/6",
-        "max_abs_distance_diff_vs_fp32": round(max(dist), 4)})
+    # accuracy, same sensor data and noise: the traced backend vs the eager training-time U-Net, and the
+    # opt-in mixed bf16 vs the exact trace
+    reference = StepRunner(mammoth, ["inference.dense_head=false"], seed=7)
+    out["mammoth_cached_traced"]["vs_eager_training_unet"] = agreement(
+        reference, StepRunner(mammoth, [], seed=7, backend=runners["mammoth_cached_traced"].nav.backend), 3)
+    out["mammoth_cached_traced_mixed_bf16"]["vs_fp32_traced"] = agreement(
+        StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced"].nav.backend),
+        StepRunner(mammoth, [], seed=9, backend=runners["mammoth_cached_traced_mixed_bf16"].nav.backend), 6)
     progress("policy step done")
     results["policy_step"] = out
+
+
+def agreement(a: StepRunner, b: StepRunner, steps: int) -> dict:
+    """Two runners fed the same data (same seed) and noise: worst trajectory / distance gap, chosen-index agreement."""
+    traj, dist, same = [], [], 0
+    for s in range(steps):
+        n = torch.randn(a.nav.noise_shape(), generator=torch.Generator().manual_seed(s))
+        x, y = a(n), b(n)
+        traj.append(float(np.abs(x.trajectories - y.trajectories).max()))
+        dist.append(abs(x.distance - y.distance))
+        same += int(x.chosen_index == y.chosen_index)
+    return {"max_abs_traj_diff_m": float(f"{max(traj):.3g}"), "max_abs_distance_diff": float(f"{max(dist):.3g}"),
+            "chosen_index_agreement": f"{same}/{steps}"}
 
 
 def top_ops(run: StepRunner, rows: int = 10) -> list[dict]:
@@ -320,8 +321,6 @@ def bench_dense_sampler(policy, repeats: int) -> dict:
     with torch.inference_mode():
         diff = float((fast(ctx, noise) - head.sample(ctx, 8, noise=noise)).abs().max())
     with torch.no_grad():
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             traced = torch.jit.trace(fast, (ctx, noise), check_trace=False)
@@ -485,8 +484,8 @@ def goals(results: dict) -> list[dict]:
         if mixed:
             add("MAMMOTH step, caches on, traced + mixed bf16 (LiDAR backbone, MoE experts), median ms",
                 mixed["median_ms"], "<= 60 ms", mixed["median_ms"] <= 60)
-            add("  its max trajectory difference vs fp32 (m), same noise", mixed.get("max_abs_traj_diff_m_vs_fp32"),
-                "(report)", True)
+            add("  its max trajectory difference vs fp32 (m), same noise",
+                mixed["vs_fp32_traced"]["max_abs_traj_diff_m"], "(report)", True)
         peak = p.get("mammoth_cached_traced", p["mammoth_cached"]).get("peak_rss_mb")
         add("MAMMOTH step, caches on (best backend), peak RSS MB", peak, "(report)", True)
     m = results.get("moe", {})

@@ -148,7 +148,7 @@ class _Lidar(nn.Module):
 
     def __init__(self, enc: nn.Module, bf16: bool = False) -> None:
         super().__init__()
-        self.enc, self.bf16 = enc, bf16  # its BEV canvas is a permuted NHWC buffer already: channels-last fits it
+        self.enc = enc  # its BEV canvas is a permuted NHWC buffer already: channels-last fits it
         self.backbone_bf16 = copy.deepcopy(enc.backbone).to(torch.bfloat16) if bf16 else None
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
@@ -171,7 +171,7 @@ class _Goal(nn.Module):
         return self.enc(stacked)
 
 
-def _freeze(module: nn.Module, example: tuple, freeze: bool = True) -> torch.jit.ScriptModule:
+def _trace(module: nn.Module, example: tuple, freeze: bool = True) -> torch.jit.ScriptModule:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer and deprecation chatter; the round-trip test is the check
         traced = torch.jit.trace(module.eval(), example, check_trace=False)
@@ -206,22 +206,22 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
             enc = policy.encoders[m]
             if m in IMAGE_MODALITIES:
                 ch = 3 if m == "rgb" else 1
-                mods[f"enc_{m}"] = _freeze(_Image(_conv_copy(enc, cl), cl), (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
+                mods[f"enc_{m}"] = _trace(_Image(_conv_copy(enc, cl), cl), (torch.zeros(1, ch, s, s, dtype=torch.uint8),))
             elif m == "lidar":
-                mods["enc_lidar"] = _freeze(_Lidar(_conv_copy(enc, cl), mixed_bf16), (_example_points(),))
+                mods["enc_lidar"] = _trace(_Lidar(_conv_copy(enc, cl), mixed_bf16), (_example_points(),))
             else:
-                mods[f"enc_{m}"] = _freeze(enc, (torch.zeros(1, 1),))
+                mods[f"enc_{m}"] = _trace(enc, (torch.zeros(1, 1),))
         if policy.goal_encoder is not None:
             img = torch.zeros(1, 3, s, s, dtype=torch.uint8)
-            mods["goal"] = _freeze(_Goal(_conv_copy(policy.goal_encoder, cl), cl), (img, img, torch.ones(1, dtype=torch.bool)))
+            mods["goal"] = _trace(_Goal(_conv_copy(policy.goal_encoder, cl), cl), (img, img, torch.ones(1, dtype=torch.bool)))
         n = len(policy.modalities)
         ex = (torch.randn(2, n, k, d), torch.ones(2, n, k, dtype=torch.bool), torch.randn(2, d), torch.ones(2, dtype=torch.bool))
-        mods["fuse"] = _freeze(StaticFusion(policy, bf16_experts=mixed_bf16), ex)
+        mods["fuse"] = _trace(StaticFusion(policy, bf16_experts=mixed_bf16), ex)
         noise = torch.randn(policy.head.noise_shape_steps, num_samples, policy.horizon, policy.codec.dim)
         # traced, not frozen: with torch 2.14 the frozen DenseSampler graph fails at run time with a wrong view
         # shape (a freeze pass rewrites its addmm chains); traced alone it runs ~3.5x faster than the frozen U-Net
-        mods["sample"] = _freeze(_Sampler(policy, num_samples), (torch.randn(1, d), noise), freeze=False)
-        mods["distance"] = _freeze(_Distance(policy), (torch.randn(2, d),))
+        mods["sample"] = _trace(_Sampler(policy, num_samples), (torch.randn(1, d), noise), freeze=False)
+        mods["distance"] = _trace(_Distance(policy), (torch.randn(2, d),))
     manifest = {
         "format": "mammoth-torchscript-v1", "modalities": list(policy.modalities), "context": k, "embed_dim": d,
         "horizon": policy.horizon, "action_dim": policy.codec.dim, "noise_steps": policy.head.noise_shape_steps,
