@@ -141,8 +141,12 @@ metrics:
   rough_exit_distance: 1.0   # must leave rough ground this far before a new entry counts
   alt_radius: 3.0            # a safer alternative counts as available if smooth free ground lies within this
   safe_pose_clearance: 0.9   # reset poses must be this far (centre to obstacle surface) from obstacles
-  safe_pose_backoff: 2.0     # reset at least this many metres back along the driven path
-  repeat_window: 10.0        # resets within this many autonomous seconds at the same spot back off further
+  relocate_distance: 3.0     # after a collision the operator puts the robot at least this far from the contact
+                             # point (from its own position after stuck / flipped / out of bounds)
+  relocate_headings: 32      # candidate headings at the new pose; the longest free ray not facing the obstacle wins
+  relocate_ray: 8.0          # free-ray length (m) that counts as fully free when choosing the heading
+  repeat_window: 10.0        # resets within this many autonomous seconds at the same spot move further away
+  collision_site_radius: 1.5 # collisions within this many metres (single linkage) are one distinct site
   goal_radius: 1.0
 
 env:
@@ -165,6 +169,12 @@ recorder:
   compression: null          # ROS1 chunk compression: null | lz4 | bz2
   lidar_layout: xyzi         # xyzi | livox_xyzrtl
   control_rate: 10.0         # expert decisions per second
+  perturbation:              # DART-style recovery data: bursts of noise added to the executed expert command.
+    enabled: false           # Labels stay the expert's own driving: the pipeline drops anchors whose label
+    gap_s: [3.0, 7.0]        # window overlaps a burst (topic `perturbation`). Clean driving between bursts (s)
+    duration_s: [0.6, 1.4]   # burst length (s); the offset is held constant during a burst
+    yaw_rate_std: 0.8        # rad/s: turns the robot well off its path (up to ~60 deg heading error)
+    speed_std: 0.1           # m/s
 
 embedded:
   minutes: 2.0

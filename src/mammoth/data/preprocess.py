@@ -67,6 +67,7 @@ LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "livox_ros_driver/msg/CustomMsg", 
 EXPECTED_TYPES: dict[str, tuple[str, ...]] = {
     "rgb": IMAGE_TYPES, "thermal": IMAGE_TYPES, "depth": IMAGE_TYPES, "lidar": LIDAR_TYPES,
     "imu": ("sensor_msgs/msg/Imu",), "odom": ("nav_msgs/msg/Odometry",),
+    "perturbation": ("geometry_msgs/msg/TwistStamped",),
 }
 FRAME_MODALITIES = ("rgb", "thermal", "depth", "lidar")
 
@@ -353,6 +354,8 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
             if topic is None:
                 continue
             if topic not in present:
+                if modality == "perturbation":  # optional: only perturbed (DART) recordings carry it
+                    continue
                 if modality == "odom":
                     raise BagProblem(f"{bag}: topic {topic} (odom) not found in bag; odometry is required "
                                      f"for labels (topics present: {sorted(present)})")
@@ -373,6 +376,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         odom_v: list[np.ndarray] = []
         imu_t: list[int] = []
         imu_v: list[np.ndarray] = []
+        perturbed_t: list[int] = []  # stamps of non-zero perturbation messages (DART recordings)
         problems: dict[str, Counter[str]] = defaultdict(Counter)
         empty_scans: Counter[str] = Counter()
         last_stamp: dict[str, int] = {}
@@ -450,6 +454,17 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                 for k, _s, mt, r in pickers[topic].offer(stamp, msgtype, raw):
                     submit(topic, k, mt, r)
                 continue
+            if modality == "perturbation":
+                try:
+                    msg = reader.deserialize(raw, msgtype)
+                except Exception as err:  # noqa: BLE001
+                    problems[topic][f"{type(err).__name__}: {err}"] += 1
+                    continue
+                tw = msg.twist
+                if any(abs(float(v)) > 0 for v in (tw.linear.x, tw.linear.y, tw.angular.z)):
+                    st = msg.header.stamp
+                    perturbed_t.append((int(st.sec) * 10**9 + int(st.nanosec)) if cfg.use_header_stamps else log_t)
+                continue
             try:
                 # fixed layouts: read with struct instead of generic deserialisation (thousands per bag)
                 hs, vec = (dec.decode_odometry_raw if modality == "odom" else dec.decode_imu_raw)(raw, version)
@@ -515,6 +530,12 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                             dec.quaternion_yaw)
     run = segment_runs(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, lab, breaks=breaks)
     wps, wp_valid = local_waypoints(odo.xy, odo.yaw, run, lab)
+    num_perturbed = 0
+    if perturbed_t:
+        hit = perturbed_label_windows(np.sort(np.asarray(perturbed_t, np.int64)), sample_t, period,
+                                      lab.num_waypoints * lab.waypoint_spacing)
+        num_perturbed = int((hit & wp_valid).sum())
+        wp_valid = wp_valid & ~hit
     if imu_t:
         it = np.asarray(imu_t, np.int64)
         io = np.argsort(it, kind="stable")
@@ -578,11 +599,31 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         "num_points": int(offsets[-1]),
         "num_runs": int(run.max() + 1) if n and run.max() >= 0 else 0,
         "num_anchors": int(wp_valid.sum()),
+        "num_perturbed_anchors_dropped": num_perturbed,
         "modalities": stored + (["lidar"] if "lidar" in modality_of.values() else []),
         "availability": {m: float(available[:, i].mean()) if n else 0.0
                          for i, m in enumerate(("rgb", "thermal", "lidar", "velocity"))},
         "warnings": warns,
     }
+
+
+def perturbed_label_windows(perturbed_ns: np.ndarray, sample_ns: np.ndarray, period_ns: int,
+                            horizon_samples: int) -> np.ndarray:
+    """Which samples' label windows contain a perturbed command (DART recordings).
+
+    A sample at ``t`` labels the driving in ``(t - period, t + horizon * period]``; when any perturbed
+    command stamp falls there, its waypoints are not the expert's own driving, so it anchors no sample (it
+    still serves as context of later samples, which is where recovery from a perturbed state is learned).
+
+    Args:
+        perturbed_ns: sorted stamps (ns) of non-zero perturbation messages.
+        sample_ns: the sample grid (ns).
+        period_ns: sample period (ns).
+        horizon_samples: samples covered by the waypoint labels.
+    """
+    lo = np.searchsorted(perturbed_ns, sample_ns - period_ns, side="right")
+    hi = np.searchsorted(perturbed_ns, sample_ns + horizon_samples * period_ns, side="right")
+    return hi > lo
 
 
 def _run_depth_model(model_path: Path, tmp: Path, rgb_ok: np.ndarray, max_m: float) -> None:
@@ -720,15 +761,37 @@ def preprocess_bags(
 
 def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, shard_metas: list[dict[str, Any]],
                    errors: list[str], kind: str = "bags", extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Compute label statistics and the default split over all shards and write ``manifest.json``."""
-    raws = [np.load(out_dir / "shards" / m["name"] / "cost_raw.npy", mmap_mode="r") for m in shard_metas]
-    raw = np.concatenate([np.asarray(r).reshape(-1) for r in raws]) if raws else np.zeros(0)
-    stats = cost_statistics(raw, cfg.labels)
+    """Compute the default split, then label statistics, and write ``manifest.json``.
+
+    The cost percentiles are taken over the default split's training frames only (the loader recomputes
+    them for any other split, see :class:`mammoth.data.dataset.MammothDataset`)."""
+    from mammoth.data.stats import action_normalisation, cost_valid_share, point_drop
+
+    def load(m: Mapping[str, Any], name: str) -> np.ndarray:
+        return np.load(out_dir / "shards" / m["name"] / f"{name}.npy", mmap_mode="r")
+
+    raws = [load(m, "cost_raw") for m in shard_metas]
     anchors = [np.load(out_dir / "shards" / m["name"] / "waypoint_valid.npy") for m in shard_metas]
     # blocks of split_block_s, but small datasets get shorter blocks so the split is not too coarse
     total = sum(len(a) for a in anchors)
     block = max(1, min(round(cfg.split_block_s * cfg.rate_hz), total // max(1, cfg.min_split_blocks)))
     val_blocks = compute_split(anchors, cfg.split_seed, cfg.val_fraction, block)
+    train = [a.copy() for a in anchors]
+    for s, b in val_blocks:
+        train[s][b * block:(b + 1) * block] = False
+    raw = np.concatenate([np.asarray(r)[t].reshape(-1) for r, t in zip(raws, train)]) if raws else np.zeros(0)
+    stats = cost_statistics(raw, cfg.labels)
+    if stats is not None:
+        stats["split"] = {"seed": cfg.split_seed, "val_fraction": cfg.val_fraction, "part": "train"}
+    action = action_normalisation([load(m, "waypoints") for m in shard_metas], anchors, cfg.rate_hz,
+                                  cfg.labels.waypoint_spacing, source.max_speed_mps)
+    cost_share = cost_valid_share(raws, anchors) if stats is not None else 0.0
+    points = point_drop([load(m, "point_offsets") for m in shard_metas], 1 << 62)
+    if action["clip_fraction"] > 0:
+        log.warning("%s: %.2f%% of waypoint steps exceed max speed %.2f m/s x %.2f s = %.2f m and will be clipped "
+                    "(fastest label step %.2f m/s); raise max_speed_mps in the source config", out_dir,
+                    100 * action["clip_fraction"], action["max_speed_mps"], action["sample_period_s"],
+                    action["step_m"], action["label_speed_max_mps"])
     manifest = {
         "schema_version": SCHEMA_VERSION,
         "kind": kind,
@@ -742,8 +805,10 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
         "source_files": [dict(m["source_file"], shard=m["name"]) for m in shard_metas],
         "shards": shard_metas,
         "num_frames": int(sum(m["num_frames"] for m in shard_metas)),
-        "label_stats": {"cost": stats},
+        "label_stats": {"cost": stats, "action": action},
         "cost_available": stats is not None,
+        "cost_valid_share": cost_share,
+        "lidar_points_per_scan": {"max": points["max"], "mean": points["mean"]},
         "cost_unknown_value": 0.0,
         "split": {"seed": cfg.split_seed, "val_fraction": cfg.val_fraction, "block_frames": block,
                   "val_blocks": val_blocks},

@@ -10,8 +10,10 @@ from typing import Any
 
 import yaml
 
-#: modalities a topic map may name; ``imu`` feeds the cost label, ``odom`` waypoints and velocity
-TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth")
+#: modalities a topic map may name; ``imu`` feeds the cost label, ``odom`` waypoints and velocity;
+#: ``perturbation`` (geometry_msgs/TwistStamped, optional) is the noise a data-collection run added to the
+#: driver's command (DART): samples whose label window overlaps a non-zero perturbation anchor no sample
+TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth", "perturbation")
 _VERTICAL_AXES = ("x", "y", "z", "-x", "-y", "-z")
 
 #: where the bundled topic maps live (repository ``conf/data/source``)
@@ -48,6 +50,9 @@ class SourceConfig:
     imu_vertical_axis: str = "z"
     thermal: ThermalNormalisation = field(default_factory=ThermalNormalisation)
     depth_max_m: float = 20.0
+    #: the platform's top speed (m/s): waypoint steps are divided by it x the waypoint period (NoMaD's
+    #: per-platform normalisation); None = measured from the recorded labels
+    max_speed_mps: float | None = None
     path: str | None = None
 
     def topic(self, modality: str) -> str | None:
@@ -67,7 +72,7 @@ def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> Sou
     """Validate a topic-map mapping; errors name ``where`` (the file) and the key."""
     if not isinstance(data, Mapping):
         raise SourceConfigError(f"{where}: expected a mapping at the top level, got {type(data).__name__}")
-    known = {"name", "topics", "yaw_offset", "imu_vertical_axis", "thermal", "depth_max_m"}
+    known = {"name", "topics", "yaw_offset", "imu_vertical_axis", "thermal", "depth_max_m", "max_speed_mps"}
     for key in data:
         if key not in known:
             raise _fail(where, str(key), f"unknown key (expected one of {sorted(known)})")
@@ -111,8 +116,13 @@ def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> Sou
     depth_max = data.get("depth_max_m", 20.0)
     if not isinstance(depth_max, (int, float)) or depth_max <= 0:
         raise _fail(where, "depth_max_m", f"must be a positive number, got {depth_max!r}")
+    max_speed = data.get("max_speed_mps")
+    if max_speed is not None and (isinstance(max_speed, bool) or not isinstance(max_speed, (int, float))
+                                  or not math.isfinite(max_speed) or max_speed <= 0):
+        raise _fail(where, "max_speed_mps", f"must be a positive number (m/s) or null, got {max_speed!r}")
     return SourceConfig(name=name, topics=topics, yaw_offset=float(yaw_offset), imu_vertical_axis=axis,
-                        thermal=thermal, depth_max_m=float(depth_max), path=where)
+                        thermal=thermal, depth_max_m=float(depth_max),
+                        max_speed_mps=None if max_speed is None else float(max_speed), path=where)
 
 
 def load_source(name_or_path: str | Path | SourceConfig) -> SourceConfig:

@@ -57,13 +57,46 @@ def imu_to_axis(v: np.ndarray, axis: str) -> np.ndarray:
             "-y": np.array([x, -z, y]), "x": np.array([z, y, -x]), "-x": np.array([-z, y, x])}[axis]
 
 
+class CommandPerturbation:
+    """DART-style bursts of noise on the executed command (``recorder.perturbation`` in the sim config).
+
+    Between bursts of ``duration_s`` the expert drives clean for ``gap_s`` (both uniform); during a burst a
+    constant offset (normal, ``speed_std`` m/s and ``yaw_rate_std`` rad/s) is added to its twist, which pushes
+    the robot off its path, towards obstacles and rough ground, so the clean driving that follows shows the
+    expert recovering from states its own driving never visits (Laskey et al., DART, 2017).
+    """
+
+    def __init__(self, cfg: Mapping[str, Any], seed: int) -> None:
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed + 707)
+        self.offset = (0.0, 0.0)
+        self._until = self._gap()  # first burst after a clean stretch
+
+    def _gap(self) -> float:
+        return float(self.rng.uniform(*self.cfg["gap_s"]))
+
+    def __call__(self, t: float) -> tuple[float, float]:
+        """The (speed, yaw-rate) offset to add at simulated time ``t`` (measured from the recording start)."""
+        if t >= self._until:
+            if self.offset == (0.0, 0.0):  # start a burst
+                self.offset = (float(self.rng.normal(0.0, self.cfg["speed_std"])),
+                               float(self.rng.normal(0.0, self.cfg["yaw_rate_std"])))
+                self._until = t + float(self.rng.uniform(*self.cfg["duration_s"]))
+            else:  # back to clean driving
+                self.offset = (0.0, 0.0)
+                self._until = t + self._gap()
+        return self.offset
+
+
 def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str = "ros1", source: str = "sim",
                  night: bool = False, overrides: Mapping[str, Any] | None = None, sensor_seed: int = 0,
                  progress: Callable[[float], None] | None = None) -> RecordResult:
     """Drive the expert for ``minutes`` in world ``seed``/``biome`` and write one bag to ``out_path``.
 
     Collisions and interventions (rare for the expert) reset the vehicle to a safe pose, as in the
-    evaluation; the odometry then jumps, which the data pipeline splits into separate runs.
+    evaluation; the odometry then jumps, which the data pipeline splits into separate runs. With
+    ``recorder.perturbation.enabled`` the executed command gets DART bursts (:class:`CommandPerturbation`),
+    written to the topic map's ``perturbation`` topic so that the pipeline labels only clean driving.
     ``progress(sim_seconds)`` is called about once per simulated second."""
     from mammoth.data.bags.writer import BagWriter
     from mammoth.data.sources import load_source
@@ -73,6 +106,11 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     world = generate_world(seed, cfg=cfg)
     topics = {m: src.topic(m) for m in ("rgb", "thermal", "lidar", "imu", "odom", "depth")}
     wanted = [m for m, t in topics.items() if t]
+    pcfg = cfg.recorder.get("perturbation") or {}
+    perturb = bool(pcfg.get("enabled", False))
+    if perturb and not src.topic("perturbation"):
+        raise ValueError(f"recorder.perturbation.enabled needs a 'perturbation' topic in the {source!r} topic map "
+                         "(conf/data/source/): without it the pipeline would label the perturbed driving")
     sensors = [m for m in wanted if m in ("rgb", "thermal", "lidar", "depth")] + ["imu", "odom"]
     rc = cfg.recorder
     counts = {m: 0 for m in wanted}
@@ -82,6 +120,8 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     with Simulator(world, night=night, sensors=sensors, seed=sensor_seed) as sim, \
             BagWriter(Path(out_path), fmt, compression=rc.get("compression")) as bag:  # type: ignore[arg-type]
         expert = Expert(sim, seed=sensor_seed + seed)
+        noise = CommandPerturbation(OmegaConf.to_container(pcfg), sensor_seed + seed) if perturb else None
+        perturbed_s = 0.0
 
         def write(m: str, stamp: float, data: Any) -> None:
             ns = EPOCH_NS + round(stamp * 1e9)
@@ -117,6 +157,17 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         last_p = t0
         for _ in range(round(total / tick)):
             v, w = expert.act()
+            if noise is not None:
+                dv, dw = noise(sim.t - t0)
+                perturbed_s += tick if (dv, dw) != (0.0, 0.0) else 0.0
+                ns = EPOCH_NS + round(sim.t * 1e9)
+                ty = bag.typestore.types
+                twist = ty["geometry_msgs/msg/Twist"](linear=ty["geometry_msgs/msg/Vector3"](x=dv, y=0.0, z=0.0),
+                                                      angular=ty["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=dw))
+                topic = str(src.topic("perturbation"))
+                bag.write_message(topic, "geometry_msgs/msg/TwistStamped", ty["geometry_msgs/msg/TwistStamped"](
+                    header=bag.header(topic, ns, "base_link"), twist=twist), ns)
+                v, w = v + dv, w + dw
             sim.set_command(v, w)
             events = sim.advance(tick, callback=write, sample=wanted)
             if (reason := reset_reason(events)) is not None:
@@ -126,6 +177,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
                 progress(sim.t - last_p)
                 last_p = sim.t
         metrics = sim.tracker.summary()
+        metrics["perturbed_seconds"] = perturbed_s
         seconds = sim.t - t0
     res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), float(seconds), counts, metrics)
     meta = {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds, "counts": counts,
