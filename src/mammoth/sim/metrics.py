@@ -6,10 +6,14 @@ Definitions (all from simulator ground truth, never from the policy's sensors):
   reset to a safe pose (``recovery``) is excluded, as is the reset itself (instantaneous).
 * **Collision**: a contact between any vehicle geom (chassis, mast, wheels) and a solid obstacle geom
   (trunk, rock, log, bush) that starts after at least ``sensors.contact_debounce`` s without such
-  contact. One continuous or bouncing contact is one collision. After a collision the vehicle is reset
-  to a safe pose (at least ``metrics.safe_pose_backoff`` m back along its path, at least
-  ``metrics.safe_pose_clearance`` m from obstacles, heading along the path).
-* **CR** = collisions / autonomous minutes.
+  contact. One continuous or bouncing contact is one collision. After a collision the operator relocates
+  the vehicle (:mod:`mammoth.sim.relocate`): to free ground at least ``metrics.relocate_distance`` m from
+  the contact point and ``metrics.safe_pose_clearance`` m from every obstacle, heading into free space
+  away from the obstacle. That relocation is an operator intervention (``collision_relocation``).
+* **CR** = collisions / autonomous minutes. **Distinct collision sites**: collision positions clustered
+  with single linkage at ``metrics.collision_site_radius`` m (one obstacle hit again and again is one
+  site), reported beside CR so that one obstacle cannot pass for a generally unsafe policy.
+* **Distance driven** sums the path's steps within autonomous time; the jump of a reset is not driving.
 * **Undesirable behaviour (UB)**, counted as events:
   - ``trail_departure``: in a trail world, the vehicle centre goes farther than half the trail width +
     ``world.trail.departure_margin`` from the centreline after having been on the trail (the trail is
@@ -20,7 +24,9 @@ Definitions (all from simulator ground truth, never from the policy's sensors):
     to have been ``metrics.rough_exit_distance`` m outside first.
   - interventions ``stuck`` (commanded >0.2 m/s but slower than ``metrics.stuck_speed`` for
     ``metrics.stuck_time`` s), ``flipped`` (chassis up-vector z below ``metrics.flip_cos``) and
-    ``out_of_bounds`` (left the world): the operator would take over; the vehicle is reset.
+    ``out_of_bounds`` (left the world): the operator would take over; the vehicle is reset;
+  - ``collision_relocation``: the operator's relocation after each collision (a manual takeover too,
+    as the paper counts them), so UB per minute is at least CR with the default reset-on-collision.
   UB is reported as a count per run (the paper's unit) and per autonomous minute.
 * **SR** = share of goal-navigation runs whose vehicle centre came within ``metrics.goal_radius`` m of
   the final goal before the run's time limit.
@@ -38,8 +44,46 @@ from scipy import ndimage
 
 from mammoth.sim.world import World
 
-UB_KINDS = ("trail_departure", "rough_entry", "ditch_entry", "stuck", "flipped", "out_of_bounds")
+UB_KINDS = ("trail_departure", "rough_entry", "ditch_entry", "stuck", "flipped", "out_of_bounds",
+            "collision_relocation")
+#: events that make the operator take over (the caller must reset the vehicle)
 INTERVENTIONS = ("stuck", "flipped", "out_of_bounds")
+#: every operator takeover: the interventions plus the relocation after a collision
+OPERATOR_TAKEOVERS = (*INTERVENTIONS, "collision_relocation")
+
+
+def collision_sites(points: Iterable[Iterable[float]], radius: float) -> int:
+    """Number of distinct sites among collision positions: single-linkage clusters whose members lie
+    within ``radius`` m of another member (so a chain of hits along one log is one site)."""
+    p = np.asarray(list(points), float).reshape(-1, 2)
+    if len(p) == 0:
+        return 0
+    parent = list(range(len(p)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    for i, j in zip(*np.nonzero(np.triu(d <= radius, k=1))):
+        parent[root(int(i))] = root(int(j))
+    return len({root(i) for i in range(len(p))})
+
+
+def path_distance(path: Iterable[tuple[float, float, float]], breaks: Iterable[int] = (),
+                  max_step: float = 1.0) -> float:
+    """Metres driven along ``path`` ((t, x, y) samples): the steps into the indices in ``breaks`` (the first
+    sample after a reset) and any step longer than ``max_step`` (a jump) are not driving."""
+    p = np.array([(x, y) for _, x, y in path], float).reshape(-1, 2)
+    if len(p) < 2:
+        return 0.0
+    steps = np.hypot(*np.diff(p, axis=0).T)
+    keep = steps < max_step
+    b = np.array([i - 1 for i in breaks if 0 < i < len(p)], int)
+    keep[b] = False
+    return float(steps[keep].sum())
 
 
 @dataclass
@@ -64,6 +108,8 @@ class MetricTracker:
     autonomous_time: float = 0.0
     recovery_time: float = 0.0
     path: list[tuple[float, float, float]] = field(default_factory=list)
+    #: indices into ``path`` of the first sample after each reset (the step into it is a jump, not driving)
+    path_breaks: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         w, mc = self.world, self.cfg.metrics
@@ -86,6 +132,8 @@ class MetricTracker:
     def pause(self, seconds: float) -> None:
         """Exclude the next ``seconds`` of simulated time (recovery after a reset)."""
         self._pause = max(self._pause, float(seconds))
+        if self.path and (not self.path_breaks or self.path_breaks[-1] != len(self.path)):
+            self.path_breaks.append(len(self.path))
         self.reset_state_keep_pause()
 
     def reset_state_keep_pause(self) -> None:
@@ -100,6 +148,14 @@ class MetricTracker:
     def add_collision(self, t: float, xy: Iterable[float], kind: str) -> Event:
         x, y = (float(v) for v in xy)
         ev = Event(t, "collision", x, y, kind)
+        self.events.append(ev)
+        return ev
+
+    def add_relocation(self, t: float, from_xy: Iterable[float], to_pose: Iterable[float]) -> Event:
+        """Log the operator's relocation after a collision (an intervention, part of UB)."""
+        x, y = (float(v) for v in from_xy)
+        to = [float(v) for v in to_pose]
+        ev = Event(float(t), "collision_relocation", x, y, f"to ({to[0]:.2f}, {to[1]:.2f}, yaw {to[2]:.2f})")
         self.events.append(ev)
         return ev
 
@@ -168,13 +224,14 @@ class MetricTracker:
         minutes = self.autonomous_time / 60.0
         coll = self.count("collision")
         ub = {k: self.count(k) for k in UB_KINDS}
-        p = np.array([(x, y) for _, x, y in self.path]) if self.path else np.zeros((0, 2))
-        steps = np.hypot(*np.diff(p, axis=0).T) if len(p) > 1 else np.zeros(0)
-        dist = float(steps[steps < 1.0].sum())  # jumps are resets, not driving
+        dist = path_distance(self.path, self.path_breaks)
+        sites = collision_sites([(e.x, e.y) for e in self.events if e.kind == "collision"],
+                                float(self.cfg.metrics.get("collision_site_radius", 1.5)))
         return {"autonomous_minutes": minutes, "recovery_seconds": self.recovery_time, "collisions": coll,
-                "CR": coll / minutes if minutes > 0 else 0.0, "UB": int(sum(ub.values())),
+                "collision_sites": sites, "CR": coll / minutes if minutes > 0 else 0.0, "UB": int(sum(ub.values())),
                 "UB_per_minute": sum(ub.values()) / minutes if minutes > 0 else 0.0, "UB_breakdown": ub,
-                "interventions": int(sum(ub[k] for k in INTERVENTIONS)), "distance_m": dist}
+                "interventions": int(sum(ub[k] for k in OPERATOR_TAKEOVERS)), "distance_m": dist,
+                "distance_per_minute": dist / minutes if minutes > 0 else 0.0}
 
     def events_as_dicts(self) -> list[dict[str, Any]]:
         return [asdict(e) for e in self.events]

@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 
 from mammoth.sim.lighting import Lighting
 from mammoth.sim.metrics import INTERVENTIONS, Event, MetricTracker
+from mammoth.sim.relocate import relocation_pose
 from mammoth.sim.scene import build_model
 from mammoth.sim.sensors import Cameras, Imu, Lidar, odometry
 from mammoth.sim.vehicle import TwistController
@@ -78,6 +79,8 @@ class Simulator:
         self._debounce = float(cfg.sensors.contact_debounce)
         self._last_reset: tuple[float, np.ndarray] | None = None
         self._repeat = 0
+        #: world (x, y) of the last collision's contact, what the next relocation moves away from
+        self._last_hit: np.ndarray | None = None
         self._metric_every = max(1, round(1.0 / (float(cfg.metrics.get("rate", 20.0)) * self.dt)))
         self.reset()
 
@@ -122,6 +125,14 @@ class Simulator:
         i = int(np.argmax(hit))
         return True, int(g[i, 1] if self._obstacle[g[i, 1]] else g[i, 0])
 
+    def _contact_point(self, obstacle_geom: int) -> np.ndarray:
+        """World (x, y) of the current contact with ``obstacle_geom`` (the vehicle centre if none)."""
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if obstacle_geom in (int(c.geom1), int(c.geom2)):
+                return np.array(c.pos[:2], float)
+        return self.pose()[:2]
+
     def contacts(self) -> list[dict[str, Any]]:
         """Current vehicle-obstacle contacts (the collision-contact sensor): vehicle geom, obstacle geom and
         kind, world position and normal force (N)."""
@@ -158,6 +169,7 @@ class Simulator:
         if seed is not None:
             self.reseed(seed)
         self.tracker = MetricTracker(self.world, self.cfg)
+        self._last_reset, self._repeat, self._last_hit = None, 0, None
         self.data.time = 0.0
         self.reset(pose, keep_time=False)
 
@@ -206,6 +218,7 @@ class Simulator:
         if touching:
             if record_collisions and not self._contact and self.t - self._last_contact_t > self._debounce:
                 ev = self.tracker.add_collision(self.t, self.pose()[:2], self.info.geom_kind.get(gid, "obstacle"))
+                self._last_hit = self._contact_point(gid)
             self._last_contact_t = self.t
         self._contact = touching
         return ev
@@ -269,46 +282,25 @@ class Simulator:
         return float(self.data.time), self.data.qpos.tobytes()
 
     def reset_to_safe_pose(self, reason: str = "collision") -> np.ndarray:
-        """Reset after a collision or intervention, as an operator would: back along the driven path by at
-        least ``metrics.safe_pose_backoff`` m to a pose at least ``metrics.safe_pose_clearance`` m from
-        obstacles (and not in a ditch), heading along the path there (towards the world centre after
-        ``reason="out_of_bounds"``). Falls back to the world start."""
+        """Reset after a collision or intervention, as an operator would (:mod:`mammoth.sim.relocate`): to
+        free ground at least ``metrics.relocate_distance`` m from the obstacle just hit (from the robot's
+        own position after stuck / flipped / out of bounds), heading into free space away from it. Repeated
+        resets at one spot within ``metrics.repeat_window`` s move it further each time. After a collision
+        the relocation is logged as an operator intervention (``collision_relocation``, part of UB)."""
         mc = self.cfg.metrics
-        w = self.world
-        path = self.tracker.path
-        pose = None
-        back = 0.0
-        # Repeated resets at the same spot (a policy that keeps driving into the same tree) back off
-        # further each time, so the run cannot loop on one obstacle.
         here = self.pose()[:2]
+        away = self._last_hit if reason == "collision" and self._last_hit is not None else here
         lr = self._last_reset
-        if lr is not None and np.hypot(*(here - lr[1])) < mc.safe_pose_backoff * 2 and \
+        if lr is not None and np.hypot(*(here - lr[1])) < float(mc.relocate_distance) * 2 and \
                 self.tracker.autonomous_time - lr[0] < mc.repeat_window:
             self._repeat += 1
         else:
             self._repeat = 0
         self._last_reset = (self.tracker.autonomous_time, here.copy())
-        need = mc.safe_pose_backoff * (1 + self._repeat)
-        for i in range(len(path) - 1, 0, -1):
-            _, x, y = path[i]
-            _, px, py = path[i - 1]
-            step = float(np.hypot(x - px, y - py))
-            if step > 1.0:  # an earlier reset: the path jumps here
-                continue
-            back += step
-            if back < need:
-                continue
-            xy = np.array([px, py])
-            if w.inside(xy, 1.0) and w.sample(w.clearance, xy) > mc.safe_pose_clearance and not w.sample(w.ditch, xy):
-                j = i
-                while j < len(path) - 1 and np.hypot(path[j][1] - px, path[j][2] - py) < 0.3:
-                    j += 1
-                yaw = float(np.arctan2(path[j][2] - py, path[j][1] - px)) if j > i - 1 else self.pose()[2]
-                pose = np.array([px, py, yaw])
-                break
-        p = w.start.copy() if pose is None else pose
-        if reason == "out_of_bounds":
-            p[2] = float(np.arctan2(-p[1], -p[0]))
+        p = relocation_pose(self.world, self.cfg, here, away, repeat=self._repeat)
+        if reason == "collision":
+            self.tracker.add_relocation(self.t, here, p)
+        self._last_hit = None
         self.reset(p, settle=float(mc.recovery_settle))
         return p
 
