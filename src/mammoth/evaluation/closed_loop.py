@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -70,20 +71,6 @@ class Condition:
         return spec
 
 
-def _feed(navigator, obs: Mapping[str, np.ndarray], now: float) -> None:
-    """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
-    mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
-    for m in navigator.modalities:
-        if m == "depth":  # rendered from the RGB camera; it has no availability flag of its own
-            if mask["rgb"] and "depth" in obs:
-                navigator.observe(m, now, obs["depth"].astype(np.float32))
-            continue
-        if not mask.get(m, 0):
-            continue
-        # the Navigator drops the all-zero rows that mark LiDAR rays without a return
-        navigator.observe(m, now, float(obs[m][0]) if m == "velocity" else obs[m])
-
-
 def _waypoints_for_env(chosen: np.ndarray, n: int) -> np.ndarray:
     """The env tracks ``n`` waypoints; pad by repeating the last one (a policy horizon may differ)."""
     if chosen.shape[0] >= n:
@@ -114,32 +101,30 @@ def drive(
     strip_frames: int = 6,
     sim_overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Drive one run and write ``run.json``, ``map.png`` and ``strip.png`` into ``out_dir``."""
-    from mammoth.navigation.navigator import Navigator
-    from mammoth.navigation.topomap import TopoMap, TopoPlanner
+    """Drive one run and write ``run.json``, ``map.png`` and ``strip.png`` into ``out_dir``.
+
+    ``policy`` is a trained policy (driven through the Navigator) or any driver of
+    :mod:`mammoth.evaluation.references` (expert, untrained, straight-ahead): one loop for all of them."""
+    from mammoth.evaluation.references import as_driver
     from mammoth.navigation.viz import draw_trajectories
     from mammoth.sim import maps
     from mammoth.sim.env import OffRoadEnv
     from mammoth.sim.world import split_seed
 
+    driver = as_driver(policy, nav_cfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    t_wall = time.perf_counter()
     world_seed, world_biome = split_seed("test", world_index, None)
     biome = biome or world_biome
     seconds = minutes * 60.0 if condition.task == "explore" else nav_max_seconds
     env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
                      action="waypoint", faults=condition.faults(), episode_seconds=seconds,
-                     overrides=dict(sim_overrides or {}), depth="depth" in policy.modalities)
+                     overrides=dict(sim_overrides or {}), depth="depth" in driver.modalities)
     try:
         obs, info = env.reset(seed=seed)
         sim = env.sim
-        navigator = Navigator(policy, nav_cfg, seed=seed)
-        planner = None
-        if condition.task == "nav":
-            if not navigator.backend.has_goal_encoder:
-                raise ValueError("visual-goal navigation needs a policy with a goal encoder")
-            tm = nav_cfg["topomap"]
-            planner = TopoPlanner(TopoMap.from_route(env.route), int(tm["radius"]), float(tm["close_threshold"]))
+        driver.begin(env, condition.task, seed)
         n_wp = int(env.action_space.shape[0])
         camera = sim_camera(env.cfg.sensors.rgb)
         pending = sorted(condition.switches, key=lambda s: float(s["at_s"]))
@@ -151,12 +136,11 @@ def drive(
             while pending and now >= float(pending[0]["at_s"]):
                 s = pending.pop(0)
                 env.set_fault(s["modality"], s.get("mode", "missing"), **s.get("params", {}))
-            _feed(navigator, obs, now)
-            result = navigator.step_topological(now, planner)[0] if planner is not None else navigator.step(now)
+            result = driver.act(obs, now, info)
             steps += 1
             safe_stops += int(result.safe_stop)
-            masked_steps += int(not all(result.mask.values()))
-            action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else _waypoints_for_env(result.chosen, n_wp)
+            masked_steps += int(result.masked)
+            action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else _waypoints_for_env(result.waypoints, n_wp)
             nonfinite += int(not (np.isfinite(action).all() and np.isfinite(result.trajectories).all()))
             if strip_frames and steps % frame_every == 1:
                 image = draw_trajectories(obs["rgb"], result.trajectories, result.chosen_index, camera, result.costs,
@@ -169,8 +153,9 @@ def drive(
         summary = sim.tracker.summary()
         record = {
             "condition": asdict(condition), "condition_key": condition.key, "world_index": world_index,
-            "world_seed": world_seed, "biome": biome, "seed": seed, "steps": steps, "safe_stops": safe_stops,
-            "steps_with_masked_modality": masked_steps, "nonfinite_outputs": nonfinite, "metrics": summary, "events": sim.tracker.events_as_dicts(),
+            "world_seed": world_seed, "biome": biome, "seed": seed, "driver": driver.name, "steps": steps,
+            "safe_stops": safe_stops, "steps_with_masked_modality": masked_steps, "nonfinite_outputs": nonfinite,
+            "metrics": summary, "events": sim.tracker.events_as_dicts(),
             "path": [[float(x), float(y)] for _, x, y in sim.tracker.path[:: max(1, len(sim.tracker.path) // 400)]],
         }
         if condition.task == "nav":
@@ -183,6 +168,7 @@ def drive(
             rgb_row = [f[0] for f in frames]
             th_row = [np.repeat(thermal_to_uint8(f[1])[..., None], 3, -1) for f in frames]
             maps.save_strip([rgb_row, th_row], out / "strip.png", row_labels=["rgb + trajectories", "thermal"])
+        record["wall_s"] = time.perf_counter() - t_wall
         atomic_write_text(out / "run.json", json.dumps(record, indent=1))
         return record
     finally:
@@ -190,18 +176,51 @@ def drive(
 
 
 def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Condition-level figures: CR = collisions / autonomous minutes over all runs; UB per minute likewise;
-    SR = share of navigation runs that reached the goal."""
+    """Condition-level figures with 95% intervals (:mod:`mammoth.evaluation.stats`): CR and UB = events /
+    autonomous minutes over all runs (exact Poisson interval), SR = share of navigation runs that reached
+    the goal (Wilson interval), distance driven per autonomous minute, distinct collision sites."""
+    from mammoth.evaluation.stats import poisson_interval, wilson_interval
+
     minutes = sum(r["metrics"]["autonomous_minutes"] for r in records)
     coll = sum(r["metrics"]["collisions"] for r in records)
     ub = sum(r["metrics"]["UB"] for r in records)
+    dist = sum(r["metrics"].get("distance_m", 0.0) for r in records)
+    breakdown: dict[str, int] = {}
+    for r in records:
+        for k, v in r["metrics"].get("UB_breakdown", {}).items():
+            breakdown[k] = breakdown.get(k, 0) + int(v)
     out = {"runs": len(records), "autonomous_minutes": minutes, "collisions": coll, "ub_events": ub,
-           "CR": coll / minutes if minutes else float("nan"), "UB": ub / minutes if minutes else float("nan"),
-           "safe_stops": sum(r["safe_stops"] for r in records), "steps": sum(r["steps"] for r in records)}
+           "CR": coll / minutes if minutes else float("nan"), "CR_ci": list(poisson_interval(coll, minutes)),
+           "UB": ub / minutes if minutes else float("nan"), "UB_ci": list(poisson_interval(ub, minutes)),
+           "UB_breakdown": breakdown,
+           "collision_sites": sum(int(r["metrics"].get("collision_sites", r["metrics"]["collisions"])) for r in records),
+           "distance_m": dist, "distance_per_minute": dist / minutes if minutes else float("nan"),
+           "safe_stops": sum(r["safe_stops"] for r in records), "steps": sum(r["steps"] for r in records),
+           "wall_s": sum(float(r.get("wall_s", 0.0)) for r in records),
+           "per_world": [{"world": r.get("world_index"), "minutes": r["metrics"]["autonomous_minutes"],
+                          "collisions": r["metrics"]["collisions"], "UB": r["metrics"]["UB"],
+                          "distance_m": r["metrics"].get("distance_m", 0.0)} for r in records]}
     nav = [r for r in records if "success" in r]
     if nav:
-        out["SR"] = float(np.mean([r["success"] for r in nav]))
+        wins = sum(bool(r["success"]) for r in nav)
+        out.update({"SR": wins / len(nav), "SR_ci": list(wilson_interval(wins, len(nav))), "nav_runs": len(nav),
+                    "nav_successes": wins})
     return out
+
+
+def git_commit(repo: str | Path | None = None) -> str:
+    """The checkout's commit (with ``-dirty`` when tracked files differ), or ``unknown`` outside git."""
+    import subprocess
+
+    cwd = str(repo or Path(__file__).resolve().parent)
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=cwd, capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha + ("-dirty" if dirty else "")
 
 
 def evaluate_condition(
@@ -209,9 +228,10 @@ def evaluate_condition(
     reuse: bool = True, meta: Mapping[str, Any] | None = None, **drive_kw: Any,
 ) -> dict[str, Any]:
     """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``, which also
-    holds ``meta`` (experiment, table, scale, checkpoint ...)."""
+    holds ``meta`` (experiment, table, scale, checkpoint ...). ``policy`` may be a reference driver."""
     out = Path(out_dir)
     records = []
+    t0 = time.perf_counter()
     for w in worlds:
         run_dir = out / f"world{w:03d}"
         done = run_dir / "run.json"
@@ -222,7 +242,9 @@ def evaluate_condition(
         torch.manual_seed(drive_kw.get("seed", 0) + w)
         records.append(drive(policy, nav_cfg, condition, w, run_dir, **drive_kw))
     summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
-               "worlds": list(worlds), "modalities": list(policy.modalities), **dict(meta or {})}
+               "worlds": list(worlds), "minutes_per_world": float(drive_kw.get("minutes", float("nan"))),
+               "modalities": list(policy.modalities), "driver": getattr(policy, "name", "policy"),
+               "commit": git_commit(), "session_wall_s": time.perf_counter() - t0, **dict(meta or {})}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
 

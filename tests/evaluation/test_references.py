@@ -1,0 +1,54 @@
+"""The reference drivers plug into closed-loop evaluation like any policy (same evaluate_condition path)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mammoth.evaluation.closed_loop import Condition, evaluate_condition
+from mammoth.evaluation.references import StraightDriver, reference_driver, untrained_policy
+from mammoth.navigation.config import load_navigation_config
+from mammoth.sim.config import load_config
+
+from framework.helpers import compose_config, small_model_overrides
+
+SMALL_SIM = {"env.lidar_points": 800, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
+             "sensors.thermal.width": 64, "sensors.thermal.height": 48}
+
+
+@pytest.mark.parametrize("name", ["expert", "straight", "untrained"])
+def test_each_reference_drives_through_evaluate_condition(tmp_path, name):
+    model_cfg = compose_config(small_model_overrides()).model
+    nav = dict(load_navigation_config())
+    driver = reference_driver(name, model_cfg, nav, load_config(None, SMALL_SIM), seed=0)
+    summary = evaluate_condition(driver, nav, Condition(night=True), tmp_path, worlds=[0], minutes=0.05,
+                                 nav_max_seconds=0.0, strip_frames=2, sim_overrides=SMALL_SIM,
+                                 meta={"experiment": name})
+    assert summary["runs"] == 1 and summary["steps"] >= 5 and summary["driver"] == name
+    assert summary["autonomous_minutes"] > 0 and len(summary["CR_ci"]) == 2 and summary["CR_ci"][1] > 0
+    assert np.isfinite(summary["distance_per_minute"])
+    run = json.loads((tmp_path / "world000" / "run.json").read_text())
+    assert run["driver"] == name and run["nonfinite_outputs"] == 0
+    assert (tmp_path / "world000" / "map.png").is_file()
+    if name != "untrained":  # the expert and the straight driver move off at once
+        assert summary["distance_m"] > 0.5
+
+
+def test_untrained_policy_is_seeded_and_leaves_the_global_rng_alone():
+    cfg = compose_config(small_model_overrides()).model
+    torch.manual_seed(123)
+    before = torch.rand(1)
+    torch.manual_seed(123)
+    a, b = untrained_policy(cfg, seed=4), untrained_policy(cfg, seed=4)
+    assert torch.rand(1) == before  # building the reference did not advance the caller's stream
+    pa, pb = dict(a.named_parameters()), dict(b.named_parameters())
+    assert all(torch.equal(pa[k], pb[k]) for k in pa) and not a.training
+    c = untrained_policy(cfg, seed=5)
+    assert any(not torch.equal(pa[k], v) for k, v in c.named_parameters())
+
+
+def test_straight_driver_waypoints_point_ahead():
+    step = StraightDriver(8, 0.4).act({}, 0.0, {})
+    assert step.waypoints.shape == (8, 2) and np.allclose(step.waypoints[:, 1], 0)
+    assert np.allclose(step.waypoints[:, 0], 0.4 * np.arange(1, 9))
