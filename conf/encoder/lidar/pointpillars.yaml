@@ -8,3 +8,7 @@ y_range: [-17.92, 17.92]
 z_range: [-2.0, 2.0]
 pillar_channels: 64
 backbone_channels: [64, 128, 256]
+# Training-time pillar net: "folded" (BatchNorm statistics from the decorated points' covariance, winners-only
+# backward of the per-pillar max; same function and gradients to float32 rounding, ~2x faster pillars) or
+# "decorated" (Lang et al.'s net as written, the reference the tests compare against).
+train_pillars: folded

@@ -5,7 +5,11 @@ from the pillar's mean and centre (Lang et al., 2019), a shared linear layer + m
 pillar feature, the pillars are scattered onto a BEV canvas and a small 2-D CNN pools it into one vector.
 Everything is vectorised with scatter operations over the canvas cells: there is no per-point or per-pillar
 Python loop and no cap on points per pillar. At inference the pillar net is folded algebraically
-(:meth:`PointPillarsEncoder._pillars_folded`), which is exact and leaves ~1/3 of the per-point work.
+(:meth:`PointPillarsEncoder._pillars_folded`), which is exact and leaves ~1/3 of the per-point work. In
+training the same fold applies (:meth:`PointPillarsEncoder._pillars_folded_train`): BatchNorm's batch statistics
+of the linear layer's output follow from the 9 x 9 covariance of the decorated points, and the per-pillar max
+has a backward (:class:`_PillarMax`) that reads only each pillar's winning points. Before it, the autograd
+backward of the ``[points, 64]`` scatter-max was over half of a MAMMOTH training step on CPU.
 """
 
 from __future__ import annotations
@@ -14,6 +18,40 @@ from typing import Sequence
 
 import torch
 from torch import nn
+
+#: Training-time pillar nets: "folded" (fast, exact up to float rounding) and "decorated" (Lang et al. as written).
+TRAIN_PILLAR_PATHS = ("folded", "decorated")
+
+
+class _PillarMax(torch.autograd.Function):
+    """``top[c, k] = max over points i in cell c of (points @ m.t())[i, k]`` (``-inf`` for empty cells).
+
+    Its backward is the gradient PyTorch's ``scatter_reduce(amax)`` gives (ties split evenly), taken only with
+    respect to ``m``: the points are data, so the ``[P, C]`` gradient of the points' features is never formed
+    beyond one masked gather, and there is no gradient of the canvas's initial value to compute.
+    """
+
+    @staticmethod
+    def forward(ctx, points: torch.Tensor, m: torch.Tensor, cell: torch.Tensor, ncell: int) -> torch.Tensor:
+        u = points @ m.t()  # [P, C]
+        top = u.new_full((ncell, u.shape[1]), float("-inf"))
+        top.scatter_reduce_(0, cell.unsqueeze(1).expand_as(u), u, reduce="amax", include_self=True)
+        win = u == top.index_select(0, cell)  # each point's channels where it is its pillar's max
+        ctx.save_for_backward(points, cell, win)
+        ctx.ncell = ncell
+        return top
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        points, cell, win = ctx.saved_tensors
+        if not ctx.needs_input_grad[1]:
+            return None, None, None, None
+        nonempty = int(torch.bincount(cell, minlength=ctx.ncell).gt(0).sum())
+        if int(win.sum()) != nonempty * win.shape[1]:  # exact ties (duplicate points): split like amax's backward
+            ties = grad.new_zeros(grad.shape).index_add_(0, cell, win.to(grad.dtype))
+            grad = grad / ties.clamp_min(1.0)
+        gu = grad.index_select(0, cell).masked_fill_(~win, 0.0)
+        return None, gu.t() @ points, None, None
 
 
 class PointPillarsEncoder(nn.Module):
@@ -32,8 +70,12 @@ class PointPillarsEncoder(nn.Module):
         z_range: Sequence[float] = (-2.0, 2.0),
         pillar_channels: int = 64,
         backbone_channels: Sequence[int] = (64, 128, 256),
+        train_pillars: str = "folded",
     ) -> None:
         super().__init__()
+        if train_pillars not in TRAIN_PILLAR_PATHS:
+            raise ValueError(f"encoder.lidar.train_pillars={train_pillars!r}: expected one of {TRAIN_PILLAR_PATHS}")
+        self.train_pillars = train_pillars
         self.vx, self.vy = float(voxel_size[0]), float(voxel_size[1])
         self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
         self.nx = int(round((x_range[1] - x_range[0]) / self.vx))
@@ -74,6 +116,10 @@ class PointPillarsEncoder(nn.Module):
 
     def bev(self, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
         """Pillarise points into a ``[num_frames, C, ny, nx]`` BEV canvas (a channels-last view)."""
+        with torch.autocast(points.device.type, enabled=False):  # pillars stay fp32 under mixed precision
+            return self._bev(points, frame, num_frames)
+
+    def _bev(self, points: torch.Tensor, frame: torch.Tensor, num_frames: int) -> torch.Tensor:
         points, frame = self.crop(points.float(), frame)
         ncell = num_frames * self.ny * self.nx
         if points.shape[0] == 0:
@@ -87,17 +133,20 @@ class PointPillarsEncoder(nn.Module):
             # weighted bincounts: ~2x faster than index_add_ of [P, 3] rows on these CPUs
             sums = torch.stack([torch.bincount(cell, weights=points[:, i], minlength=ncell) for i in range(3)], 1)
             mean = sums / counts.clamp_min(1.0).unsqueeze(1)
-            if self.training or not self.pfn_norm.track_running_stats:
-                canvas = self._pillars_decorated(points, ix, iy, cell, mean, ncell)
-            else:
+            batch_stats = self.pfn_norm.training or not self.pfn_norm.track_running_stats
+            if not self.training and not batch_stats:
                 canvas = self._pillars_folded(points, cell, mean, ncell)
+            elif batch_stats and self.train_pillars == "folded" and points.shape[0] > 1:
+                canvas = self._pillars_folded_train(points, ix, iy, cell, mean, ncell)
+            else:
+                canvas = self._pillars_decorated(points, ix, iy, cell, mean, ncell)
         return canvas.view(num_frames, self.ny, self.nx, -1).permute(0, 3, 1, 2)
 
-    def _pillars_decorated(self, points, ix, iy, cell, mean, ncell: int) -> torch.Tensor:
-        """Lang et al.'s pillar feature net: decorate every point, linear + BN + ReLU, max per pillar."""
+    def _decorate(self, points, ix, iy, cell, mean) -> torch.Tensor:
+        """``[P, 9]``: the point, its offset from its pillar's mean (x, y, z) and from the pillar's centre (x, y)."""
         centre_x = (ix.to(points.dtype) + 0.5) * self.vx + self.x_range[0]
         centre_y = (iy.to(points.dtype) + 0.5) * self.vy + self.y_range[0]
-        decorated = torch.cat(
+        return torch.cat(
             [
                 points,
                 points[:, :3] - mean[cell],
@@ -106,10 +155,57 @@ class PointPillarsEncoder(nn.Module):
             ],
             dim=1,
         )
+
+    def _pillars_decorated(self, points, ix, iy, cell, mean, ncell: int) -> torch.Tensor:
+        """Lang et al.'s pillar feature net: decorate every point, linear + BN + ReLU, max per pillar."""
+        decorated = self._decorate(points, ix, iy, cell, mean)
         feat = torch.relu(self.pfn_norm(self.pfn(decorated)))
         # ReLU output is >= 0, so a zero canvas with include_self gives the max per pillar and 0 elsewhere
         canvas = feat.new_zeros(ncell, self.pillar_channels)
         return canvas.scatter_reduce_(0, cell.unsqueeze(1).expand_as(feat), feat, reduce="amax", include_self=True)
+
+    def _pillars_folded_train(self, points, ix, iy, cell, mean, ncell: int) -> torch.Tensor:
+        """The decorated net with BatchNorm on batch statistics, folded like :meth:`_pillars_folded`.
+
+        ``z = pfn(d)`` is linear in the decorated point ``d``, so BatchNorm's batch mean and (biased) variance
+        of ``z`` are ``W mu_d`` and ``diag(W Sigma_d W^T)`` with the 9 x 9 covariance of ``d`` (no gradient:
+        the points are data), differentiable in ``W`` and in BatchNorm's affine parameters exactly as the
+        plain path is. The running statistics get the update ``nn.BatchNorm1d`` would make (unbiased variance).
+        """
+        w, bn = self.pfn.weight, self.pfn_norm
+        with torch.no_grad():
+            d = self._decorate(points, ix, iy, cell, mean)
+            mu_d = d.mean(0)
+            dc = d - mu_d
+            cov = dc.t() @ dc / d.shape[0]
+        mu = w @ mu_d
+        var = ((w @ cov) * w).sum(1).clamp_min(0.0)
+        if bn.training and bn.track_running_stats:
+            with torch.no_grad():
+                bn.num_batches_tracked.add_(1)
+                f = 1.0 / float(bn.num_batches_tracked) if bn.momentum is None else float(bn.momentum)
+                n = d.shape[0]
+                bn.running_mean.mul_(1 - f).add_(mu.detach(), alpha=f)
+                bn.running_var.mul_(1 - f).add_(var.detach() * (n / (n - 1)), alpha=f)
+        gamma = bn.weight if bn.affine else torch.ones_like(mu)
+        beta = bn.bias if bn.affine else torch.zeros_like(mu)
+        s = gamma / torch.sqrt(var + bn.eps)
+        t = beta - mu * s
+        # Points as offsets r from their pillar's centre: z = A r + (per-pillar term), so the max runs over
+        # small values and the large coordinates enter once per pillar (no cancellation of two large terms).
+        with torch.no_grad():
+            centre = torch.stack([(ix.to(points.dtype) + 0.5) * self.vx + self.x_range[0],
+                                  (iy.to(points.dtype) + 0.5) * self.vy + self.y_range[0]], 1)
+            r = torch.cat([points[:, :2] - centre, points[:, 2:]], 1)
+            cells = torch.arange(ncell, device=points.device) % (self.ny * self.nx)
+            cx = ((cells % self.nx).to(points.dtype) + 0.5) * self.vx + self.x_range[0]
+            cy = ((cells // self.nx).to(points.dtype) + 0.5) * self.vy + self.y_range[0]
+            per_cell = torch.stack([cx, cy, cx - mean[:, 0], cy - mean[:, 1], mean[:, 2], torch.ones_like(cx)], 1)
+        a = torch.stack([w[:, 0] + w[:, 4] + w[:, 7], w[:, 1] + w[:, 5] + w[:, 8], w[:, 2] + w[:, 6], w[:, 3]], 1)
+        top = _PillarMax.apply(r, a * s.unsqueeze(1), cell, ncell)
+        w_cell = torch.stack([w[:, 0], w[:, 1], w[:, 4], w[:, 5], -w[:, 6]], 0) * s  # [5, C]
+        w_pillar = torch.cat([w_cell, t.unsqueeze(0)], 0)  # [6, C]: [cx, cy, cx - mx, cy - my, mz, 1] @ w_pillar
+        return torch.relu(torch.addmm(top, per_cell, w_pillar))  # empty cells: relu(-inf + finite) = 0
 
     def _pillars_folded(self, points, cell, mean, ncell: int) -> torch.Tensor:
         """The same function at inference (BatchNorm with running statistics), with far less per-point work.
