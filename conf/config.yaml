@@ -37,8 +37,13 @@ model:
   horizon: 8                 # waypoints per trajectory
   embed_dim: 256             # token size of every encoder
   num_samples: 8             # trajectories sampled per step, ranked by predicted cost
-  action:
-    max_step_m: 0.5          # displacement per waypoint that maps to +-1 (0.8 m/s at 4 Hz is 0.2 m)
+  action:                    # waypoint normalisation per platform, as NoMaD (mammoth.models.actions)
+    from_data: true          # divide each dataset's steps by its own platform's max speed x waypoint period
+                             # (stored in its manifest); step_m then becomes the first training dataset's
+    step_m: 0.3              # metres per waypoint step that map to +-1 = max speed x waypoint period; the
+                             # decode scale the checkpoint carries (sim: env.max_speed 1.2 m/s x 0.25 s).
+                             # Used for every dataset when from_data is false
+    clip_warning: 0.001      # warn when more than this share of label steps exceeds +-1 (clipped)
 
 loss:
   alpha: 1.0e-4              # distance-loss weight (NoMaD's)

@@ -16,8 +16,8 @@ goal:
   negative_mining: true
 split_seed: 0
 val_fraction: 0.2
-max_points: 16384
-include_depth: false
+max_points: 48000            # LiDAR points per scan: the paper's 48,000; a recipe may lower it (the log says how many it drops)
+include_depth: false         # true adds the FlowNav depth key; every dataset must then store depth
 samples_per_epoch: null
 verify: true
 pin_memory: false

@@ -16,8 +16,8 @@ goal:                        # NoMaD goal sampling
   negative_mining: true      # plus one "negative" outcome: a goal from another run (action_valid false)
 split_seed: 0
 val_fraction: 0.2            # 80/20 per dataset (paper); stored in each dataset folder
-max_points: 16384            # LiDAR points kept per scan (random subset when training)
-include_depth: false         # true adds the FlowNav depth key
+max_points: 48000            # LiDAR points per scan: the paper's 48,000; a recipe may lower it (the log says how many it drops)
+include_depth: false         # true adds the FlowNav depth key; every dataset must then store depth
 samples_per_epoch: null      # null = size of all training splits
 verify: true                 # sha256 checks on open (fast path when unchanged)
 pin_memory: false

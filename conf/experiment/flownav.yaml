@@ -11,4 +11,4 @@ model:
 trainer:
   max_epochs: 30            # paper: baselines trained 30 epochs from scratch
 data:
-  include_depth: true       # the depth key (zeros where a dataset has none; see README)
+  include_depth: true       # the depth key; every dataset must store depth (training refuses one without)

@@ -14,3 +14,4 @@ thermal:                         # unused here (no thermal); kept so every map h
   max_kelvin: 323.15
   counts_per_kelvin: 100.0
 depth_max_m: 20.0
+max_speed_mps: null            # null = measured from the labels (the ATV drives at 5-8 m/s and more); set the Viking's top speed to fix it

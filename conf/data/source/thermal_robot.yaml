@@ -16,3 +16,4 @@ thermal:
   max_kelvin: 323.15
   counts_per_kelvin: 100.0
 depth_max_m: 20.0
+max_speed_mps: null            # null = measured from the labels; set your robot's top speed (m/s) to fix it

@@ -12,6 +12,7 @@ key                       dtype / shape        meaning
 ``rgb``                   uint8 [B,K,3,H,W]    RGB context frames (H=W=96), oldest first
 ``thermal``               uint8 [B,K,1,H,W]    thermal LWIR frames normalised per source to 0..255
 ``depth``                 uint8 [B,K,1,H,W]    optional depth prior (FlowNav), 0..255 over range
+``depth_available``       bool [B,K]           with ``depth``: the frame has a depth image
 ``lidar_points``          float32 [P,4]        x, y, z, intensity of every kept point, flattened
 ``lidar_frame``           int64 [P]            which context frame a point belongs to: b*K + k
 ``velocity``              float32 [B,K,1]      ego speed (norm of the twist), m/s
@@ -20,6 +21,10 @@ key                       dtype / shape        meaning
 ``goal_available``        bool [B]             a goal image exists for this sample
 ``waypoints``             float32 [B,N,2]      future positions in the current robot frame, m
 ``cost``                  float32 [B,N]        traversability heuristic per waypoint in [0, 1]
+``cost_valid``            bool [B,N]           the cost is known (IMU window covered); unknown costs
+                                               read 0 and are left out of the cost loss
+``action_scale``          float32 [B]          the platform's step scale, m (max speed x waypoint
+                                               period): waypoint steps are divided by it
 ``distance``              float32 [B]          temporal distance to the goal, in samples
 ``action_valid``          bool [B]             the waypoints are a valid action label
                                                (False for negatives drawn from other runs)
@@ -51,6 +56,8 @@ REQUIRED_KEYS: tuple[str, ...] = (
     "goal_available",
     "waypoints",
     "cost",
+    "cost_valid",
+    "action_scale",
     "distance",
     "action_valid",
 )
@@ -85,6 +92,12 @@ def validate_batch(batch: Mapping[str, torch.Tensor], context: int, horizon: int
     expect("goal_available", torch.bool, (b,))
     expect("waypoints", torch.float32, (b, horizon, 2))
     expect("cost", torch.float32, (b, horizon))
+    expect("cost_valid", torch.bool, (b, horizon))
+    expect("action_scale", torch.float32, (b,))
+    if "depth_available" in batch:
+        expect("depth_available", torch.bool, (b, context))
+    if bool((batch["action_scale"] <= 0).any()):
+        raise BatchError("batch['action_scale'] must be > 0 (platform max speed x waypoint period, m)")
     expect("distance", torch.float32, (b,))
     expect("action_valid", torch.bool, (b,))
     frames = batch["lidar_frame"]

@@ -11,7 +11,7 @@ import lightning as L
 import torch
 from torch.utils.data import ConcatDataset, DataLoader
 
-from mammoth.data.dataset import GoalConfig, MammothDataset, collate
+from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
 from mammoth.data.storage import load_or_make_split, open_dataset
 from mammoth.training.resume import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 
@@ -62,8 +62,10 @@ class MammothDataModule(L.LightningDataModule):
         context_spacing: frames between context frames.
         goal: NoMaD goal sampling (:class:`GoalConfig` fields).
         split_seed, val_fraction: per-dataset split; stored in the dataset folder so it stays fixed.
-        max_points: LiDAR points kept per scan (random subset when training, strided for validation).
-        include_depth: add the optional ``depth`` key (zeros where a dataset has no depth).
+        max_points: LiDAR points kept per scan (evenly strided subset, random phase when training); the
+            paper's 48,000 by default, a recipe may lower it (the log says how many points it drops).
+        include_depth: add the optional ``depth`` and ``depth_available`` keys; every dataset must store
+            depth (FlowNav's prior), else setup fails naming it.
         samples_per_epoch: training samples per epoch (default: the size of all training splits).
         prepare: optional hook run in ``prepare_data()`` that returns dataset paths (added with weight
             1): a callable, or a Hydra node with ``_target_`` (instantiated then).
@@ -81,7 +83,7 @@ class MammothDataModule(L.LightningDataModule):
         goal: Mapping[str, Any] | GoalConfig | None = None,
         split_seed: int = 0,
         val_fraction: float = 0.2,
-        max_points: int = 16384,
+        max_points: int = DEFAULT_MAX_POINTS,
         include_depth: bool = False,
         samples_per_epoch: int | None = None,
         prepare: Any = None,
@@ -108,6 +110,7 @@ class MammothDataModule(L.LightningDataModule):
         self.train_set: ConcatDataset | None = None
         self.val_set: ConcatDataset | None = None
         self._train_weights: torch.Tensor | None = None
+        self._action: list[dict[str, Any]] = []
 
     # ------------------------------------------------------------------------------------ hook
     def _run_prepare(self) -> list[dict[str, Any]]:
@@ -160,17 +163,42 @@ class MammothDataModule(L.LightningDataModule):
             tr = MammothDataset(stored, "train", val_blocks, **kw)
             va = MammothDataset(stored, "val", val_blocks, **kw)
             log.info("dataset %s: %d train / %d val samples (weight %g)", path, len(tr), len(va), e["weight"])
+            self._report(path, tr)
             if len(tr) == 0:
                 log.warning("dataset %s has no training samples", path)
                 continue
             trains.append(tr)
             vals.append(va)
+            self._action.append({"name": stored.name, "path": str(path), **tr.action})
             weights.append(torch.full((len(tr),), e["weight"] / len(tr), dtype=torch.double))
         if not trains:
             raise ValueError("MammothDataModule: none of the datasets has training samples")
         self.train_set = ConcatDataset(trains)
         self.val_set = ConcatDataset([v for v in vals if len(v)]) if any(len(v) for v in vals) else None
         self._train_weights = torch.cat(weights)
+
+    def _report(self, path: Path, train: MammothDataset) -> None:
+        """Log what the training split holds: known-cost share, points dropped by the cap, label clipping."""
+        s = train.summary()
+        a, pts = s["action"], s["points"]
+        log.info("dataset %s: %.1f%% of training waypoint costs are known (the rest leave the cost loss)",
+                 path, 100 * s["cost_valid_share"])
+        log.info("dataset %s: waypoints normalised by %.3f m per step (max speed %.2f m/s, %s, x %.3f s); "
+                 "label speed median %.2f, max %.2f m/s", path, a["step_m"], a["max_speed_mps"], a["origin"],
+                 a["sample_period_s"], a["label_speed_p50_mps"], a["label_speed_max_mps"])
+        if a["clip_fraction"] > 0:
+            log.warning("dataset %s: %.2f%% of waypoint steps are faster than max speed %.2f m/s and are clipped "
+                        "to +-1 (fastest %.2f m/s); raise max_speed_mps in its source config and re-run "
+                        "preprocessing", path, 100 * a["clip_fraction"], a["max_speed_mps"], a["label_speed_max_mps"])
+        log.info("dataset %s: LiDAR scans hold up to %d points (mean %.0f); data.max_points=%d drops %.1f%% of "
+                 "points (%.1f%% of scans subsampled)", path, pts["max"], pts["mean"], self.max_points,
+                 100 * pts["dropped_fraction"], 100 * pts["capped_scans"])
+
+    def action_normalisation(self) -> list[dict[str, Any]]:
+        """Per training dataset (in order): its name and waypoint normalisation (``step_m``, max speed, origin,
+        clip share), from the manifests. Opens the datasets (runs ``prepare``) on first use."""
+        self.setup("fit")
+        return [dict(a) for a in self._action]
 
     # ------------------------------------------------------------------------------------ loaders
     def _loader(self, dataset: Any, sampler: Any = None, drop_last: bool = False, resumable: bool = False) -> DataLoader:

@@ -9,6 +9,12 @@ Goals are drawn at load time as NoMaD does: the goal offset is uniform over
 ``min_goal_distance..max_goal_distance`` frames ahead (limited to the run), plus, with negative mining,
 one extra outcome "negative": a goal frame from another run, with ``action_valid`` False and distance
 ``max_goal_distance``.
+
+Labels: costs are normalised with percentiles of the **training** frames of the split in use; a waypoint
+whose IMU window was not covered (and every cost of a dataset without IMU) has ``cost_valid`` False and is
+left out of the cost channel of the loss. ``action_scale`` is the dataset's platform step scale (max speed x
+waypoint period, from the manifest). With ``include_depth`` a dataset must store depth (FlowNav's prior);
+frames without it are marked in ``depth_available``.
 """
 
 from __future__ import annotations
@@ -22,8 +28,12 @@ import torch
 from torch.utils.data import Dataset
 
 from mammoth.data.batch import MODALITIES
-from mammoth.data.labels import normalise_cost
+from mammoth.data.labels import LabelConfig, cost_statistics, normalise_cost
+from mammoth.data.stats import point_drop, stored_action_normalisation
 from mammoth.data.storage import StoredDataset, split_masks
+
+#: LiDAR points kept per scan by default: the paper's (and the simulator's Livox pattern's) 48,000
+DEFAULT_MAX_POINTS = 48000
 
 _MOD_INDEX = {m: i for i, m in enumerate(MODALITIES)}
 
@@ -56,7 +66,7 @@ class MammothDataset(Dataset):
         horizon: int = 8,
         context_spacing: int = 1,
         goal: GoalConfig | None = None,
-        max_points: int = 16384,
+        max_points: int = DEFAULT_MAX_POINTS,
         include_depth: bool = False,
         seed: int = 0,
     ) -> None:
@@ -71,17 +81,34 @@ class MammothDataset(Dataset):
         self.max_points, self.include_depth, self.seed = max_points, include_depth, seed
         self.epoch = 0
         self.size = int(m["image_size"])
-        stats = (m.get("label_stats") or {}).get("cost")
+        if include_depth and not any(sh.has("depth") for sh in stored.shards):
+            raise ValueError(
+                f"dataset {stored.root} ({stored.name}) has no depth (no shard stores depth.npy), but this row "
+                "trains on the depth prior (data.include_depth=true, FlowNav): its depth token would see only "
+                "zeros. Preprocess the dataset with a depth topic (topics.depth in the source config) or a "
+                "depth_model, or leave this dataset out of the row")
         unknown = float(m.get("cost_unknown_value", 0.0))
         block = int((m.get("split") or {}).get("block_frames", 40))
         masks = split_masks(stored, val_blocks, block)
-        anchors, costs, run_keys, pool_frames, pool_runs = [], [], [], [], []
+        valids = [np.asarray(shard.array("waypoint_valid")) for shard in stored.shards]
+        raws = [np.asarray(shard.array("cost_raw")) for shard in stored.shards]
+        # cost percentiles from the training frames of the split in use (both splits share them), so no
+        # validation label shapes the training targets; GNM imports have none (cost unknown)
+        train_raw = [r[v & ~mk] for r, v, mk in zip(raws, valids, masks)]
+        labels = LabelConfig.from_dict((m.get("preprocess") or {}).get("labels"))
+        stats = cost_statistics(np.concatenate([t.reshape(-1) for t in train_raw]) if train_raw else np.zeros(0), labels)
+        self.cost_stats = stats
+        self.action = stored_action_normalisation(m, [sh.array("waypoints") for sh in stored.shards], valids,
+                                                  str(stored.root))
+        self.action_scale = np.float32(self.action["step_m"])
+        anchors, costs, cost_known, run_keys, pool_frames, pool_runs = [], [], [], [], [], []
         for si, shard in enumerate(stored.shards):
-            valid = np.asarray(shard.array("waypoint_valid"))
+            valid = valids[si]
             in_split = masks[si] if split == "val" else ~masks[si]
             idx = np.nonzero(valid & in_split)[0]
             anchors.append(np.stack([np.full(len(idx), si), idx], axis=1))
-            costs.append(normalise_cost(np.asarray(shard.array("cost_raw")), stats, unknown))
+            costs.append(normalise_cost(raws[si], stats, unknown))
+            cost_known.append(np.isfinite(raws[si]) & (stats is not None))
             run = np.asarray(shard.array("run_id"))
             rk = np.where(run >= 0, si * (1 << 20) + run, -1)
             run_keys.append(rk)
@@ -90,7 +117,7 @@ class MammothDataset(Dataset):
             pool_frames.append(np.stack([np.full(len(usable), si), usable], axis=1))
             pool_runs.append(rk[usable])
         self.anchors = np.concatenate(anchors).astype(np.int64) if anchors else np.zeros((0, 2), np.int64)
-        self.costs = costs
+        self.costs, self.cost_known = costs, cost_known
         self._all_frames = np.concatenate(pool_frames) if pool_frames else np.zeros((0, 2), np.int64)
         self._all_runs = np.concatenate(pool_runs) if pool_runs else np.zeros(0, np.int64)
         self._run_keys = run_keys
@@ -145,6 +172,7 @@ class MammothDataset(Dataset):
         depth = np.zeros((K, 1, S, S), np.uint8) if self.include_depth else None
         velocity = np.zeros((K, 1), np.float32)
         available = np.zeros((len(MODALITIES), K), bool)
+        depth_ok = np.zeros(K, bool)
         points: list[np.ndarray] = []
         vel_all = shard.array("velocity")
         for j in range(K):
@@ -160,6 +188,7 @@ class MammothDataset(Dataset):
                 thermal[j] = self._image(si, "thermal", i, 1)
             if depth is not None and shard.has("depth") and bool(shard.array("depth_available")[i]):
                 depth[j] = self._image(si, "depth", i, 1)
+                depth_ok[j] = True
             points.append(self._points(si, i, rng) if av[_MOD_INDEX["lidar"]] else np.zeros((0, 4), np.float32))
             if av[_MOD_INDEX["velocity"]]:
                 velocity[j, 0] = float(vel_all[i])
@@ -176,12 +205,24 @@ class MammothDataset(Dataset):
             "goal_available": goal_ok,
             "waypoints": np.asarray(shard.array("waypoints")[k, : self.horizon], np.float32),
             "cost": self.costs[si][k, : self.horizon].astype(np.float32),
+            "cost_valid": np.asarray(self.cost_known[si][k, : self.horizon], bool),
+            "action_scale": self.action_scale,
             "distance": np.float32(distance),
             "action_valid": action_valid,
         }
         if depth is not None:
             item["depth"] = depth
+            item["depth_available"] = depth_ok
         return item
+
+    def summary(self) -> dict[str, Any]:
+        """What this split holds, for the training log: samples, known-cost share, LiDAR points the
+        ``max_points`` cap drops, and the waypoint normalisation."""
+        known = [ck[self.anchors[self.anchors[:, 0] == si, 1], : self.horizon] for si, ck in enumerate(self.cost_known)]
+        total = sum(k.size for k in known)
+        offsets = [np.asarray(sh.array("point_offsets")) for sh in self.stored.shards]
+        return {"samples": len(self), "cost_valid_share": sum(int(k.sum()) for k in known) / total if total else 0.0,
+                "points": point_drop(offsets, self.max_points), "action": self.action}
 
     def _has_other_run(self, run_key: int) -> bool:
         # runs are disjoint, so with two or more runs there is always another one
@@ -270,9 +311,13 @@ def collate(items: Sequence[Mapping[str, Any]]) -> dict[str, torch.Tensor]:
         "goal_available": torch.tensor([bool(it["goal_available"]) for it in items], dtype=torch.bool),
         "waypoints": stack("waypoints"),
         "cost": stack("cost"),
+        "cost_valid": stack("cost_valid"),
+        "action_scale": torch.tensor([float(it["action_scale"]) for it in items], dtype=torch.float32),
         "distance": torch.tensor([float(it["distance"]) for it in items], dtype=torch.float32),
         "action_valid": torch.tensor([bool(it["action_valid"]) for it in items], dtype=torch.bool),
     }
     if all("depth" in it for it in items):
         batch["depth"] = stack("depth")
+        if all("depth_available" in it for it in items):
+            batch["depth_available"] = stack("depth_available")
     return batch

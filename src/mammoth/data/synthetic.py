@@ -18,6 +18,10 @@ from mammoth.data.dataset import collate
 from mammoth.training.resume import EpochSeededSampler, ResumableDataLoader
 
 
+#: step scale of the synthetic "platform" (m per waypoint step mapping to +-1), like the simulator's 1.2 m/s x 0.25 s
+SYNTHETIC_ACTION_SCALE = 0.3
+
+
 class SyntheticNavigationDataset(Dataset):
     """``size`` deterministic random samples (seeded per index)."""
 
@@ -32,10 +36,12 @@ class SyntheticNavigationDataset(Dataset):
         include_depth: bool = False,
         seed: int = 0,
         step_m: float = 0.2,
+        action_scale: float = SYNTHETIC_ACTION_SCALE,
+        cost_valid: float = 0.8,
     ) -> None:
         self.size, self.k, self.t, self.hw = size, context, horizon, image_size
         self.points, self.thermal_available, self.include_depth = points_per_scan, thermal_available, include_depth
-        self.seed, self.step_m = seed, step_m
+        self.seed, self.step_m, self.action_scale, self.cost_valid = seed, step_m, action_scale, cost_valid
 
     def __len__(self) -> int:
         return self.size
@@ -70,6 +76,10 @@ class SyntheticNavigationDataset(Dataset):
         }
         if self.include_depth:
             sample["depth"] = torch.from_numpy(rng.integers(0, 256, (k, 1, hw, hw), dtype=np.uint8))
+            sample["depth_available"] = torch.ones(k, dtype=torch.bool)
+        # drawn last so the fields above keep the values they had before these keys existed
+        sample["cost_valid"] = torch.full((t,), bool(rng.uniform() < self.cost_valid))
+        sample["action_scale"] = torch.tensor(self.action_scale, dtype=torch.float32)
         return sample
 
 
@@ -96,6 +106,10 @@ class SyntheticDataModule(L.LightningDataModule):
         self.train_set = SyntheticNavigationDataset(train_size, seed=seed, **kw)
         self.val_set = SyntheticNavigationDataset(val_size, seed=seed + 1, **kw)
         self.batch_size, self.num_workers, self.seed = batch_size, num_workers, seed
+
+    def action_normalisation(self) -> list[dict]:
+        """The synthetic platform's waypoint normalisation (same shape as MammothDataModule's)."""
+        return [{"name": "synthetic", "step_m": self.train_set.action_scale, "origin": "synthetic"}]
 
     def train_dataloader(self) -> DataLoader:
         sampler = EpochSeededSampler(len(self.train_set), self.seed)  # resumable mid-epoch

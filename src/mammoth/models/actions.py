@@ -1,9 +1,17 @@
 """Normalisation of waypoint (+ traversability cost) sequences for the generative heads.
 
 A trajectory of ``T`` waypoints ``(x_i, y_i)`` in metres (robot frame, x forward, y left) is turned into
-per-step displacements, divided by ``max_step_m`` and clipped to [-1, 1]; the cost ``c_i`` in [0, 1] becomes
-``2 c_i - 1``. Displacements (as NoMaD does) keep every channel in the same range whatever the horizon.
+per-step displacements and divided by the platform's step scale ``step_m`` = platform max speed x the time
+between waypoints, as NoMaD normalises per dataset (its loaders divide by the dataset's waypoint spacing in
+metres and its deployment multiplies by ``MAX_V / RATE``). A robot driving at its top speed thus moves one
+unit per step whatever the platform: a 1.2 m/s simulator robot and an 8 m/s ATV both fill [-1, 1], so the
+ATV is not clipped and the slow robot keeps its resolution. Values beyond +-1 (faster than the stated max
+speed) are clipped, the DDPM head clips its samples to that range too; :meth:`ActionCodec.encode_with_clip`
+reports the share clipped so the caller can warn. The cost ``c_i`` in [0, 1] becomes ``2 c_i - 1``.
 Decoding integrates the displacements back to positions and maps the cost back to [0, 1].
+
+``step`` may be one number (``step_m``) or, when training on several platforms at once, one value per
+sample (the batch's ``action_scale``); decoding at run time uses ``step_m``, which the checkpoint carries.
 """
 
 from __future__ import annotations
@@ -14,10 +22,10 @@ import torch
 class ActionCodec:
     """Encode labels to the generator's normalised space and decode samples back to metres and cost."""
 
-    def __init__(self, max_step_m: float, heuristic: bool) -> None:
-        if max_step_m <= 0:
-            raise ValueError(f"model.action.max_step_m must be > 0, got {max_step_m}")
-        self.max_step_m = float(max_step_m)
+    def __init__(self, step_m: float, heuristic: bool) -> None:
+        if not step_m > 0:
+            raise ValueError(f"model.action.step_m must be > 0 (platform max speed x waypoint period), got {step_m}")
+        self.step_m = float(step_m)
         self.heuristic = heuristic
 
     @property
@@ -25,16 +33,38 @@ class ActionCodec:
         """Channels per waypoint: (x, y, c) with the heuristic, (x, y) without."""
         return 3 if self.heuristic else 2
 
-    def encode(self, waypoints: torch.Tensor, cost: torch.Tensor) -> torch.Tensor:
-        """``waypoints [..., T, 2]``, ``cost [..., T]`` -> ``[..., T, dim]`` in [-1, 1]."""
+    def _scale(self, like: torch.Tensor, step: torch.Tensor | float | None) -> torch.Tensor | float:
+        """``step`` broadcast against ``[..., T, 2]``: a per-sample ``[B]`` tensor gets two trailing axes."""
+        if step is None:
+            return self.step_m
+        if isinstance(step, torch.Tensor):
+            if bool((step <= 0).any()):
+                raise ValueError("action_scale must be > 0 for every sample (platform max speed x waypoint period)")
+            return step.to(like.dtype).reshape(*step.shape, *([1] * (like.dim() - step.dim())))
+        return float(step)
+
+    def encode_with_clip(self, waypoints: torch.Tensor, cost: torch.Tensor,
+                         step: torch.Tensor | float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``waypoints [..., T, 2]``, ``cost [..., T]`` -> (``[..., T, dim]`` in [-1, 1], share of the
+        displacement values that exceeded +-1 and were clipped, a 0-d tensor)."""
         deltas = torch.diff(waypoints, dim=-2, prepend=torch.zeros_like(waypoints[..., :1, :]))
-        z = (deltas / self.max_step_m).clamp(-1.0, 1.0)
+        raw = deltas / self._scale(deltas, step)
+        clipped = (raw.abs() > 1.0).float().mean() if raw.numel() else raw.new_zeros(())
+        z = raw.clamp(-1.0, 1.0)
         if self.heuristic:
             z = torch.cat([z, (2.0 * cost.clamp(0.0, 1.0) - 1.0).unsqueeze(-1)], dim=-1)
-        return z
+        return z, clipped
 
-    def decode(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """``[..., T, dim]`` -> ``(waypoints [..., T, 2] in metres, cost [..., T] in [0, 1] or None)``."""
-        waypoints = torch.cumsum(z[..., :2].clamp(-1.0, 1.0) * self.max_step_m, dim=-2)
+    def encode(self, waypoints: torch.Tensor, cost: torch.Tensor, step: torch.Tensor | float | None = None) -> torch.Tensor:
+        """``waypoints [..., T, 2]``, ``cost [..., T]`` -> ``[..., T, dim]`` in [-1, 1]."""
+        return self.encode_with_clip(waypoints, cost, step)[0]
+
+    def decode(self, z: torch.Tensor, step: torch.Tensor | float | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``[..., T, dim]`` -> ``(waypoints [..., T, 2] in metres, cost [..., T] in [0, 1] or None)``.
+
+        ``step`` defaults to ``step_m`` (the deployment platform's, from the checkpoint); a ``[B]`` tensor
+        decodes each row of a ``[B, ...]`` sample with its own platform's scale."""
+        xy = z[..., :2].clamp(-1.0, 1.0)
+        waypoints = torch.cumsum(xy * self._scale(xy, step), dim=-2)
         cost = ((z[..., 2] + 1.0) / 2.0).clamp(0.0, 1.0) if self.heuristic else None
         return waypoints, cost

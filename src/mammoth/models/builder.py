@@ -71,6 +71,16 @@ def router_layout(modalities: list[str], context: int, router: str) -> tuple[tor
     return torch.tensor(ids, dtype=torch.long), len(modalities) + 1
 
 
+def action_step_m(cfg: Mapping[str, Any]) -> float:
+    """The decode scale of ``model.action`` (metres per waypoint step that map to +-1). Checkpoints written
+    before per-platform normalisation name it ``max_step_m``."""
+    action = cfg.get("action") or {}
+    value = action.get("step_m", action.get("max_step_m"))
+    if value is None or not float(value) > 0:
+        raise ConfigError(f"model.action.step_m={value!r} must be > 0 (platform max speed x waypoint period, metres)")
+    return float(value)
+
+
 def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
     """Instantiate encoders, fusion, head and codec for the configured modalities."""
     cfg = _as_dict(model_cfg)
@@ -88,7 +98,7 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
             dim, int(f["depth"]), int(f["heads"]), "moe" if f["type"] == "moe" else "dense",
             int(f["hidden"]), float(f["dropout"]), num_routers, **moe,
         )
-    codec = ActionCodec(float(cfg["action"]["max_step_m"]), bool(cfg["heuristic"]))
+    codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
     return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids)
 

@@ -85,14 +85,21 @@ class MammothPolicy(nn.Module):
         return len(self.modalities) * self.context + 2
 
     def availability(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Data-side availability ``[B, M_policy, K]`` for this policy's modalities."""
+        """Data-side availability ``[B, M_policy, K]`` for this policy's modalities.
+
+        Depth (FlowNav's prior) has no row in ``available``: it is available where ``depth_available`` says
+        so, everywhere when a ``depth`` tensor comes without that key, and nowhere when the batch has no
+        depth at all (the depth tokens are then masked, never read as an all-zero image)."""
         avail = batch["available"]
         cols = []
         for m in self.modalities:
             if m == "depth":
-                if "depth" not in batch:
-                    raise KeyError("this policy uses the 'depth' modality (FlowNav) but the batch has no 'depth' key")
-                cols.append(torch.ones_like(avail[:, 0]))
+                if "depth_available" in batch:
+                    cols.append(batch["depth_available"].to(torch.bool))
+                elif "depth" in batch:
+                    cols.append(torch.ones_like(avail[:, 0]))
+                else:
+                    cols.append(torch.zeros_like(avail[:, 0]))
             else:
                 cols.append(avail[:, MODALITIES.index(m)])
         return torch.stack(cols, dim=1)
@@ -189,14 +196,19 @@ class MammothPolicy(nn.Module):
         num_samples: int = 8,
         noise: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        action_scale: torch.Tensor | None = None,
     ) -> Prediction:
-        """Sample ``num_samples`` trajectories per observation, rank them and predict the goal distance."""
-        fused = self.condition(batch, keep, goal_keep)
-        return self.predict_from_context(fused, num_samples, noise, generator)
+        """Sample ``num_samples`` trajectories per observation, rank them and predict the goal distance.
 
-    def predict_from_context(self, fused: FusionOutput, num_samples: int, noise=None, generator=None) -> Prediction:
+        Trajectories are decoded with the checkpoint's platform step scale (``codec.step_m``), or with
+        ``action_scale [B]`` (each sample's own platform, as validation on a multi-platform mix does)."""
+        fused = self.condition(batch, keep, goal_keep)
+        return self.predict_from_context(fused, num_samples, noise, generator, action_scale)
+
+    def predict_from_context(self, fused: FusionOutput, num_samples: int, noise=None, generator=None,
+                             action_scale: torch.Tensor | None = None) -> Prediction:
         z = self.head.sample(fused.context, num_samples, noise=noise, generator=generator)
-        waypoints, costs = self.codec.decode(z)
+        waypoints, costs = self.codec.decode(z, action_scale)
         b = z.shape[0]
         chosen_index = self.rank(costs, num_samples, b, z.device)
         chosen = waypoints[torch.arange(b, device=z.device), chosen_index]

@@ -430,14 +430,17 @@ class Navigator:
         }
         if "depth" in self.modalities:
             batch["depth"] = torch.zeros(1, K, 1, s, s, dtype=torch.uint8)
+            batch["depth_available"] = torch.zeros(1, K, dtype=torch.bool)  # missing depth is unavailable
         pts, frames = [torch.zeros(0, 4)], [torch.zeros(0, dtype=torch.long)]
         for r, m in enumerate(self.modalities):
             for k, oid in enumerate(self._rings[m]):
                 if oid is None or not keep[r, k]:
                     continue
                 t = self._frames[oid]
-                if m in MODALITIES:  # depth has no availability row; the keep mask passed to predict rules
+                if m in MODALITIES:
                     batch["available"][0, MODALITIES.index(m), k] = True
+                elif m == "depth":  # depth has no row in `available`: its own flag
+                    batch["depth_available"][0, k] = True
                 if m == "lidar":
                     pts.append(t)
                     frames.append(torch.full((t.shape[0],), k, dtype=torch.long))

@@ -48,5 +48,8 @@ def validate_config(cfg: DictConfig) -> None:
         raise ConfigError(f"experiment {cfg.experiment_name} fine-tunes: set init_from=path/to/checkpoint.ckpt")
     if cfg.get("ckpt_path") and cfg.get("init_from"):
         raise ConfigError("set either ckpt_path (resume a run) or init_from (fine-tune from weights), not both")
+    if "depth" in model["modalities"] and not cfg.data.get("include_depth", False):
+        raise ConfigError(f"experiment {cfg.experiment_name} uses the depth prior (model.modalities has 'depth') but "
+                          "data.include_depth is false: set data.include_depth=true (and train on data with depth)")
     if int(cfg.data.batch_size) < 1:
         raise ConfigError(f"data.batch_size={cfg.data.batch_size} must be >= 1")

@@ -37,6 +37,19 @@ def _plain(cfg: Any) -> Any:
     return OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else cfg
 
 
+def loss_weights(batch: Mapping[str, torch.Tensor], action_dim: int) -> torch.Tensor:
+    """Which entries ``[B, T, C]`` of the normalised action count in the generative loss: every channel of
+    samples with a valid action, except the cost channel (the third) of waypoints whose cost is unknown
+    (``cost_valid`` False: no IMU coverage, GNM imports); unknown costs read 0 and would otherwise teach the
+    head that such terrain is perfectly smooth."""
+    valid = batch["action_valid"]
+    b, t = batch["waypoints"].shape[:2]
+    w = valid.view(b, 1, 1).expand(b, t, action_dim).clone()
+    if action_dim > 2:
+        w[..., 2] &= batch["cost_valid"]
+    return w
+
+
 class NonFiniteLossError(FloatingPointError):
     """Raised when too many consecutive steps had a NaN/inf loss."""
 
@@ -77,6 +90,7 @@ class MammothModule(L.LightningModule):
         self.val_metrics = make_metrics("val/")
         self._nonfinite = 0
         self._skipped_step = False
+        self._clip_warned = False
         self._val_counts: torch.Tensor | None = None
         self.last_expert_load: dict[str, list[float]] | None = None
 
@@ -94,8 +108,8 @@ class MammothModule(L.LightningModule):
         keep = p.availability(batch) & ~drop.unsqueeze(-1)
         goal_keep = p.effective_goal_keep(batch, ~goal_drop)
         fused = p.condition(batch, keep, goal_keep)
-        x0 = p.codec.encode(batch["waypoints"], batch["cost"])
-        l_diff = p.head.loss(fused.context, x0, batch["action_valid"])
+        x0, clipped = p.codec.encode_with_clip(batch["waypoints"], batch["cost"], self._action_scale(batch))
+        l_diff = p.head.loss(fused.context, x0, loss_weights(batch, p.codec.dim))
         dist_pred = p.distance_head(fused.context).squeeze(-1)
         w = goal_keep.to(dist_pred.dtype)
         l_dist = (((dist_pred - batch["distance"]) ** 2) * w).sum() / w.sum().clamp_min(1.0)
@@ -104,12 +118,25 @@ class MammothModule(L.LightningModule):
         alpha, beta = float(cfg["alpha"]), float(cfg["beta"])
         total = alpha * l_dist + (1 - alpha) * beta * l_diff + (1 - beta) * l_moe
         return {"loss": total, "dist": l_dist, "diff": l_diff, "moe": l_moe,
-                "masked_fraction": (~keep).float().mean()}
+                "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
+
+    def _action_scale(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor | None:
+        """Per-sample platform step scale from the batch when ``model.action.from_data`` (else the codec's)."""
+        action = self.hparams.model.get("action") or {}
+        if action.get("from_data", False) and "action_scale" in batch:
+            return batch["action_scale"]
+        return None
 
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int):
         if batch_idx == 0 and self.current_epoch == 0:
             validate_batch(batch, self.policy.context, self.policy.horizon)
         terms = self.losses(batch)
+        limit = float((self.hparams.model.get("action") or {}).get("clip_warning", 0.001))
+        if not self._clip_warned and float(terms["label_clip_fraction"]) > limit:
+            self._clip_warned = True  # once per run: the datamodule's setup log names the dataset
+            log.warning("%.2f%% of waypoint steps in this batch exceed the platform step scale and are clipped to "
+                        "+-1: the labels are faster than the configured max speed (model.action / the source's "
+                        "max_speed_mps)", 100 * float(terms["label_clip_fraction"]))
         self._skipped_step = not bool(torch.isfinite(terms["loss"]))
         if self._skipped_step:
             self._nonfinite += 1
@@ -138,7 +165,8 @@ class MammothModule(L.LightningModule):
         keep = p.availability(batch)
         goal_keep = p.effective_goal_keep(batch, torch.ones_like(batch["goal_available"]))
         gen = torch.Generator().manual_seed(batch_idx)
-        pred = p.predict(batch, keep, goal_keep, num_samples=self.num_samples, generator=gen)
+        pred = p.predict(batch, keep, goal_keep, num_samples=self.num_samples, generator=gen,
+                         action_scale=self._action_scale(batch))
         valid = batch["action_valid"]
         b = valid.shape[0]
         if valid.any():
@@ -151,7 +179,11 @@ class MammothModule(L.LightningModule):
             self.val_metrics["cos_sim"].update(cosine_similarity(pred.chosen[valid], target))
             if pred.costs is not None:
                 chosen_cost = pred.costs[torch.arange(b, device=valid.device), pred.chosen_index][valid]
-                self.val_metrics["cost_mae"].update((chosen_cost - batch["cost"][valid]).abs().mean(-1))
+                known = batch["cost_valid"][valid].to(chosen_cost.dtype)  # unknown costs are not a target
+                n = known.sum(-1)
+                if bool((n > 0).any()):
+                    err = ((chosen_cost - batch["cost"][valid]).abs() * known).sum(-1)
+                    self.val_metrics["cost_mae"].update(err[n > 0] / n[n > 0])
         if goal_keep.any():
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
         if pred.expert_counts is not None:

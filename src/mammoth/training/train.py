@@ -11,9 +11,10 @@ import lightning as L
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import LearningRateMonitor
 from lightning.pytorch.utilities.exceptions import SIGTERMException
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mammoth.training.callbacks import atomic_write_text
+from mammoth.models.builder import ConfigError
 from mammoth.training.config_checks import validate_config
 from mammoth.training.module import MammothModule
 
@@ -54,14 +55,38 @@ def build_logger(cfg: DictConfig):
     return instantiate(cfg.logger)
 
 
+def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
+    """Set ``model.action.step_m`` from the training data's manifests (``model.action.from_data``).
+
+    Each dataset's labels are divided by its own platform's step (the batch's ``action_scale``); the policy
+    decodes with ``step_m``, the first training dataset's, which the checkpoint then carries, so evaluation
+    and the runtime decode with the training normalisation. ``model.action.platforms`` records every one.
+    """
+    action = cfg.model.get("action")
+    if action is None or not action.get("from_data", False):
+        return
+    if not hasattr(datamodule, "action_normalisation"):
+        raise ConfigError(f"{type(datamodule).__name__} reports no waypoint normalisation: set "
+                          "model.action.from_data=false and model.action.step_m (max speed x waypoint period, m)")
+    stats = datamodule.action_normalisation()
+    if not stats:
+        raise ConfigError("model.action.from_data=true but the datamodule has no training dataset")
+    with open_dict(cfg.model.action):
+        cfg.model.action.step_m = float(stats[0]["step_m"])
+        cfg.model.action.platforms = {str(a["name"]): float(a["step_m"]) for a in stats}
+    log.info("waypoint normalisation: %.3f m per step (%s); checkpoint decodes with it. Per platform: %s",
+             cfg.model.action.step_m, stats[0]["name"], dict(cfg.model.action.platforms))
+
+
 def run(cfg: DictConfig) -> dict:
     """Train (or validate) one configuration; returns the final metrics."""
     validate_config(cfg)
     L.seed_everything(int(cfg.seed), workers=True)
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     datamodule = instantiate(cfg.data)
+    resolve_action_normalisation(cfg, datamodule)
+    atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
     if cfg.get("init_from"):
         module.load_policy_weights(cfg.init_from)

@@ -14,10 +14,15 @@ from mammoth.models.heads.unet1d import ConditionalUnet1D
 
 
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the samples where ``weight`` is 1 (per-sample mean first, then masked mean)."""
-    per_sample = ((pred - target) ** 2).flatten(1).mean(1)
-    w = weight.to(per_sample.dtype)
-    return (per_sample * w).sum() / w.sum().clamp_min(1.0)
+    """Mean squared error over the entries where ``weight`` is 1.
+
+    ``weight`` is ``[B]`` (whole samples: equals the mean over kept samples of each sample's mean) or any
+    shape that broadcasts from the left against ``pred`` (e.g. ``[B, T, C]``: the cost channel of waypoints
+    with unknown cost left out while their (x, y) channels still count)."""
+    err = (pred - target) ** 2
+    w = weight.to(err.dtype)
+    w = w.reshape(*w.shape, *([1] * (err.dim() - w.dim()))).expand_as(err)
+    return (err * w).sum() / w.sum().clamp_min(1.0)
 
 
 def sampling_noise(head: nn.Module, cond: torch.Tensor, num_samples: int, noise: torch.Tensor | None,
@@ -110,7 +115,7 @@ class DDPMHead(IterativeHead):
         return self.steps + 1
 
     def loss(self, cond: torch.Tensor, x0: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        """Epsilon-prediction loss (paper Eq. 1) over samples with ``weight`` 1."""
+        """Epsilon-prediction loss (paper Eq. 1) over the entries with ``weight`` 1 (see :func:`masked_mse`)."""
         t = torch.randint(0, self.steps, (x0.shape[0],), device=x0.device)
         eps = torch.randn_like(x0)
         a = self.alphas_cumprod[t].view(-1, 1, 1)
