@@ -7,3 +7,4 @@ down_dims: [64, 128, 256]
 kernel_size: 5
 n_groups: 8
 step_embed_dim: 256
+cond_predict_scale: true     # FiLM learns a scale and a bias (NoMaD: false, a bias only; experiment=nomad)

@@ -6,6 +6,7 @@ from mammoth.models.builder import build_policy, count_parameters
 from mammoth.models.fusion.moe import SparseMoE
 from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer
 from mammoth.models.heads.generative import DDPMHead, FlowMatchingHead
+from mammoth.models.nomad import NoMaDEfficientNet, NoMaDFusion
 
 from .helpers import compose_config
 
@@ -15,7 +16,7 @@ def build(exp: str):
 
 
 def moe_layers(policy):
-    return [layer.ffn for layer in policy.fusion.layers if isinstance(layer.ffn, SparseMoE)]
+    return [layer.ffn for layer in getattr(policy.fusion, "layers", []) if isinstance(layer.ffn, SparseMoE)]
 
 
 def test_mammoth_default_matches_the_paper():
@@ -33,6 +34,7 @@ def test_mammoth_default_matches_the_paper():
 def test_nomad_is_rgb_only_dense_and_near_19m_parameters():
     p = build("nomad")
     assert p.modalities == ["rgb"] and not moe_layers(p) and p.codec.dim == 2 and p.ranking == "first"
+    assert isinstance(p.fusion, NoMaDFusion) and isinstance(p.encoders["rgb"], NoMaDEfficientNet)
     assert 15e6 < count_parameters(p) < 23e6, count_parameters(p)
 
 

@@ -10,11 +10,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from mammoth.models.actions import ActionCodec
 from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer
+from mammoth.models.nomad import NoMaDFusion
 from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy
 
-FUSION_TYPES = ("moe", "transformer", "concat")
+FUSION_TYPES = ("moe", "transformer", "concat", "nomad")
 ROUTER_TYPES = ("per_modality", "joint")
-MOE_KEYS = ("num_experts", "top_k", "gating", "noisy_gating", "noise_eps", "router_init_std", "segment_min_pairs")
+MOE_KEYS = ("num_experts", "top_k", "gating", "noisy_gating", "noise_eps", "router_init_std", "router_init",
+            "segment_min_pairs")
 
 
 class ConfigError(ValueError):
@@ -90,17 +92,23 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
     goal = instantiate(cfg["goal"]) if cfg.get("goal") else None
     f = cfg["fusion"]
     router_ids, num_routers = router_layout(mods, k, f.get("router", "joint"))
+    # NoMaD's own token layout: no readout token, a fixed position encoding instead of learned embeddings
+    nomad = f["type"] == "nomad"
     if f["type"] == "concat":
         fusion = ConcatFusion(dim, len(mods) * k + 2, int(f["hidden"]), float(f["dropout"]))
+    elif nomad:
+        fusion = NoMaDFusion(dim, len(mods) * k + 1, int(f["depth"]), int(f["heads"]), int(f["hidden"]), float(f["dropout"]))
     else:
-        moe = {key: f[key] for key in MOE_KEYS} if f["type"] == "moe" else {}
+        # keys an older checkpoint's config lacks take the constructor's defaults
+        moe = {key: f[key] for key in MOE_KEYS if key in f} if f["type"] == "moe" else {}
         fusion = FusionTransformer(
             dim, int(f["depth"]), int(f["heads"]), "moe" if f["type"] == "moe" else "dense",
             int(f["hidden"]), float(f["dropout"]), num_routers, **moe,
         )
     codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
-    return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids)
+    return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids,
+                         readout=not nomad, token_embed=not nomad)
 
 
 def count_parameters(module: torch.nn.Module) -> int:

@@ -3,7 +3,9 @@
 Token layout (``S = len(modalities) * K + goal + 1``): ``K`` context tokens for every modality in order,
 the goal token (NoMaD-style: current RGB frame stacked with the goal image), and a learned readout token
 that is never masked, so attention always has a key and pooling a token even when every input is gone.
-Every token gets a modality embedding and context tokens a time embedding.
+Every token gets a modality embedding and context tokens a time embedding. The NoMaD baseline
+(``experiment=nomad``) turns both off (``readout=False``, ``token_embed=False``): its fusion adds a fixed
+position encoding instead (:mod:`mammoth.models.nomad`).
 
 Only frames that take part are encoded: a masked or unavailable frame is never fed to its encoder and its
 token is excluded from attention, routing, load statistics and pooling. Changing its input therefore changes
@@ -55,6 +57,8 @@ class MammothPolicy(nn.Module):
         horizon: int,
         ranking: str,
         router_ids: torch.Tensor,
+        readout: bool = True,
+        token_embed: bool = True,
     ) -> None:
         super().__init__()
         unknown = [m for m in modalities if m not in POLICY_MODALITIES]
@@ -69,20 +73,25 @@ class MammothPolicy(nn.Module):
         self.goal_encoder = goal_encoder
         self.fusion, self.head, self.codec = fusion, head, codec
         self.embed_dim, self.context, self.horizon, self.ranking = embed_dim, context, horizon, ranking
+        self.has_readout, self.token_embed = readout, token_embed
         n_types = len(modalities) + 2  # + goal + readout
-        self.type_embed = nn.Parameter(torch.randn(n_types, embed_dim) * 0.02)
-        self.time_embed = nn.Parameter(torch.randn(context, embed_dim) * 0.02)
-        self.readout = nn.Parameter(torch.randn(embed_dim) * 0.02)
+        self.type_embed = nn.Parameter(torch.randn(n_types, embed_dim) * 0.02) if token_embed else None
+        self.time_embed = nn.Parameter(torch.randn(context, embed_dim) * 0.02) if token_embed else None
+        self.readout = nn.Parameter(torch.randn(embed_dim) * 0.02) if readout else None
         self.distance_head = nn.Sequential(
             nn.Linear(embed_dim, embed_dim // 4), nn.ReLU(), nn.Linear(embed_dim // 4, embed_dim // 16), nn.ReLU(),
             nn.Linear(embed_dim // 16, 1),
         )
-        self.register_buffer("router_ids", router_ids, persistent=False)
+        self.register_buffer("router_ids", router_ids[: self.num_tokens], persistent=False)
+
+    def _ref(self) -> torch.Tensor:
+        """A parameter giving the dtype and device new token tensors take."""
+        return self.distance_head[0].weight
 
     # ---------------------------------------------------------------------------------------- masks
     @property
     def num_tokens(self) -> int:
-        return len(self.modalities) * self.context + 2
+        return len(self.modalities) * self.context + 1 + int(self.has_readout)
 
     def availability(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Data-side availability ``[B, M_policy, K]`` for this policy's modalities.
@@ -112,7 +121,7 @@ class MammothPolicy(nn.Module):
         """
         b, k = keep.shape
         idx = keep.reshape(-1).nonzero(as_tuple=True)[0]
-        out = self.readout.new_zeros(b * k, self.embed_dim)
+        out = self._ref().new_zeros(b * k, self.embed_dim)
         enc = self.encoders[m]
         if m in IMAGE_MODALITIES:
             enc_out = enc(batch[m].flatten(0, 1)[idx])
@@ -136,7 +145,7 @@ class MammothPolicy(nn.Module):
 
         A masked current frame is zeroed so that it cannot leak in through the goal encoder.
         """
-        goal_tok = self.readout.new_zeros(goal_rgb.shape[0], self.embed_dim)
+        goal_tok = self._ref().new_zeros(goal_rgb.shape[0], self.embed_dim)
         idx = goal_keep.nonzero(as_tuple=True)[0]
         if self.goal_encoder is not None and idx.numel():
             current = current_rgb * current_keep.view(-1, 1, 1, 1).to(current_rgb.dtype)
@@ -150,12 +159,17 @@ class MammothPolicy(nn.Module):
         """Add type/time embeddings, append goal and readout tokens -> ``(tokens [B, S, D], valid [B, S])``."""
         b = keep.shape[0]
         n = len(self.modalities)
-        parts = [tok + self.type_embed[i] + self.time_embed for i, tok in enumerate(frame_tokens)]
-        parts.append((goal_tok + self.type_embed[n]).unsqueeze(1))
-        parts.append((self.readout + self.type_embed[n + 1]).expand(b, 1, -1))
+        if self.type_embed is not None:
+            parts = [tok + self.type_embed[i] + self.time_embed for i, tok in enumerate(frame_tokens)]
+            parts.append((goal_tok + self.type_embed[n]).unsqueeze(1))
+        else:
+            parts = [*frame_tokens, goal_tok.unsqueeze(1)]
         valid = [keep[:, i] for i in range(n)]
         valid.append(goal_keep.unsqueeze(1))
-        valid.append(torch.ones(b, 1, dtype=torch.bool, device=keep.device))
+        if self.readout is not None:
+            ro = self.readout + self.type_embed[n + 1] if self.type_embed is not None else self.readout
+            parts.append(ro.expand(b, 1, -1))
+            valid.append(torch.ones(b, 1, dtype=torch.bool, device=keep.device))
         return torch.cat(parts, dim=1), torch.cat(valid, dim=1)
 
     def effective_goal_keep(self, batch: Mapping[str, torch.Tensor], goal_keep: torch.Tensor) -> torch.Tensor:

@@ -30,7 +30,7 @@ from torch import nn
 
 from mammoth.models.fusion.moe import SparseMoE
 from mammoth.models.heads.dense_sampler import DenseSampler
-from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer, masked_mean
+from mammoth.models.fusion.transformer import FusionTransformer, masked_mean
 from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
 
 COMPONENTS = ("fuse", "sample", "distance")
@@ -78,7 +78,7 @@ class StaticFusion(nn.Module):
         p = self.policy
         tokens, valid = p.assemble([frame_tokens[:, i] for i in range(frame_tokens.shape[1])], goal_tok, keep, goal_keep)
         f = p.fusion
-        if isinstance(f, ConcatFusion):
+        if not isinstance(f, FusionTransformer):  # concat, NoMaD's fusion: traceable as they are
             return f(tokens, valid, p.router_ids).context
         x = tokens * valid.unsqueeze(-1)
         moe_i = 0

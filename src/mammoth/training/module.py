@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from mammoth.data.batch import validate_batch
 from mammoth.models.builder import build_policy
 from mammoth.models.masking import ModalityDropout
+from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
 from mammoth.models.policy import MammothPolicy
 from mammoth.training.ema import EMA
 from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors
@@ -244,10 +245,13 @@ class MammothModule(L.LightningModule):
 
     # -------------------------------------------------------------------------------------- weights
     def load_policy_weights(self, path: str) -> None:
-        """Initialise policy (and EMA) weights from a mammoth checkpoint for fine-tuning (``init_from=``)."""
+        """Initialise policy (and EMA) weights for fine-tuning (``init_from=``) from a mammoth checkpoint or from
+        the NoMaD authors' state dict format (``experiment=nomad`` only: :mod:`mammoth.models.nomad`)."""
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
         state = ckpt.get("state_dict", ckpt)
         src = {k[len("ema.shadow."):]: v for k, v in state.items() if k.startswith("ema.shadow.")}
+        if not src and is_nomad_state(state):
+            src = nomad_to_policy_state(state)
         if not src:
             src = {k[len("policy."):]: v for k, v in state.items() if k.startswith("policy.")}
         if not src:

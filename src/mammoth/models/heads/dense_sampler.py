@@ -153,8 +153,17 @@ class DenseSampler(nn.Module):
     def _build_film_tables(self, head, net: ConditionalUnet1D, blocks: list[FiLMResBlock]) -> None:
         """Step part ``[steps, sum 2C]`` (bias included) and the context weights ``[G, sum 2C]`` of all FiLMs."""
         se_dim = net.step_embed[-1].out_features
-        w = torch.cat([b.film[1].weight for b in blocks], dim=0).detach()  # [sum 2C, se_dim + G]
-        bias = torch.cat([b.film[1].bias for b in blocks]).detach()
+        ws, bs = [], []
+        for b in blocks:
+            lin = b.film[1]
+            if b.predict_scale:
+                ws.append(lin.weight)
+                bs.append(lin.bias)
+            else:  # bias-only FiLM (NoMaD) as scale 1 (zero weights, unit bias) + bias: exact, same layout
+                ws += [torch.zeros_like(lin.weight), lin.weight]
+                bs += [torch.ones_like(lin.bias), lin.bias]
+        w = torch.cat(ws, dim=0).detach()  # [sum 2C, se_dim + G]
+        bias = torch.cat(bs).detach()
         times = torch.tensor(head.sampling_times(), device=w.device)  # long (DDPM) or float (flow), as in sample()
         with torch.no_grad():
             emb = F.mish(net.step_embed(times))  # [steps, se_dim]

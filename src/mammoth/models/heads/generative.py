@@ -93,6 +93,7 @@ class DDPMHead(IterativeHead):
         kernel_size: int = 5,
         n_groups: int = 8,
         step_embed_dim: int = 256,
+        cond_predict_scale: bool = True,
     ) -> None:
         super().__init__()
         from diffusers import DDPMScheduler
@@ -107,7 +108,7 @@ class DDPMHead(IterativeHead):
         self.action_dim, self.horizon, self.steps, self.clip_sample = action_dim, horizon, num_train_timesteps, clip_sample
         ac = sched.alphas_cumprod.float()
         self.register_buffer("alphas_cumprod", ac, persistent=False)
-        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups)
+        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups, cond_predict_scale)
 
     @property
     def noise_shape_steps(self) -> int:
@@ -161,10 +162,11 @@ class FlowMatchingHead(IterativeHead):
         kernel_size: int = 5,
         n_groups: int = 8,
         step_embed_dim: int = 256,
+        cond_predict_scale: bool = True,
     ) -> None:
         super().__init__()
         self.action_dim, self.horizon, self.steps, self.time_scale = action_dim, horizon, num_integration_steps, time_scale
-        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups)
+        self.net = ConditionalUnet1D(action_dim, cond_dim, step_embed_dim, down_dims, kernel_size, n_groups, cond_predict_scale)
 
     @property
     def noise_shape_steps(self) -> int:

@@ -1,7 +1,8 @@
 """A 1-D conditional U-Net noise-prediction network (Chi et al., Diffusion Policy, 2023), written for mammoth.
 
-Residual blocks of Conv1d-GroupNorm-Mish are modulated by FiLM (per-channel scale and bias) computed from the
-diffusion-step embedding concatenated with the global condition (the fused observation/goal context).
+Residual blocks of Conv1d-GroupNorm-Mish are modulated by FiLM computed from the diffusion-step embedding
+concatenated with the global condition (the fused observation/goal context): a per-channel scale and bias
+(``cond_predict_scale=True``) or a bias only (``False``, what NoMaD trains with).
 """
 
 from __future__ import annotations
@@ -32,19 +33,28 @@ def _conv_block(c_in: int, c_out: int, kernel: int, groups: int) -> nn.Sequentia
 
 
 class FiLMResBlock(nn.Module):
-    """Two conv blocks with a FiLM modulation in between and a residual connection."""
+    """Two conv blocks with a FiLM modulation in between and a residual connection.
 
-    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int) -> None:
+    ``predict_scale``: the FiLM linear gives ``[scale, bias]`` (``2 * c_out``); otherwise only a bias (``c_out``).
+    """
+
+    def __init__(self, c_in: int, c_out: int, cond_dim: int, kernel: int, groups: int, predict_scale: bool = True) -> None:
         super().__init__()
         self.block1 = _conv_block(c_in, c_out, kernel, groups)
         self.block2 = _conv_block(c_out, c_out, kernel, groups)
-        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
+        self.predict_scale = predict_scale
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, (2 if predict_scale else 1) * c_out))
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         h = self.block1(x)
-        scale, bias = self.film(cond).unsqueeze(-1).chunk(2, dim=1)
-        h = self.block2(h * scale + bias)
+        film = self.film(cond).unsqueeze(-1)
+        if self.predict_scale:
+            scale, bias = film.chunk(2, dim=1)
+            h = h * scale + bias
+        else:
+            h = h + film
+        h = self.block2(h)
         return h + self.skip(x)
 
 
@@ -59,8 +69,10 @@ class ConditionalUnet1D(nn.Module):
         down_dims: Sequence[int] = (64, 128, 256),
         kernel_size: int = 5,
         n_groups: int = 8,
+        cond_predict_scale: bool = True,
     ) -> None:
         super().__init__()
+        self.cond_predict_scale = cond_predict_scale
         self.step_embed = nn.Sequential(
             SinusoidalEmbedding(step_embed_dim),
             nn.Linear(step_embed_dim, 4 * step_embed_dim),
@@ -75,15 +87,15 @@ class ConditionalUnet1D(nn.Module):
             self.down.append(
                 nn.ModuleList(
                     [
-                        FiLMResBlock(c_in, c_out, cond_dim, kernel_size, n_groups),
-                        FiLMResBlock(c_out, c_out, cond_dim, kernel_size, n_groups),
+                        FiLMResBlock(c_in, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
+                        FiLMResBlock(c_out, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
                         nn.Conv1d(c_out, c_out, 3, stride=2, padding=1) if not last else nn.Identity(),
                     ]
                 )
             )
         mid = down_dims[-1]
         self.mid = nn.ModuleList(
-            [FiLMResBlock(mid, mid, cond_dim, kernel_size, n_groups), FiLMResBlock(mid, mid, cond_dim, kernel_size, n_groups)]
+            [FiLMResBlock(mid, mid, cond_dim, kernel_size, n_groups, cond_predict_scale), FiLMResBlock(mid, mid, cond_dim, kernel_size, n_groups, cond_predict_scale)]
         )
         self.up = nn.ModuleList()
         rev = list(reversed(down_dims))
@@ -91,8 +103,8 @@ class ConditionalUnet1D(nn.Module):
             self.up.append(
                 nn.ModuleList(
                     [
-                        FiLMResBlock(2 * c_in, c_out, cond_dim, kernel_size, n_groups),
-                        FiLMResBlock(c_out, c_out, cond_dim, kernel_size, n_groups),
+                        FiLMResBlock(2 * c_in, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
+                        FiLMResBlock(c_out, c_out, cond_dim, kernel_size, n_groups, cond_predict_scale),
                         nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1),
                     ]
                 )
