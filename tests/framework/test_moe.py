@@ -115,3 +115,37 @@ def test_segment_and_padded_forms_have_the_same_gradients():
         grads.append([xg.grad, gg.grad, moe.w1.grad, moe.b1.grad, moe.w2.grad, moe.b2.grad])
     for a, b in zip(*grads):
         assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+
+
+def _gate_stats(moe: SparseMoE, tokens: int = 2000) -> tuple[float, float]:
+    """(mean entropy of the top-k gates, mean top-1 gate) at initialisation on LayerNorm'd tokens (what
+    the fusion layers route)."""
+    torch.manual_seed(1)
+    x = torch.nn.functional.layer_norm(torch.randn(tokens, moe.w1.shape[1]) * 2 + 0.5, (moe.w1.shape[1],))
+    with torch.no_grad():
+        _, gates, _, _ = moe.eval().route(x, torch.randint(0, moe.num_routers, (tokens,)))
+    entropy = -(gates * gates.clamp_min(1e-12).log()).sum(-1).mean()
+    return float(entropy), float(gates.max(-1).values.mean())
+
+
+def _paper_moe(overrides: list[str]) -> SparseMoE:
+    from mammoth.models.builder import MOE_KEYS
+
+    from .helpers import compose_config
+
+    cfg = compose_config(overrides).model
+    f = cfg.fusion
+    torch.manual_seed(0)
+    return SparseMoE(cfg.embed_dim, hidden=64, num_routers=5, **{k: f[k] for k in MOE_KEYS})
+
+
+def test_softmax_and_laplace_gating_start_with_the_same_gate_entropy():
+    """Table IV's softmax row must differ from MAMMOTH in the gating, not in how hard the router starts
+    (a shared init gave softmax a top-1 gate of 0.92 against Laplace's 0.38)."""
+    lap = _gate_stats(_paper_moe([]))
+    soft = _gate_stats(_paper_moe(["experiment=ablation/softmax_gating"]))
+    assert abs(soft[0] - lap[0]) < 0.05 * lap[0], (soft, lap)
+    assert abs(soft[1] - lap[1]) < 0.03, (soft, lap)
+    assert 0.3 < lap[1] < 0.5  # soft at the start: far from one-hot (top-k = 4 -> 0.25 is uniform)
+    shared = _gate_stats(_paper_moe(["experiment=ablation/softmax_gating", "model.fusion.router_init=shared"]))
+    assert shared[1] > 0.85  # the confounded old setting, still available by name

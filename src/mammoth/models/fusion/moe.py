@@ -7,12 +7,15 @@ Known traps of public copies that this module avoids, each covered by a test:
 * the balance loss is returned (and added to the total loss by the LightningModule), never dropped;
 * the noise scale is only used in training, so eval mode never divides by a zero noise std;
 * routers start from random (not zero) weights, so experts are not tied at initialisation;
+* softmax and Laplace routers start with the same gate entropy (``router_init="matched"``), so the
+  softmax-gating ablation compares gatings, not a near-hard top-1 router with a soft one;
 * only the chosen experts compute for a token (sorted segments, or sort-and-pad under a trace), never
   compute-all-then-mask.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -36,14 +39,38 @@ def cv_squared(values: torch.Tensor, eps: float = 1e-10) -> torch.Tensor:
     return values.var(unbiased=False) / (values.mean() ** 2 + eps)
 
 
-class Router(nn.Module):
-    """A bank of routers (one per modality, or a single joint one) producing gating logits."""
+def matched_softmax_std(laplace_std: float, dim: int) -> float:
+    """Std of softmax router projections whose logits spread across experts as Laplace logits do.
 
-    def __init__(self, dim: int, num_experts: int, num_routers: int, gating: str, init_std: float) -> None:
+    Routed tokens come out of a LayerNorm, so ``||x||^2 = D``. With centres ``c ~ N(0, s^2 I)`` the Laplace logit
+    ``-||x - c||`` varies across experts with std ``s * sqrt((1 + s^2 / 2) / (1 + s^2))`` (first order in the
+    variation of ``||x - c||^2``, whose mean is ``D (1 + s^2)``), independent of ``D``; the softmax logit
+    ``x . w`` with ``w ~ N(0, t^2 I)`` has std ``t * sqrt(D)``. Equal spreads give equal top-k gate entropy
+    (tested at the paper's sizes: 1.31 nats both, top-1 gate 0.39; sharing ``s = 1`` gave softmax a spread
+    of 16 and a top-1 gate of 0.92).
+    """
+    s = float(laplace_std)
+    return s * math.sqrt((1.0 + s * s / 2.0) / (1.0 + s * s)) / math.sqrt(dim)
+
+
+class Router(nn.Module):
+    """A bank of routers (one per modality, or a single joint one) producing gating logits.
+
+    ``init``: ``"matched"`` (default) draws softmax projections with :func:`matched_softmax_std` of ``init_std``
+    so both gatings start equally soft; ``"shared"`` uses ``init_std`` for both (softmax then starts almost
+    hard top-1: the confounded setting, kept to reproduce older runs).
+    """
+
+    def __init__(self, dim: int, num_experts: int, num_routers: int, gating: str, init_std: float,
+                 init: str = "matched") -> None:
         super().__init__()
         if gating not in ("laplace", "softmax"):
             raise ValueError(f"model.fusion.gating must be 'laplace' or 'softmax', got {gating!r}")
+        if init not in ("matched", "shared"):
+            raise ValueError(f"model.fusion.router_init must be 'matched' or 'shared', got {init!r}")
         self.gating = gating
+        if gating == "softmax" and init == "matched":
+            init_std = matched_softmax_std(init_std, dim)
         # Laplace: weights are expert centres in token space; softmax: weights are linear logit projections.
         self.weight = nn.Parameter(torch.randn(num_routers, num_experts, dim) * init_std)
         # Shazeer's learned noise scale; zero init means softplus(0) = 0.69 at start, which does not tie experts.
@@ -74,7 +101,9 @@ class SparseMoE(nn.Module):
         gating: ``"laplace"`` (paper) or ``"softmax"``.
         noisy_gating: add Shazeer's learned Gaussian noise to the logits in training.
         noise_eps: floor of the noise std.
-        router_init_std: std of the random router initialisation.
+        router_init_std: std of the random router initialisation (the Laplace centres').
+        router_init: ``"matched"``: softmax projections scaled to start with the Laplace gate entropy;
+            ``"shared"``: ``router_init_std`` for both gatings (see :class:`Router`).
         segment_min_pairs: (token, expert) pairs from which per-expert segments replace the padded batched
             matmul (CPU crossover measured between 720 and 1440 pairs: 18 tokens padded 2x faster, 1800
             tokens segments 1.2x faster).
@@ -92,6 +121,7 @@ class SparseMoE(nn.Module):
         noise_eps: float = 1e-2,
         router_init_std: float = 1.0,
         segment_min_pairs: int = 1024,
+        router_init: str = "matched",
     ) -> None:
         super().__init__()
         self.segment_min_pairs = segment_min_pairs
@@ -99,7 +129,7 @@ class SparseMoE(nn.Module):
             raise ValueError(f"model.fusion.top_k={top_k} must be in [1, num_experts={num_experts}]")
         self.num_experts, self.top_k, self.noisy_gating, self.noise_eps = num_experts, top_k, noisy_gating, noise_eps
         self.num_routers = num_routers
-        self.router = Router(dim, num_experts, num_routers, gating, router_init_std)
+        self.router = Router(dim, num_experts, num_routers, gating, router_init_std, router_init)
         self.w1 = nn.Parameter(torch.empty(num_experts, dim, hidden))
         self.b1 = nn.Parameter(torch.zeros(num_experts, hidden))
         self.w2 = nn.Parameter(torch.empty(num_experts, hidden, dim))
