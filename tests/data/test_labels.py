@@ -85,7 +85,7 @@ def test_band_power_of_known_vibration_in_and_out_of_band() -> None:
     t = np.arange(0, 20, 1 / fs)
     tn = (t * 1e9).astype(np.int64)
     centres = tn[::200][2:-2]
-    cfg = LabelConfig(cost_window_s=2.0, cost_nperseg=128)
+    cfg = LabelConfig(cost_window_s=2.0, cost_segment_s=0.64)  # 128 samples at 200 Hz
     inband = band_power(tn, amp * np.sin(2 * np.pi * 10 * t) + 9.81, centres, cfg)
     np.testing.assert_allclose(inband, amp**2 / 2, rtol=0.05)  # a sine's variance, gravity removed
     low = band_power(tn, amp * np.sin(2 * np.pi * 0.2 * t) + 9.81, centres, cfg)
@@ -127,3 +127,16 @@ def test_waypoint_cost_is_band_power_at_the_waypoint_sample() -> None:
     out = waypoint_band_power(bp, valid, LabelConfig(waypoint_spacing=2, num_waypoints=3))
     np.testing.assert_array_equal(out[0], [2, 4, 6])
     assert np.isnan(out[-1]).all()
+
+
+def test_shard_split_holds_out_whole_bags():
+    from mammoth.data.storage import compute_shard_split
+
+    anchors = [np.ones(100, bool), np.ones(90, bool), np.ones(120, bool), np.ones(80, bool), np.ones(110, bool)]
+    val = compute_shard_split(anchors, seed=3, val_fraction=0.2, block_frames=40)
+    shards = sorted({s for s, _ in val})
+    assert len(shards) == 1  # about a fifth of 500 anchors: one whole bag
+    s = shards[0]
+    assert sorted(b for t, b in val if t == s) == list(range(int(np.ceil(len(anchors[s]) / 40))))  # every block
+    assert compute_shard_split(anchors, seed=3, val_fraction=0.2, block_frames=40) == val  # seeded
+    assert compute_shard_split(anchors[:1], seed=3, val_fraction=0.2, block_frames=40) == []  # one bag: all train

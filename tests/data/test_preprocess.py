@@ -179,7 +179,7 @@ def test_resume_after_a_killed_worker(tmp_path, test_source) -> None:
                 os.kill(os.getpid(), signal.SIGKILL)
             return real(tmp, final, meta)
         pp.finish_shard = finish
-        src = parse_source({{"name": "testbot", "topics": dict(TOPICS),
+        src = parse_source({{"name": "testbot", "topics": dict(TOPICS), "imu_vertical_axis": "z",
                             "thermal": {{"min_kelvin": 273.15, "max_kelvin": 313.15}}}})
         pp.preprocess_bags([Path(p) for p in {[str(b) for b in bags]!r}], src, Path({str(tmp_path / "ds")!r}),
                            workers=1, progress=False)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import yaml
 
+from mammoth.data.bags.draft import DraftError
 from mammoth.data.bags.reader import BagReadError, find_bags, summarise_bag
 from mammoth.data.preprocess import EXPECTED_TYPES, PreprocessConfig, PreprocessError, preprocess_bags
 from mammoth.data.sources import SourceConfigError, load_source
@@ -21,21 +22,34 @@ DEFAULT_PREPROCESS_YAML = Path(__file__).resolve().parents[3] / "conf" / "data" 
 
 
 def _inspect(args: argparse.Namespace) -> int:
+    """Print each bag's topics; exit 1 when any bag failed or holds no messages, listing those bags last."""
     source = load_source(args.source) if args.source else None
-    status = 0
-    for bag in find_bags(args.paths):
+    bags = find_bags(args.paths)
+    if not bags:
+        print(f"ERROR no bags found in {' '.join(args.paths)}", file=sys.stderr)
+        return 1
+    failed: list[str] = []
+    for bag in bags:
         try:
             s = summarise_bag(bag)
         except BagReadError as err:
             print(f"ERROR {err}", file=sys.stderr)
-            status = 1
+            failed.append(f"{bag} (cannot be read)")
             continue
-        print(f"{bag}  (ROS{s.ros_version}, {s.duration_s:.1f} s from {s.start_ns * 1e-9:.3f} to "
-              f"{s.end_ns * 1e-9:.3f} s epoch)")
+        for note in s.notes:
+            print(f"WARNING {note}", file=sys.stderr)
+        if s.start_ns is None or s.end_ns is None:
+            print(f"{bag}  (ROS{s.ros_version}, no messages; {len(s.topics)} topic(s) declared)")
+            failed.append(f"{bag} (no messages)")
+        else:
+            print(f"{bag}  (ROS{s.ros_version}, {s.duration_s:.1f} s from {s.start_ns * 1e-9:.3f} to "
+                  f"{s.end_ns * 1e-9:.3f} s epoch, bag time)")
         print(f"  {'topic':<44} {'type':<36} {'count':>7} {'rate Hz':>8} {'span s':>8}")
         for t in sorted(s.topics.values(), key=lambda t: t.topic):
             span = (t.last_ns - t.first_ns) * 1e-9 if t.first_ns is not None and t.last_ns is not None else 0.0
             flag = f"  ({t.out_of_order} out of order)" if t.out_of_order else ""
+            if not t.header_stamps and t.count:
+                flag += "  (no header: bag time)"
             print(f"  {t.topic:<44} {t.msgtype:<36} {t.count:>7} {t.rate_hz:>8.2f} {span:>8.1f}{flag}")
         if source is not None:
             print(f"  modalities for source '{source.name}':")
@@ -51,7 +65,31 @@ def _inspect(args: argparse.Namespace) -> int:
                 else:
                     verdict = f"found {topic} ({s.topics[topic].count} msgs, {s.topics[topic].rate_hz:.1f} Hz)"
                 print(f"    {modality:<8} {verdict}")
-    return status
+    if failed:
+        print(f"{len(failed)} of {len(bags)} bag(s) unusable:", file=sys.stderr)
+        for line in failed:
+            print(f"  {line}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from mammoth.data.bags.recover import recover_ros1
+
+    bag, out = Path(args.bag), Path(args.out)
+    if bag.suffix != ".bag" or not bag.is_file():
+        print(f"ERROR {bag}: recover reads ROS1 .bag files", file=sys.stderr)
+        return 1
+    rec = recover_ros1(bag, out if not args.dry_run else None)
+    print(f"{bag}: {rec.describe()}")
+    if rec.num_messages == 0:
+        print(f"ERROR {bag}: nothing to recover", file=sys.stderr)
+        if not args.dry_run:
+            out.unlink(missing_ok=True)
+        return 1
+    if not args.dry_run:
+        print(f"wrote {out}")
+    return 0
 
 
 def _load_preprocess_config(path: str | None, overrides: dict) -> PreprocessConfig:
@@ -69,12 +107,49 @@ def _preprocess(args: argparse.Namespace) -> int:
         print("ERROR no bags found", file=sys.stderr)
         return 1
     cfg = _load_preprocess_config(args.config, {"rate_hz": args.rate_hz, "depth_model": args.depth_model})
-    out = preprocess_bags(bags, args.source, Path(args.out), cfg=cfg, workers=args.workers)
+    try:
+        out = preprocess_bags(bags, args.source, Path(args.out), cfg=cfg, workers=args.workers)
+    except PreprocessError as err:
+        if str(err).startswith("no bag could be preprocessed"):
+            # each bag's error was logged as it happened: say so instead of printing them twice
+            print(f"ERROR no bag could be preprocessed ({len(bags)} failed, errors above):", file=sys.stderr)
+            for bag in bags:
+                print(f"  {bag}", file=sys.stderr)
+            return 1
+        raise
     manifest = json.loads((out / "manifest.json").read_text())
     print(f"wrote {out}: {manifest['num_frames']} frames from {len(manifest['shards'])} bag(s)")
-    for err in manifest["errors"]:
-        print(f"ERROR {err}", file=sys.stderr)
+    if manifest["errors"]:
+        ok = {Path(f["path"]) for f in manifest["source_files"]}
+        print(f"{len(manifest['errors'])} of {len(bags)} bag(s) failed (errors above, and under 'errors' in "
+              f"{out / 'manifest.json'}):", file=sys.stderr)
+        for bag in bags:
+            if bag.resolve() not in ok:
+                print(f"  {bag}", file=sys.stderr)
     return 2 if manifest["errors"] else 0
+
+
+def _init_source(args: argparse.Namespace) -> int:
+    from mammoth.data.bags.draft import draft_source
+    from mammoth.data.sources import SOURCE_DIR, parse_source
+
+    draft = draft_source(args.bags, name=args.name)
+    text = draft.to_yaml()
+    parse_source(yaml.safe_load(text), where="<drafted topic map>")  # the draft must load as it is written
+    out = Path(args.out) if args.out else SOURCE_DIR / f"{draft.name}.yaml"
+    print(text, end="")
+    if args.dry_run:
+        return 0
+    if out.exists() and not args.force:
+        print(f"ERROR {out} exists; pass --force to overwrite or --out elsewhere", file=sys.stderr)
+        return 1
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(out)
+    where = draft.name if out.resolve() == (SOURCE_DIR / f"{draft.name}.yaml").resolve() else str(out)
+    print(f"wrote {out}; use it with --source {where}", file=sys.stderr)
+    return 0
 
 
 def _import_gnm(args: argparse.Namespace) -> int:
@@ -119,6 +194,18 @@ def build_parser() -> argparse.ArgumentParser:
     pg.add_argument("--waypoint-spacing", type=int, default=1, dest="waypoint_spacing")
     pg.add_argument("--yaw-offset", type=float, default=0.0, dest="yaw_offset")
     pg.set_defaults(func=_import_gnm)
+    pn = sub.add_parser("init-source", help="draft a topic map for a new robot from its bags (printed as YAML)")
+    pn.add_argument("bags", nargs="+", help="bags or folders of bags of one robot")
+    pn.add_argument("--name", help="platform name (default: from the first bag's name)")
+    pn.add_argument("--out", help="YAML to write (default: conf/data/source/<name>.yaml, found by --source <name>)")
+    pn.add_argument("--force", action="store_true", help="overwrite an existing file")
+    pn.add_argument("--dry-run", action="store_true", dest="dry_run", help="only print the draft")
+    pn.set_defaults(func=_init_source)
+    pr = sub.add_parser("recover", help="copy the readable chunks of a truncated/unindexed ROS1 bag into a new bag")
+    pr.add_argument("bag")
+    pr.add_argument("--out", required=True, help="new .bag file (not overwritten)")
+    pr.add_argument("--dry-run", action="store_true", dest="dry_run", help="only say how much can be recovered")
+    pr.set_defaults(func=_recover)
     pv = sub.add_parser("verify", help="check a dataset folder's checksums")
     pv.add_argument("dataset")
     pv.set_defaults(func=_verify)
@@ -131,7 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
     try:
         return int(args.func(args))
-    except (BagReadError, PreprocessError, SourceConfigError, DatasetIntegrityError, FileNotFoundError) as err:
+    except (BagReadError, PreprocessError, SourceConfigError, DatasetIntegrityError, FileNotFoundError,
+            FileExistsError, DraftError) as err:
         print(f"ERROR {err}", file=sys.stderr)
         return 1
 

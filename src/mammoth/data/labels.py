@@ -32,8 +32,14 @@ class LabelConfig:
     cost_window_s: float = 1.0
     #: band (Hz) of the vertical-acceleration PSD that is integrated; the top is capped at Nyquist
     cost_band_hz: tuple[float, float] = (1.0, 30.0)
-    #: Welch segment length in IMU samples (shortened when the window is shorter)
-    cost_nperseg: int = 64
+    #: Welch segment length in seconds (64 samples at 200 Hz). A fixed duration, not a fixed sample
+    #: count, keeps the frequency resolution, and so the cost, the same at every IMU rate: 64 samples
+    #: would be 2.1 s at 30 Hz, longer than the window (see :func:`psd_plan`)
+    cost_segment_s: float = 0.32
+    #: fewest samples per Welch segment; a slower IMU gets longer segments (and a window of >= 2 of them)
+    cost_min_nperseg: int = 6
+    #: a vertical axis whose mean specific force is this far (relative) from |g| is not gravity's
+    gravity_tolerance: float = 0.2
     #: a window needs at least this fraction of its expected IMU samples, else the cost is unknown
     cost_min_coverage: float = 0.8
     #: percentiles of log10 band power mapped to cost 0 and 1 (robust per-platform statistics)
@@ -145,6 +151,39 @@ def vertical_axis(acc: np.ndarray, axis: str) -> np.ndarray:
     return sign * acc[:, "xyz".index(axis[-1])]
 
 
+@dataclass(frozen=True)
+class PsdPlan:
+    """How the cost PSD is computed at one IMU rate (stored in each shard's metadata)."""
+
+    imu_rate_hz: float
+    nperseg: int            # Welch segment length in samples
+    window_samples: int     # IMU samples per cost window
+    window_s: float         # the window actually used (s)
+    adapted: str            # "segment" (segment from the rate, window as configured) or "window" (grown)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict for the manifest."""
+        return {"imu_rate_hz": round(self.imu_rate_hz, 3), "nperseg": self.nperseg,
+                "window_samples": self.window_samples, "window_s": round(self.window_s, 4),
+                "segment_s": round(self.nperseg / self.imu_rate_hz, 4), "adapted": self.adapted}
+
+
+def psd_plan(fs: float, cfg: LabelConfig) -> PsdPlan:
+    """Welch segment and window lengths for an IMU at ``fs`` Hz.
+
+    The segment spans ``cfg.cost_segment_s`` at any rate (64 samples at 200 Hz, 10 at 30 Hz), so the
+    frequency resolution and hence the band power do not depend on the rate. Below
+    ``cfg.cost_min_nperseg`` samples per segment the segment is that long instead, and the window
+    grows to hold two segments, so Welch still averages.
+    """
+    nper = max(cfg.cost_min_nperseg, round(cfg.cost_segment_s * fs))
+    win = round(cfg.cost_window_s * fs)
+    adapted = "segment"  # the segment length always follows the rate; the window only when too short
+    if win < 2 * nper:
+        win, adapted = 2 * nper, "window"
+    return PsdPlan(float(fs), int(nper), int(win), win / fs, adapted)
+
+
 def band_power(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarray, cfg: LabelConfig) -> np.ndarray:
     """Welch-PSD band power of vertical acceleration in a window around each centre time (ns).
 
@@ -162,7 +201,7 @@ def band_power(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarray, cfg:
     if len(pos) == 0:
         return out
     fs = 1.0 / float(np.median(pos))
-    cuts = np.nonzero(dts > cfg.cost_window_s)[0] + 1
+    cuts = np.nonzero(dts > psd_plan(fs, cfg).window_s)[0] + 1
     for seg in np.split(np.arange(len(imu_t)), cuts):
         if len(seg) < 8:
             continue
@@ -179,22 +218,22 @@ def _band_power_piece(imu_t: np.ndarray, acc_v: np.ndarray, centres_t: np.ndarra
     t = (imu_t - imu_t[0]) * 1e-9
     grid = np.arange(0.0, t[-1] + 0.5 / fs, 1.0 / fs)
     sig = np.interp(grid, t, acc_v)
-    win = round(cfg.cost_window_s * fs)
+    plan = psd_plan(fs, cfg)
+    win = plan.window_samples
     if win < 4 or win > len(sig):
         return out
     c = (centres_t - imu_t[0]) * 1e-9
     starts = np.round(c * fs).astype(np.int64) - win // 2
     inside = (starts >= 0) & (starts + win <= len(sig))
     # coverage: real IMU samples inside the window, so interpolation over a dropout is not trusted
-    lo_t, hi_t = c - 0.5 * cfg.cost_window_s, c + 0.5 * cfg.cost_window_s
+    lo_t, hi_t = c - 0.5 * plan.window_s, c + 0.5 * plan.window_s
     count = np.searchsorted(t, hi_t) - np.searchsorted(t, lo_t)
-    covered = count >= cfg.cost_min_coverage * cfg.cost_window_s * fs
+    covered = count >= cfg.cost_min_coverage * win
     ok = inside & covered
     if not ok.any():
         return out
     windows = sliding_window_view(sig, win)[starts[ok]]
-    nper = min(cfg.cost_nperseg, win)
-    f, pxx = welch(windows, fs=fs, nperseg=nper, detrend="constant", axis=-1)
+    f, pxx = welch(windows, fs=fs, nperseg=plan.nperseg, detrend="constant", axis=-1)
     lo, hi = cfg.cost_band_hz[0], min(cfg.cost_band_hz[1], fs / 2.0)
     band = (f >= lo) & (f <= hi)
     if band.sum() < 2:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 import re
 import shutil
@@ -34,12 +35,19 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mammoth.data.bags import decoders as dec
+from mammoth.data.bags.checks import (
+    CalibrationError,
+    heading_disagreement,
+    lidar_extrinsic,
+    resolve_vertical_axis,
+)
 from mammoth.data.bags.reader import BagReadError, iter_raw, open_bag, ros_version
 from mammoth.data.labels import (
     LabelConfig,
     band_power,
     cost_statistics,
     local_waypoints,
+    psd_plan,
     resample_odometry,
     segment_runs,
     vertical_axis,
@@ -106,6 +114,13 @@ class PreprocessConfig:
     decode_threads: int = 2
     #: warn when a present camera/LiDAR topic fills fewer than this share of the samples
     low_availability_warning: float = 0.5
+    #: warn when the LiDAR crop (after the sensor-to-base transform) keeps less than this share of the points
+    min_lidar_crop_share: float = 0.25
+    #: a bag whose odometry heading is more than 45 deg off the direction of travel on more than this
+    #: share of its moving steps is refused (the message names the fixing yaw_offset); None = no check
+    heading_disagree_share: float | None = 0.5
+    #: steps slower than this (m/s) say nothing about the heading (turning on the spot, standing)
+    heading_min_speed: float = 0.3
     #: optional depth model file for FlowNav: torch.export ``.pt2`` or TorchScript, RGB [B,3,S,S] in 0..1 ->
     #: metric depth [B,1,S,S]
     depth_model: str | None = None
@@ -347,7 +362,7 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     hasher = ThreadPoolExecutor(max_workers=1)
     identity_future = hasher.submit(_source_identity, bag)
 
-    with open_bag(bag) as reader:
+    with open_bag(bag, notes=warns) as reader:
         present = {c.topic: c.msgtype for c in reader.connections}
         modality_of: dict[str, str] = {}
         for modality, topic in source.topics.items():
@@ -384,6 +399,12 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         msg_count: Counter[str] = Counter()
 
         box = (cfg.point_range_x, cfg.point_range_y, cfg.point_range_z)
+        lidar_topic = next((t for t, m in modality_of.items() if m == "lidar"), None)
+        extrinsic = lidar_extrinsic(reader, lidar_topic, source.topics.get("odom"), source.lidar_extrinsic,
+                                    str(bag)) if lidar_topic else None
+        warns.extend(extrinsic.warnings if extrinsic else [])
+        to_base = extrinsic.matrix if extrinsic else None
+        crop_counts = [0, 0]  # valid points decoded, points kept by the crop
 
         def decode_frame(topic: str, k: int, msgtype: str, raw: bytes) -> tuple[str, str, int, Any]:
             """Decode one picked message; returns what to record (no shared state is touched here,
@@ -395,11 +416,11 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                         pts = dec.decode_livox_custom_raw(raw, version)  # no per-point Python objects
                         if len(pts) == 0:
                             return ("empty", topic, k, None)
-                        return ("points", topic, k, dec.crop_points(pts, *box))
+                        return ("points", topic, k, dec.transform_and_crop(pts, box, to_base))
                     msg = reader.deserialize(raw, msgtype)
                     if int(msg.width) * int(msg.height) == 0:
                         return ("empty", topic, k, None)
-                    return ("points", topic, k, dec.decode_pointcloud2(msg, crop=box))
+                    return ("points", topic, k, dec.decode_pointcloud2_counted(msg, crop=box, transform=to_base))
                 msg = reader.deserialize(raw, msgtype)
                 img = _decode_image_msg(msg, msgtype)
                 if modality == "rgb":
@@ -416,6 +437,9 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         def record(result: tuple[str, str, int, Any]) -> None:
             kind, name, k, value = result
             if kind == "points":
+                value, n_valid = value
+                crop_counts[0] += n_valid
+                crop_counts[1] += len(value)
                 if len(value):
                     spool.add(k, value)
             elif kind == "image":
@@ -536,16 +560,28 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                                       lab.num_waypoints * lab.waypoint_spacing)
         num_perturbed = int((hit & wp_valid).sum())
         wp_valid = wp_valid & ~hit
+    _check_heading_and_anchors(bag, source, cfg, odo, n, int(wp_valid.sum()))
     if imu_t:
         it = np.asarray(imu_t, np.int64)
         io = np.argsort(it, kind="stable")
         it, iv = it[io], np.stack(imu_v)[io]
         ik = np.r_[True, np.diff(it) > 0]
-        bp = band_power(it[ik], vertical_axis(iv[ik, :3], source.imu_vertical_axis), sample_t, lab)
+        mean_acc = iv[ik, :3].mean(axis=0)
+        try:
+            axis, axis_how = resolve_vertical_axis(mean_acc, source.imu_vertical_axis, lab.gravity_tolerance,
+                                                   f"{bag}: topic {source.topics['imu']} (imu)")
+        except CalibrationError as err:
+            raise BagProblem(str(err)) from None
+        bp = band_power(it[ik], vertical_axis(iv[ik, :3], axis), sample_t, lab)
+        dts = np.diff(it[ik])
+        imu_info = {"vertical_axis": axis, "axis_from": axis_how,
+                    "mean_specific_force": [round(float(v), 4) for v in mean_acc],
+                    **(psd_plan(1e9 / float(np.median(dts)), lab).to_dict() if len(dts) else {})}
     else:
         if source.topics.get("imu"):
             warns.append(f"{bag}: topic {source.topics['imu']} (imu): no IMU data; cost unknown (0)")
         bp = np.full(n, np.nan)
+        imu_info = None
     cost_raw = waypoint_band_power(bp, wp_valid, lab)
 
     available = np.zeros((n, 4), bool)
@@ -569,6 +605,12 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
             available[:, 0 if modality == "rgb" else 1] = have
     offsets = spool.gather(ks, tmp / "points.npy")
     lidar_have = np.diff(offsets) > 0
+    crop_share = crop_counts[1] / crop_counts[0] if crop_counts[0] else None
+    if crop_share is not None and crop_share < cfg.min_lidar_crop_share:
+        warns.append(f"{bag}: topic {lidar_topic} (lidar): the crop x in {list(cfg.point_range_x)}, y in "
+                     f"{list(cfg.point_range_y)} m keeps only {crop_share:.0%} of {crop_counts[0]} points "
+                     f"({extrinsic.detail if extrinsic else 'no extrinsic'}); if the LiDAR is not mounted "
+                     f"x-forward, record /tf_static or set lidar_extrinsic in the topic map")
     available[:, 2] = lidar_have
     available[:, 3] = odo.speed_valid
     for col, modality in enumerate(("rgb", "thermal", "lidar")):
@@ -600,11 +642,33 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         "num_runs": int(run.max() + 1) if n and run.max() >= 0 else 0,
         "num_anchors": int(wp_valid.sum()),
         "num_perturbed_anchors_dropped": num_perturbed,
+        "imu": imu_info,
+        "lidar": dict(extrinsic.to_dict(), crop_share=crop_share) if extrinsic else None,
         "modalities": stored + (["lidar"] if "lidar" in modality_of.values() else []),
         "availability": {m: float(available[:, i].mean()) if n else 0.0
                          for i, m in enumerate(("rgb", "thermal", "lidar", "velocity"))},
         "warnings": warns,
     }
+
+
+def _check_heading_and_anchors(bag: Path, source: SourceConfig, cfg: PreprocessConfig, odo: Any, n: int,
+                               anchors: int) -> None:
+    """Refuse a bag whose heading points away from the direction of travel (naming the fixing
+    ``yaw_offset``) or that yields no usable sample at all."""
+    lab = cfg.labels
+    if cfg.heading_disagree_share is not None:
+        chk = heading_disagreement(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, cfg.heading_min_speed, lab.max_speed)
+        if chk.moving_steps >= 4 and chk.disagree_share > cfg.heading_disagree_share:
+            fix = chk.suggested_yaw_offset(source.yaw_offset)
+            raise BagProblem(
+                f"{bag}: topic {source.topics['odom']} (odom): the heading (odometry yaw + yaw_offset "
+                f"{source.yaw_offset:.4f}) is more than 45 deg off the direction of travel on "
+                f"{chk.disagree_share:.0%} of {chk.moving_steps} moving steps (mean offset "
+                f"{math.degrees(chk.offset):+.1f} deg); every such sample would count as reversing or sideways. "
+                f"Set yaw_offset: {fix:.6f} in the topic map ({source.path or source.name})")
+    if anchors == 0:
+        raise BagProblem(f"{bag}: no usable samples: 0 of {n} frames anchor a sample (none has "
+                         f"{lab.num_waypoints} future waypoints in the same forward run)")
 
 
 def perturbed_label_windows(perturbed_ns: np.ndarray, sample_ns: np.ndarray, period_ns: int,

@@ -47,12 +47,17 @@ class SourceConfig:
     name: str
     topics: dict[str, str | None]
     yaw_offset: float = 0.0
-    imu_vertical_axis: str = "z"
+    #: the IMU axis that points up (x, y, z, -x, -y, -z); None = detected from gravity in each bag. A
+    #: configured axis that gravity contradicts is refused (see mammoth.data.bags.checks)
+    imu_vertical_axis: str | None = None
     thermal: ThermalNormalisation = field(default_factory=ThermalNormalisation)
     depth_max_m: float = 20.0
     #: the platform's top speed (m/s): waypoint steps are divided by it x the waypoint period (NoMaD's
     #: per-platform normalisation); None = measured from the recorded labels
     max_speed_mps: float | None = None
+    #: LiDAR-to-base transform ``{translation: [x,y,z], rotation_rpy: [r,p,y]}`` (metres, radians) or
+    #: ``rotation_xyzw``; used when a bag has no /tf_static for the LiDAR frame. None = identity
+    lidar_extrinsic: dict[str, list[float]] | None = None
     path: str | None = None
 
     def topic(self, modality: str) -> str | None:
@@ -72,7 +77,8 @@ def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> Sou
     """Validate a topic-map mapping; errors name ``where`` (the file) and the key."""
     if not isinstance(data, Mapping):
         raise SourceConfigError(f"{where}: expected a mapping at the top level, got {type(data).__name__}")
-    known = {"name", "topics", "yaw_offset", "imu_vertical_axis", "thermal", "depth_max_m", "max_speed_mps"}
+    known = {"name", "topics", "yaw_offset", "imu_vertical_axis", "thermal", "depth_max_m", "max_speed_mps",
+             "lidar_extrinsic"}
     for key in data:
         if key not in known:
             raise _fail(where, str(key), f"unknown key (expected one of {sorted(known)})")
@@ -96,9 +102,11 @@ def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> Sou
     yaw_offset = data.get("yaw_offset", 0.0)
     if not isinstance(yaw_offset, (int, float)) or not math.isfinite(yaw_offset):
         raise _fail(where, "yaw_offset", f"must be a finite number (radians), got {yaw_offset!r}")
-    axis = data.get("imu_vertical_axis", "z")
-    if axis not in _VERTICAL_AXES:
-        raise _fail(where, "imu_vertical_axis", f"must be one of {list(_VERTICAL_AXES)}, got {axis!r}")
+    axis = data.get("imu_vertical_axis")
+    if axis is not None and axis not in _VERTICAL_AXES:
+        raise _fail(where, "imu_vertical_axis", f"must be one of {list(_VERTICAL_AXES)} or null (detect "
+                                                f"from gravity), got {axis!r}")
+    extrinsic = _parse_extrinsic(data.get("lidar_extrinsic"), where)
     thermal_raw = data.get("thermal") or {}
     if not isinstance(thermal_raw, Mapping):
         raise _fail(where, "thermal", "must be a mapping with min_kelvin/max_kelvin")
@@ -121,8 +129,30 @@ def parse_source(data: Mapping[str, Any], where: str = "<source config>") -> Sou
                                   or not math.isfinite(max_speed) or max_speed <= 0):
         raise _fail(where, "max_speed_mps", f"must be a positive number (m/s) or null, got {max_speed!r}")
     return SourceConfig(name=name, topics=topics, yaw_offset=float(yaw_offset), imu_vertical_axis=axis,
-                        thermal=thermal, depth_max_m=float(depth_max),
+                        thermal=thermal, depth_max_m=float(depth_max), lidar_extrinsic=extrinsic,
                         max_speed_mps=None if max_speed is None else float(max_speed), path=where)
+
+
+def _parse_extrinsic(raw: Any, where: str) -> dict[str, list[float]] | None:
+    """Validate ``lidar_extrinsic``: translation (3 numbers) and rotation_rpy (3) or rotation_xyzw (4)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise _fail(where, "lidar_extrinsic", "must be a mapping {translation: [x,y,z], rotation_rpy: [r,p,y]} or null")
+    sizes = {"translation": 3, "rotation_rpy": 3, "rotation_xyzw": 4}
+    out: dict[str, list[float]] = {}
+    for key, value in raw.items():
+        if key not in sizes:
+            raise _fail(where, f"lidar_extrinsic.{key}", f"unknown key (expected {sorted(sizes)})")
+        if (not isinstance(value, (list, tuple)) or len(value) != sizes[key]
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+            raise _fail(where, f"lidar_extrinsic.{key}", f"must be {sizes[key]} finite numbers, got {value!r}")
+        out[key] = [float(v) for v in value]
+    if "rotation_rpy" in out and "rotation_xyzw" in out:
+        raise _fail(where, "lidar_extrinsic", "give rotation_rpy or rotation_xyzw, not both")
+    if "rotation_xyzw" in out and math.sqrt(sum(v * v for v in out["rotation_xyzw"])) < 1e-9:
+        raise _fail(where, "lidar_extrinsic.rotation_xyzw", "quaternion has zero norm")
+    return out
 
 
 def load_source(name_or_path: str | Path | SourceConfig) -> SourceConfig:

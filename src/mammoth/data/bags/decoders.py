@@ -43,6 +43,20 @@ def raw_header_stamp_ns(raw: bytes | memoryview, ros_version: int) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def raw_frame_id(raw: bytes | memoryview, ros_version: int) -> str:
+    """``header.frame_id`` read straight from serialised bytes (layout as in :func:`raw_header_stamp_ns`)."""
+    buf = memoryview(raw).cast("B")
+    try:
+        if ros_version == 1:
+            (flen,) = struct.unpack_from("<I", buf, 12)
+            return bytes(buf[16:16 + flen]).decode()
+        endian = "<" if buf[1] & 1 else ">"
+        (flen,) = struct.unpack_from(endian + "I", buf, 12)
+        return bytes(buf[16:16 + flen]).rstrip(b"\0").decode()  # CDR strings end in a NUL
+    except (struct.error, UnicodeDecodeError) as err:
+        raise DecodeError(f"cannot read the header's frame_id ({err})") from None
+
+
 # ---------------------------------------------------------------------------------------------- images
 #: encoding -> (dtype, channels); 8UC3 etc. follow cv_bridge (BGR order for 3/4 channel raw types)
 _IMAGE_ENCODINGS: dict[str, tuple[str, int]] = {
@@ -119,6 +133,8 @@ def decode_compressed_image(msg: Any) -> np.ndarray:
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if data.size == 0:
         raise DecodeError("compressed image has no data")
+    if "compresseddepth" in str(msg.format).lower():
+        return decode_compressed_depth(msg)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise DecodeError(f"OpenCV cannot decode compressed image (format {str(msg.format)!r})")
@@ -132,6 +148,40 @@ def decode_compressed_image(msg: Any) -> np.ndarray:
         if img.dtype == np.uint16:
             img = (img >> 8).astype(np.uint8)
     return img
+
+
+#: compressed_depth_image_transport's ConfigHeader: int32 format (0 = inverse depth), float32
+#: depthQuantA, float32 depthQuantB; the PNG (or RVL) payload follows
+_DEPTH_HEADER = struct.Struct("<iff")
+
+
+def decode_compressed_depth(msg: Any) -> np.ndarray:
+    """Decode image_transport's ``compressedDepth`` (format ``"16UC1; compressedDepth png"`` or
+    ``"32FC1; compressedDepth"``): a 12-byte header, then a 16-bit PNG.
+
+    16UC1 images are the depth in millimetres as stored (uint16 ``[H,W]``). 32FC1 images are stored as
+    quantised inverse depth ``q = A / d + B`` and come back as float32 metres ``d = A / (q - B)``; a
+    zero (no return) stays 0.
+    """
+    fmt = str(msg.format)
+    enc = fmt.split(";")[0].strip()
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    if data.size <= _DEPTH_HEADER.size:
+        raise DecodeError(f"compressedDepth image of {data.size} bytes has no payload after its 12-byte header")
+    if "rvl" in fmt.lower():
+        raise DecodeError(f"compressedDepth RVL codec is not supported (format {fmt!r}); record with png")
+    _kind, quant_a, quant_b = _DEPTH_HEADER.unpack_from(data[:_DEPTH_HEADER.size].tobytes())
+    img = cv2.imdecode(data[_DEPTH_HEADER.size:], cv2.IMREAD_UNCHANGED)
+    if img is None or img.ndim != 2 or img.dtype != np.uint16:
+        raise DecodeError(f"compressedDepth payload is not a 16-bit single-channel PNG (format {fmt!r})")
+    if enc in ("16UC1", "mono16"):
+        return img
+    if enc != "32FC1":
+        raise DecodeError(f"compressedDepth with unsupported encoding {enc!r} (expected 16UC1 or 32FC1)")
+    q = img.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(q > 0, np.float32(quant_a) / (q - np.float32(quant_b)), 0.0).astype(np.float32)
+    return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------- points
@@ -168,6 +218,12 @@ def pointcloud2_dtype(msg: Any) -> tuple[np.dtype, bool]:
 
 
 def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
+    """:func:`decode_pointcloud2_counted` without the count and transform."""
+    return decode_pointcloud2_counted(msg, crop)[0]
+
+
+def decode_pointcloud2_counted(msg: Any, crop: tuple | None = None,
+                               transform: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Decode a ``sensor_msgs/PointCloud2`` of any field layout into float32 ``[N,4]`` x, y, z, intensity.
 
     Handles any ``point_step`` (e.g. Livox PointXYZRTL's packed 18 bytes), row padding
@@ -175,12 +231,14 @@ def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
     (Livox marks lost returns that way) and points with any non-finite value are dropped; a missing
     intensity field reads as 0. With ``crop = (x_range, y_range, z_range_or_None)`` only points
     inside that box are returned (lower bounds inclusive, upper exclusive): one copy of the four
-    fields, one validity/crop mask, one gather.
+    fields, one validity/crop mask, one gather. ``transform`` (4x4, sensor to base frame) moves the
+    points into the robot's frame before the crop. Returns the points and the number of valid points
+    before the crop (how much of the scan the crop kept).
     """
     h, w = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
     if h * w == 0:
-        return np.zeros((0, 4), np.float32)
+        return np.zeros((0, 4), np.float32), 0
     if point_step <= 0:
         raise DecodeError(f"PointCloud2 point_step {point_step} must be positive")
     dtype, has_intensity = pointcloud2_dtype(msg)
@@ -203,8 +261,36 @@ def decode_pointcloud2(msg: Any, crop: tuple | None = None) -> np.ndarray:
         out[:, 1] = rec["y"]
         out[:, 2] = rec["z"]
         out[:, 3] = rec["intensity"] if has_intensity else 0.0
-    keep = _valid_mask(out[:, 0], out[:, 1], out[:, 2], out[:, 3], crop)
-    return out.view(np.complex128).reshape(-1)[keep].view(np.float32).reshape(-1, 4)
+    return _transform_and_crop(out, has_intensity, crop, transform)
+
+
+def _transform_and_crop(out: np.ndarray, check_intensity: bool, crop: tuple | None,
+                        transform: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Valid points of a contiguous float32 ``[N,4]`` block, moved by ``transform`` and cropped."""
+    valid = _valid_mask(out[:, 0], out[:, 1], out[:, 2], out[:, 3] if check_intensity else None, None)
+    n_valid = int(np.count_nonzero(valid))
+    if crop is None and transform is None:
+        return out.view(np.complex128).reshape(-1)[valid].view(np.float32).reshape(-1, 4), n_valid
+    if transform is not None:
+        # the (0,0,0) lost-return marker lives in the sensor frame: validity is decided before moving
+        out = out.view(np.complex128).reshape(-1)[valid].view(np.float32).reshape(-1, 4)
+        m = np.asarray(transform, np.float64)
+        out[:, :3] = (out[:, :3] @ m[:3, :3].T.astype(np.float32)) + m[:3, 3].astype(np.float32)
+        valid = np.ones(len(out), bool)
+    if crop is not None:
+        (x0, x1), (y0, y1), zr = crop
+        x, y, z = out[:, 0], out[:, 1], out[:, 2]
+        valid &= (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+        if zr is not None:
+            valid &= (z >= zr[0]) & (z < zr[1])
+    return out.view(np.complex128).reshape(-1)[valid].view(np.float32).reshape(-1, 4), n_valid
+
+
+def transform_and_crop(points: np.ndarray, crop: tuple | None, transform: np.ndarray | None) -> tuple[np.ndarray, int]:
+    """Already-filtered ``[N,4]`` points (e.g. Livox CustomMsg) moved by ``transform`` and cropped;
+    also returns ``N`` (the count before the crop)."""
+    pts = np.ascontiguousarray(points, np.float32)
+    return _transform_and_crop(pts, False, crop, transform)
 
 
 def _valid_mask(x: np.ndarray, y: np.ndarray, z: np.ndarray, inten: np.ndarray | None,

@@ -35,8 +35,14 @@ uint8 line
 """
 
 
+#: tf2_msgs/TFMessage, missing from rosbags' ROS1 Noetic store (ROS2 Humble has it)
+TF_MESSAGE_TEXT = "geometry_msgs/TransformStamped[] transforms\n"
+
+
 def _with_livox(store: Typestore) -> Typestore:
     types = {}
+    if "tf2_msgs/msg/TFMessage" not in store.fielddefs:
+        types.update(get_types_from_msg(TF_MESSAGE_TEXT, "tf2_msgs/msg/TFMessage"))
     types.update(get_types_from_msg(LIVOX_CUSTOM_POINT_TEXT, LIVOX_CUSTOM_POINT))
     types.update(get_types_from_msg(LIVOX_CUSTOM_MSG_TEXT, LIVOX_CUSTOM_MSG))
     store.register(types)

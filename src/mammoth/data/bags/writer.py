@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 from types import TracebackType
@@ -56,12 +57,15 @@ class BagWriter:
         fmt: ``"ros1"``, ``"mcap"`` or ``"db3"``.
         compression: ROS1 chunk compression ``"lz4"``/``"bz2"``; ``None`` for plain chunks. ROS2
             bags are written uncompressed.
+        chunk_bytes: ROS1 chunk size threshold (rosbags' default is 1 MiB); small chunks let tests cut
+            a bag between chunks.
 
     Connections are added lazily the first time a topic is written. ``stamp_ns`` is the header stamp
     and, unless ``log_ns`` is given, also the bag's log (receive) time.
     """
 
-    def __init__(self, path: Path, fmt: BagFormat, compression: Compression = None) -> None:
+    def __init__(self, path: Path, fmt: BagFormat, compression: Compression = None,
+                 chunk_bytes: int | None = None) -> None:
         if fmt not in ("ros1", "mcap", "db3"):
             raise ValueError(f"BagWriter: unknown format {fmt!r}; expected 'ros1', 'mcap' or 'db3'")
         if compression not in (None, "lz4", "bz2"):
@@ -71,6 +75,7 @@ class BagWriter:
         self.path = Path(path)
         self.fmt = fmt
         self.compression = compression
+        self.chunk_bytes = chunk_bytes
         self.ros_version = 1 if fmt == "ros1" else 2
         self.typestore = typestore_for(self.ros_version)
         self._single_file = fmt != "ros1" and self.path.suffix == f".{fmt}"
@@ -93,6 +98,8 @@ class BagWriter:
             writer1 = Writer1(self._tmp_dir / self.path.name)
             if self.compression is not None:
                 writer1.set_compression(Writer1.CompressionFormat[self.compression.upper()])
+            if self.chunk_bytes is not None:
+                writer1.chunk_threshold = int(self.chunk_bytes)
             self._writer = writer1
         else:
             plugin = StoragePlugin.MCAP if self.fmt == "mcap" else StoragePlugin.SQLITE3
@@ -238,6 +245,62 @@ class BagWriter:
             data=np.frombuffer(buf.tobytes(), dtype=np.uint8),
         )
         self.write_message(topic, "sensor_msgs/msg/CompressedImage", msg, stamp_ns if log_ns is None else log_ns)
+
+    def write_compressed_depth(
+        self, topic: str, stamp_ns: int, depth: np.ndarray, encoding: Literal["16UC1", "32FC1"] = "32FC1",
+        depth_max: float = 10.0, quantization: float = 100.0, frame_id: str = "camera", log_ns: int | None = None,
+    ) -> None:
+        """Write a ``sensor_msgs/CompressedImage`` as image_transport's ``compressedDepth`` plugin does.
+
+        ``16UC1``: uint16 millimetres, PNG-compressed as they are. ``32FC1``: float metres, stored as
+        quantised inverse depth ``q = A / d + B`` (``A = quantization * (quantization + 1)``,
+        ``B = 1 - A / depth_max``) in a 16-bit PNG; 0, NaN and depths beyond ``depth_max`` become 0.
+        Either payload follows a 12-byte header (int32 format, float32 A, float32 B).
+        """
+        arr = np.asarray(depth)
+        if arr.ndim != 2:
+            raise ValueError(f"BagWriter.write_compressed_depth: depth must be HxW, got {arr.shape}")
+        quant_a = quant_b = 0.0
+        if encoding == "16UC1":
+            plane = arr.astype(np.uint16)
+        elif encoding == "32FC1":
+            quant_a = quantization * (quantization + 1.0)
+            quant_b = 1.0 - quant_a / depth_max
+            d = arr.astype(np.float32)
+            ok = np.isfinite(d) & (d > 0) & (d <= depth_max)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                plane = np.where(ok, quant_a / d + quant_b, 0.0).round().clip(0, 65535).astype(np.uint16)
+        else:
+            raise ValueError(f"BagWriter.write_compressed_depth: encoding must be 16UC1 or 32FC1, got {encoding!r}")
+        ok_png, buf = cv2.imencode(".png", plane)
+        if not ok_png:
+            raise ValueError("BagWriter.write_compressed_depth: OpenCV could not encode the depth PNG")
+        payload = struct.pack("<iff", 0, quant_a, quant_b) + buf.tobytes()
+        msg = self.make(
+            "sensor_msgs/msg/CompressedImage",
+            header=self.header(topic, stamp_ns, frame_id),
+            format=f"{encoding}; compressedDepth png",
+            data=np.frombuffer(payload, dtype=np.uint8),
+        )
+        self.write_message(topic, "sensor_msgs/msg/CompressedImage", msg, stamp_ns if log_ns is None else log_ns)
+
+    def write_tf_static(
+        self, stamp_ns: int, transforms: Sequence[tuple[str, str, Sequence[float], Sequence[float]]],
+        topic: str = "/tf_static",
+    ) -> None:
+        """Write one ``tf2_msgs/TFMessage`` of ``(parent, child, translation xyz, rotation xyzw)`` transforms
+        (each maps points in ``child`` into ``parent``, as tf does)."""
+        t = self.typestore.types
+        items = [
+            t["geometry_msgs/msg/TransformStamped"](
+                header=self.header(topic, stamp_ns, parent),
+                child_frame_id=child,
+                transform=t["geometry_msgs/msg/Transform"](translation=self._vec3(xyz), rotation=self._quat(q)),
+            )
+            for parent, child, xyz, q in transforms
+        ]
+        msg = self.make("tf2_msgs/msg/TFMessage", transforms=items)
+        self.write_message(topic, "tf2_msgs/msg/TFMessage", msg, stamp_ns)
 
     def _point_field(self, name: str, offset: int, datatype: int) -> Any:
         return self.make("sensor_msgs/msg/PointField", name=name, offset=offset, datatype=datatype, count=1)
