@@ -5,7 +5,7 @@ SCALE   ?= smoke
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED ?= 0
 
-.PHONY: install test test-fast bench demo lint clean table1 table2 table3 table4 tables
+.PHONY: install test test-fast bench demo lint clean table1 table2 table3 table4 tables claims
 
 install: .venv/.installed
 
@@ -33,6 +33,12 @@ table1 table2 table3 table4: install
 
 tables: install
 	$(PY) -m mammoth.evaluation.tables table1 table2 table3 table4 --scale $(SCALE)
+
+# The paper's claims (a)-(d) with 95% intervals and hold / does not hold / undecided verdicts: trains mammoth,
+# nomad, concat_fusion, mammoth_no_heuristic (reusing finished runs), evaluates what the claims compare plus
+# the references, writes report/$(SCALE)/index.md and claims.json. Meant for SCALE=cpu (hours on 2 cores).
+claims: install
+	$(PY) -m mammoth.evaluation.claims --scale $(SCALE)
 
 # The main job on a fresh machine: embedded simulator data -> train MAMMOTH -> closed loop day and night -> report.
 demo: install

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from framework.helpers import compose_config, small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition
 from mammoth.evaluation.references import StraightDriver, reference_driver, untrained_policy
 from mammoth.navigation.config import load_navigation_config
 from mammoth.sim.config import load_config
-
-from framework.helpers import compose_config, small_model_overrides
 
 SMALL_SIM = {"env.lidar_points": 800, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
              "sensors.thermal.width": 64, "sensors.thermal.height": 48}
@@ -52,3 +51,14 @@ def test_straight_driver_waypoints_point_ahead():
     step = StraightDriver(8, 0.4).act({}, 0.0, {})
     assert step.waypoints.shape == (8, 2) and np.allclose(step.waypoints[:, 1], 0)
     assert np.allclose(step.waypoints[:, 0], 0.4 * np.arange(1, 9))
+
+
+@pytest.mark.slow  # spawning two interpreters that import torch and MuJoCo: ~15 s on an idle 2-core machine
+def test_worlds_in_parallel_processes_give_the_same_results(tmp_path):
+    nav = dict(load_navigation_config())
+    kw = {"worlds": [0, 1], "minutes": 0.05, "nav_max_seconds": 0.0, "strip_frames": 0, "sim_overrides": SMALL_SIM}
+    driver = reference_driver("expert", None, nav, load_config(None, SMALL_SIM))
+    serial = evaluate_condition(driver, nav, Condition(), tmp_path / "serial", **kw)
+    parallel = evaluate_condition(driver, nav, Condition(), tmp_path / "parallel", workers=2, **kw)
+    for key in ("autonomous_minutes", "collisions", "ub_events", "distance_m", "per_world"):
+        assert serial[key] == parallel[key], key

@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mammoth.evaluation.stats import (FAILS, HOLDS, UNDECIDED, compare_rates, poisson_interval, rate_verdict,
-                                      wilson_interval)
+from mammoth.evaluation.stats import (
+    FAILS,
+    HOLDS,
+    UNDECIDED,
+    compare_rates,
+    poisson_interval,
+    rate_verdict,
+    wilson_interval,
+)
 
 
 @pytest.mark.parametrize("k, lo, hi", [

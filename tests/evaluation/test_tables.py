@@ -50,7 +50,14 @@ def test_miniature_table2_end_to_end(tmp_path):
     assert set(rows) == {"rgb", "thermal", "lidar", "velocity", "none"}
     # every cell is computed from the run summaries: check one against its summary.json
     s = json.loads((tmp_path / "results/smoke/table2/mammoth/explore-night-missing_lidar/summary.json").read_text())
-    assert rows["lidar"].split(" | ")[2].startswith(f"{s['CR']:.2f} (0.90)")
+    lo, hi = s["CR_ci"]
+    assert rows["lidar"].split(" | ")[3].startswith(f"{s['CR']:.2f} [{lo:.2f}, {hi:.2f}] (0.90)")
+    # the references drove the same worlds and all-sensor conditions, and appear in the table
+    for ref in ("expert", "untrained", "straight"):
+        assert (tmp_path / f"results/smoke/references/{ref}/explore-night-all/summary.json").is_file()
+    assert "*straight-ahead (reference)*" in text
+    # Table II's all-sensor row reused nothing but its own runs here (no other table), and was driven
+    assert (tmp_path / "results/smoke/table2/mammoth/explore-day-all/world000/run.json").is_file()
     assert (index.parent / "table2_bars.png").stat().st_size > 0
     # a rerun reuses the trained model and every finished run
     before = (tmp_path / "runs/smoke/mammoth/metrics.json").stat().st_mtime

@@ -3,7 +3,10 @@
 One *run* is one world under one *condition* (lighting, missing or degraded sensors, task). Exploration
 runs drive for a fixed number of autonomous minutes and report CR and UB; navigation runs follow a
 topological map of goal images recorded by the expert and report whether the goal was reached (SR).
-Metrics come from privileged simulator state (:mod:`mammoth.sim.metrics` defines them precisely).
+Metrics come from privileged simulator state (:mod:`mammoth.sim.metrics` defines them precisely); a
+condition's summary adds 95% intervals (:mod:`mammoth.evaluation.stats`), distance per minute and distinct
+collision sites. Whatever drives (a trained policy or a reference of :mod:`mammoth.evaluation.references`)
+goes through the same :func:`drive` loop, on the same worlds, seeds and control period.
 """
 
 from __future__ import annotations
@@ -11,9 +14,10 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -118,8 +122,12 @@ def drive(
     world_seed, world_biome = split_seed("test", world_index, None)
     biome = biome or world_biome
     seconds = minutes * 60.0 if condition.task == "explore" else nav_max_seconds
+    # A driver that ignores the sensors (expert, straight-ahead) gets no rendered observations: the same
+    # physics and metrics, a fraction of the time. Its strip would show nothing, so none is drawn.
+    faults = condition.faults() if driver.uses_sensors else {m: "missing" for m in ("rgb", "thermal", "lidar")}
+    strip_frames = strip_frames if driver.uses_sensors else 0
     env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
-                     action="waypoint", faults=condition.faults(), episode_seconds=seconds,
+                     action="waypoint", faults=faults, episode_seconds=seconds,
                      overrides=dict(sim_overrides or {}), depth="depth" in driver.modalities)
     try:
         obs, info = env.reset(seed=seed)
@@ -217,30 +225,52 @@ def git_commit(repo: str | Path | None = None) -> str:
         sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=cwd, capture_output=True, text=True,
                              timeout=10, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
-                               capture_output=True, text=True, timeout=30).stdout.strip()
+                               capture_output=True, text=True, timeout=30, check=False).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return sha + ("-dirty" if dirty else "")
 
 
+def _drive_world(job: tuple) -> dict[str, Any]:
+    """One world of :func:`evaluate_condition` (top level so a worker process can run it)."""
+    policy, nav_cfg, condition, w, run_dir, drive_kw = job
+    torch.manual_seed(int(drive_kw.get("seed", 0)) + int(w))
+    return drive(policy, nav_cfg, condition, w, run_dir, **drive_kw)
+
+
 def evaluate_condition(
     policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out_dir: str | Path, *, worlds: Sequence[int],
-    reuse: bool = True, meta: Mapping[str, Any] | None = None, **drive_kw: Any,
+    reuse: bool = True, meta: Mapping[str, Any] | None = None, workers: int = 1, **drive_kw: Any,
 ) -> dict[str, Any]:
     """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``, which also
-    holds ``meta`` (experiment, table, scale, checkpoint ...). ``policy`` may be a reference driver."""
+    holds ``meta`` (experiment, table, scale, checkpoint ...). ``policy`` may be a reference driver.
+    ``workers`` > 1 drives that many worlds at once in separate processes (same results: each world's run is
+    seeded by itself)."""
     out = Path(out_dir)
-    records = []
+    by_world: dict[int, dict[str, Any]] = {}
+    todo = []
     t0 = time.perf_counter()
     for w in worlds:
-        run_dir = out / f"world{w:03d}"
-        done = run_dir / "run.json"
+        done = out / f"world{w:03d}" / "run.json"
         if reuse and done.is_file():
-            records.append(json.loads(done.read_text()))
+            by_world[w] = json.loads(done.read_text())
             log.info("reusing %s", done)
-            continue
-        torch.manual_seed(drive_kw.get("seed", 0) + w)
-        records.append(drive(policy, nav_cfg, condition, w, run_dir, **drive_kw))
+        else:
+            todo.append(w)
+    jobs = [(policy, nav_cfg, condition, w, out / f"world{w:03d}", drive_kw) for w in todo]
+    if workers > 1 and len(jobs) > 1:
+        # one process per world at a time (spawned: no forked MuJoCo/OpenMP state), one torch thread each
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
+            for w, rec in zip(todo, pool.map(_drive_world, jobs)):
+                by_world[w] = rec
+    else:
+        for w, job in zip(todo, jobs):
+            by_world[w] = _drive_world(job)
+    records = [by_world[w] for w in worlds]
     summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
                "worlds": list(worlds), "minutes_per_world": float(drive_kw.get("minutes", float("nan"))),
                "modalities": list(policy.modalities), "driver": getattr(policy, "name", "policy"),

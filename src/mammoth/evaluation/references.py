@@ -17,8 +17,9 @@ differs from a policy only in how it chooses its waypoints:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -69,10 +70,21 @@ def _feed(navigator: Any, obs: Mapping[str, np.ndarray], now: float) -> None:
         navigator.observe(m, now, float(obs[m][0]) if m == "velocity" else obs[m])
 
 
-class PolicyDriver:
+class _RunState:
+    """Drivers are reused across runs and sent to worker processes: the state of a run (its simulator,
+    Navigator, planner) is not part of what gets pickled."""
+
+    _run_state: tuple[str, ...] = ()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: (None if k in self._run_state else v) for k, v in self.__dict__.items()}
+
+
+class PolicyDriver(_RunState):
     """A :class:`~mammoth.models.policy.MammothPolicy` driving through the Navigator runtime."""
 
     uses_sensors = True
+    _run_state = ("navigator", "planner")
 
     def __init__(self, policy: Any, nav_cfg: Mapping[str, Any], name: str = "policy") -> None:
         self.policy, self.nav_cfg, self.name = policy, nav_cfg, name
@@ -102,10 +114,11 @@ class PolicyDriver:
                           bool(r.safe_stop), not all(r.mask.values()))
 
 
-class ExpertDriver:
+class ExpertDriver(_RunState):
     """The map-aware expert, giving waypoints at the policies' rate instead of its own twist commands."""
 
     name = "expert"
+    _run_state = ("expert", "sim")
     modalities: tuple[str, ...] = ()
     uses_sensors = False
 

@@ -4,23 +4,30 @@ closed loop (reusing finished runs), then write the report.
     python -m mammoth.evaluation.tables table2 --scale smoke
     make table2 SCALE=paper          # same code path, the paper's schedule (GPU)
 
-Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/last.ckpt) and
-``<root>/results/<scale>/<table>/<experiment>/<condition>/`` (closed-loop results).
+Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/last.ckpt, tables_train.json with
+the command and wall time), ``<root>/results/<scale>/<table>/<experiment>/<condition>/`` (closed-loop results),
+``<root>/results/<scale>/references/<expert|untrained|straight>/<condition>/`` (the reference drivers, shared
+by the tables of a scale) and ``<table>/<experiment>/not_run.json`` for a row that cannot run here.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from omegaconf import OmegaConf
 
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.module import load_eval_policy
 from mammoth.training.train import CONF_DIR
 
@@ -74,37 +81,136 @@ SCALES = {
               "eval": {"worlds": 1, "minutes": 0.5, "nav_max_seconds": 60.0}},
     "demo": {"train": ["scale=smoke", "logger=wandb"], "eval": {"worlds": 1, "minutes": 1.5, "nav_max_seconds": 60.0}},
     "paper": {"train": ["scale=paper", "trainer=gpu", "logger=wandb"], "eval": {"worlds": 5, "minutes": 8.0, "nav_max_seconds": 300.0}},
+    # The 2-core CPU recipe (conf/scale/cpu.yaml). Evaluation: 6 held-out worlds (two of each test biome) x 2
+    # autonomous minutes = 12 minutes per condition, enough for exact Poisson intervals to separate a rate
+    # of ~0.3/min (CI about 0.1-0.9) from ~1.4/min (0.8-2.2); see README for the measured wall times.
+    # workers=2: two worlds at once, one per core.
+    "cpu": {"train": ["scale=cpu", "logger=csv"],
+            "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2}},
 }
+
+#: where reference drivers' results live (shared by all tables of a scale): results/<scale>/references/<name>/
+REFERENCE_DIR = "references"
 
 
 def run_dir(root: Path, scale: str, experiment: str) -> Path:
     return root / "runs" / scale / experiment.replace("/", "_")
 
 
+def not_run_reason(root: Path, experiment: str) -> str | None:
+    """Why ``experiment`` cannot be trained on this machine (None if it can)."""
+    if experiment in FT_BASE:
+        base = not_run_reason(root, FT_BASE[experiment])
+        return f"its base run {FT_BASE[experiment]} was not run: {base}" if base else None
+    if experiment == "ablation/pretrained":
+        weights = Path(os.environ.get("MAMMOTH_EFFICIENTNET_WEIGHTS", root / "weights" / "efficientnet_b0.pth"))
+        if not weights.is_file():
+            return (f"no local pretrained EfficientNet-B0 weights at {weights} (nothing is downloaded; save "
+                    "torchvision's ImageNet weights there or set MAMMOTH_EFFICIENTNET_WEIGHTS, see README)")
+    return None
+
+
 def ensure_trained(root: Path, scale: str, experiment: str, table: str, extra: list[str]) -> Path | None:
-    """Train ``experiment`` unless a finished run exists; returns its last checkpoint (None if skipped)."""
+    """Train ``experiment`` unless a finished run exists; returns its last checkpoint (None if it cannot be
+    run here, see :func:`not_run_reason`). The command and wall time go to ``tables_train.json`` in the run."""
     out = run_dir(root, scale, experiment)
     ckpt = out / "checkpoints" / "last.ckpt"
     if (out / "metrics.json").is_file() and ckpt.is_file():
         log.info("reusing trained %s (%s)", experiment, ckpt)
         return ckpt
+    reason = not_run_reason(root, experiment)
+    if reason:
+        log.warning("skipping %s: %s", experiment, reason)
+        return None
     args = [f"experiment={experiment}", f"table={table}", f"hydra.run.dir={out}", *SCALES[scale]["train"], *extra]
     if experiment in FT_BASE:
         base = ensure_trained(root, scale, FT_BASE[experiment], table, extra)
         if base is None:
             return None
         args.append(f"init_from={base}")
-    if experiment == "ablation/pretrained":
-        weights = Path(os.environ.get("MAMMOTH_EFFICIENTNET_WEIGHTS", root / "weights" / "efficientnet_b0.pth"))
-        if not weights.is_file():
-            log.warning("skipping %s: no local pretrained EfficientNet-B0 weights at %s (see README)", experiment, weights)
-            return None
     if ckpt.is_file():  # an interrupted run: resume it
         args.append(f"ckpt_path={ckpt}")
     log.info("training %s: python train.py %s", experiment, " ".join(args))
     env = dict(os.environ, MAMMOTH_ROOT=str(root))
+    t0 = time.perf_counter()
     subprocess.run([sys.executable, str(REPO / "train.py"), *args], check=True, env=env, cwd=root)
+    log_file = out / "tables_train.json"
+    prev = json.loads(log_file.read_text()) if log_file.is_file() else {"wall_s": 0.0, "commands": []}
+    prev["wall_s"] = float(prev["wall_s"]) + time.perf_counter() - t0  # a resumed run adds its part
+    prev["commands"].append("python train.py " + " ".join(args))
+    atomic_write_text(log_file, json.dumps(prev, indent=1))
     return ckpt
+
+
+def reference_conditions(spec: TableSpec) -> list[Condition]:
+    """The conditions a table's references are driven under: its all-sensor conditions (by day and night,
+    and navigation where the table has it); missing-sensor rows compare with these."""
+    seen: dict[str, Condition] = {}
+    for _, c in spec.conditions:
+        if not c.missing and not c.degraded and not c.switches:
+            seen.setdefault(c.key, c)
+    return list(seen.values())
+
+
+def reference_model_config(root: Path, scale: str, train_overrides: list[str]) -> Any:
+    """The model config of this scale's MAMMOTH run (its saved config.yaml), else the composed one: the
+    architecture the untrained reference is built with."""
+    saved = run_dir(root, scale, "mammoth") / "config.yaml"
+    if saved.is_file():
+        return OmegaConf.load(saved).model
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("config", overrides=["experiment=mammoth", *SCALES[scale]["train"], *train_overrides]).model
+
+
+def _copy_finished_runs(results: Path, table: str, experiment: str, cond_key: str, out: Path, checkpoint: str,
+                        minutes: float) -> None:
+    """Reuse runs of the same checkpoint, condition and length that another table already drove (Table I's
+    MAMMOTH day run is Table II's "none" and Table III's "all" row), instead of driving them again."""
+    for other in sorted(results.glob(f"*/{experiment}/{cond_key}/summary.json")):
+        if other.parts[-4] == table:
+            continue
+        s = json.loads(other.read_text())
+        if s.get("checkpoint") != checkpoint or float(s.get("minutes_per_world", -1)) != float(minutes):
+            continue
+        for run in sorted(other.parent.glob("world*/run.json")):
+            dst = out / run.parent.name
+            if not (dst / "run.json").is_file():
+                shutil.copytree(run.parent, dst, dirs_exist_ok=True)
+                log.info("reusing %s from table %s", run.parent, other.parts[-4])
+
+
+def _eval_kwargs(ev: dict) -> dict[str, Any]:
+    return {"minutes": float(ev["minutes"]), "nav_max_seconds": float(ev["nav_max_seconds"]),
+            "seed": int(ev.get("seed", 0)), "strip_frames": int(ev.get("strip_frames", 6)),
+            "sim_overrides": ev.get("sim_overrides") or {}, "workers": int(ev.get("workers", 1))}
+
+
+def _worlds(ev: dict) -> list[int]:
+    return list(range(int(ev.get("world_offset", 0)), int(ev.get("world_offset", 0)) + int(ev["worlds"])))
+
+
+def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict, nav_cfg: dict,
+                   train_overrides: list[str] | None = None, names: tuple[str, ...] | None = None) -> None:
+    """Drive the reference drivers (expert, untrained, straight-ahead) under ``conditions`` on the same worlds,
+    seeds and lengths as the rows; results under ``results/<scale>/references/<name>/<condition>/``."""
+    from mammoth.evaluation.references import REFERENCES, reference_driver
+    from mammoth.sim.config import load_config
+
+    sim_cfg = load_config(None, ev.get("sim_overrides") or {})
+    model_cfg = reference_model_config(root, scale, list(train_overrides or []))
+    for name in names or REFERENCES:
+        driver = reference_driver(name, model_cfg, nav_cfg, sim_cfg, seed=int(ev.get("seed", 0)))
+        for cond in conditions:
+            if cond.task == "nav" and name == "untrained" and driver.policy.goal_encoder is None:
+                continue
+            out = root / "results" / scale / REFERENCE_DIR / name / cond.key
+            summary = evaluate_condition(driver, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
+                                         meta={"experiment": name, "table": REFERENCE_DIR, "scale": scale,
+                                               "reference": True})
+            log.info("reference %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min", name, cond.key, summary["CR"],
+                     *summary["CR_ci"], summary["UB"], summary["distance_per_minute"])
 
 
 def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list[str] | None = None,
@@ -117,28 +223,33 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
     spec = spec or table_specs()[name]
     ev = {**SCALES[scale]["eval"], **(eval_overrides or {})}
     nav_cfg = OmegaConf.to_container(load_navigation_config(), resolve=True)
+    results = root / "results" / scale
     for exp in spec.experiments:
         ckpt = ensure_trained(root, scale, exp, name, list(train_overrides or []))
-        if ckpt is None:
+        marker = results / name / exp.replace("/", "_") / "not_run.json"
+        if ckpt is None:  # the report shows the row as "not run" with this reason
+            atomic_write_text(marker, json.dumps({"experiment": exp, "reason": not_run_reason(root, exp)
+                                                  or "training was skipped"}, indent=1))
             continue
+        marker.unlink(missing_ok=True)
         policy = load_eval_policy(ckpt)
         exp_name = OmegaConf.load(run_dir(root, scale, exp) / "config.yaml").experiment_name
         for _, cond in spec.conditions:
             if cond.task == "nav" and policy.goal_encoder is None:
                 continue
-            out = root / "results" / scale / name / exp_name / cond.key
-            worlds = list(range(int(ev.get("world_offset", 0)), int(ev.get("world_offset", 0)) + int(ev["worlds"])))
-            summary = evaluate_condition(policy, nav_cfg, cond, out, worlds=worlds, minutes=float(ev["minutes"]),
-                                         nav_max_seconds=float(ev["nav_max_seconds"]), seed=int(ev.get("seed", 0)),
-                                         strip_frames=int(ev.get("strip_frames", 6)),
-                                         sim_overrides=ev.get("sim_overrides") or {},
+            out = results / name / exp_name / cond.key
+            _copy_finished_runs(results, name, exp_name, cond.key, out, str(ckpt), float(ev["minutes"]))
+            summary = evaluate_condition(policy, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
                                          meta={"experiment": exp_name, "table": name, "scale": scale,
                                                "checkpoint": str(ckpt)})
             if ev.get("wandb", True):
                 log_summary_to_wandb(summary, out, offline=bool(ev.get("wandb_offline", True)))
-            log.info("%s | %s | %s: CR %.2f UB %.2f%s", name, exp_name, cond.key, summary["CR"], summary["UB"],
+            log.info("%s | %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min%s", name, exp_name, cond.key,
+                     summary["CR"], *summary["CR_ci"], summary["UB"], summary["distance_per_minute"],
                      f" SR {summary['SR']:.0%}" if "SR" in summary else "")
-    return write_report(root / "results" / scale, root / "runs" / scale, root / "report" / scale, scale=scale)
+    if ev.get("references", True):
+        run_references(root, scale, reference_conditions(spec), ev, nav_cfg, list(train_overrides or []))
+    return write_report(results, root / "runs" / scale, root / "report" / scale, scale=scale)
 
 
 def main(argv: list[str] | None = None) -> None:
