@@ -14,30 +14,61 @@ from .helpers import compose_config, small_model_overrides, synthetic_batch
 MODS = ["rgb", "thermal", "lidar", "velocity"]
 
 
-def paper_dropout():
-    return ModalityDropout(MODS, ["rgb", "lidar", "velocity"], 0.5, False, {"thermal": 0.2}, 0.5)
+def dropout_from(masking: str, modalities=MODS) -> ModalityDropout:
+    """The dropout the LightningModule builds from ``conf/masking/<masking>.yaml`` (not literal arguments)."""
+    return ModalityDropout.from_config(modalities, compose_config([f"masking={masking}"]).model.masking)
 
 
-def test_paper_dropout_rates_and_combinations():
-    g = torch.Generator().manual_seed(0)
-    drop, goal = paper_dropout().sample(60000, generator=g)
+def _combination_shares(joint: torch.Tensor) -> dict[tuple, float]:
+    counts: dict[tuple, int] = {c: 0 for c in itertools.product([False, True], repeat=joint.shape[1])}
+    for row in joint.tolist():
+        counts[tuple(row)] += 1
+    return {c: n / joint.shape[0] for c, n in counts.items()}
+
+
+def test_paper_masking_is_the_literal_reading_with_the_papers_rates():
+    """conf/masking/paper.yaml: RGB, LiDAR, velocity each dropped with p = 0.5, all 8 combinations equally
+    likely, thermal 0.2 (spared when it is the last modality left), goal 0.5, never all four dropped."""
+    d = dropout_from("paper")
+    drop, goal = d.sample(80000, generator=torch.Generator().manual_seed(0))
+    joint = drop[:, [0, 2, 3]]
+    assert (joint.float().mean(0) - 0.5).abs().max() < 0.01
+    shares = _combination_shares(joint)
+    assert len(shares) == 8 and max(abs(v - 1 / 8) for v in shares.values()) < 0.006
+    assert not drop.all(1).any(), "at least one of the four modalities is kept"
+    assert abs(drop[:, 1].float().mean() - (0.2 - 0.2 / 8)) < 0.01
+    assert abs(drop[~joint.all(1), 1].float().mean() - 0.2) < 0.01  # thermal's own rate where it is not the last
+    assert abs(goal.float().mean() - 0.5) < 0.01
+
+
+def test_subsets_reading_stays_available_by_name():
+    """conf/masking/paper_subsets.yaml: p = 0.5 spread over the 6 proper subsets (marginal 0.25 each)."""
+    drop, goal = dropout_from("paper_subsets").sample(60000, generator=torch.Generator().manual_seed(0))
     joint = drop[:, [0, 2, 3]]
     assert abs(joint.any(1).float().mean() - 0.5) < 0.01
     assert not joint.all(1).any(), "the subset dropping RGB, LiDAR and velocity together is excluded"
-    hit = joint[joint.any(1)]
-    combos = {c: 0 for c in itertools.product([False, True], repeat=3) if any(c) and not all(c)}
-    for row in hit.tolist():
-        combos[tuple(row)] += 1
-    shares = torch.tensor(list(combos.values()), dtype=torch.float) / hit.shape[0]
-    assert len(combos) == 6 and (shares - 1 / 6).abs().max() < 0.01
+    assert (joint.float().mean(0) - 0.25).abs().max() < 0.01
+    hit = _combination_shares(joint[joint.any(1)])
+    proper = [v for c, v in hit.items() if any(c) and not all(c)]
+    assert len(proper) == 6 and max(abs(v - 1 / 6) for v in proper) < 0.01
     assert abs(drop[:, 1].float().mean() - 0.2) < 0.01
     assert abs(goal.float().mean() - 0.5) < 0.01
+
+
+def test_literal_reading_without_thermal_never_drops_everything():
+    d = dropout_from("paper", ["rgb", "lidar", "velocity"])
+    drop, _ = d.sample(70000, generator=torch.Generator().manual_seed(1))
+    assert not drop.all(1).any()
+    shares = [v for c, v in _combination_shares(drop).items() if not all(c)]
+    assert max(abs(v - 1 / 7) for v in shares) < 0.006  # the other 7 combinations stay equally likely
 
 
 def test_dropout_ignores_modalities_the_policy_lacks_and_rejects_bad_probabilities():
     d = ModalityDropout(["rgb"], ["rgb", "lidar", "velocity"], 0.5, False, {"thermal": 0.2}, 0.5)
     drop, _ = d.sample(1000, generator=torch.Generator().manual_seed(0))
     assert not drop.any(), "with one modality in the group, the only allowed subset would drop all of it"
+    drop, _ = dropout_from("paper", ["rgb"]).sample(1000, generator=torch.Generator().manual_seed(0))
+    assert not drop.any(), "an RGB-only policy keeps its one modality under the literal reading too"
     with pytest.raises(ValueError, match="independent.thermal"):
         ModalityDropout(MODS, [], 0.0, False, {"thermal": 1.5}, 0.5)
 

@@ -82,10 +82,7 @@ class MammothModule(L.LightningModule):
             if not 0.0 <= float(loss[key]) <= 1.0:
                 raise ValueError(f"loss.{key}={loss[key]} must be in [0, 1]")
         self.policy: MammothPolicy = build_policy(model)
-        m = model["masking"]
-        self.dropout = ModalityDropout(
-            self.policy.modalities, m["joint_modalities"], m["joint_p"], m["allow_all"], m["independent"], m["goal_p"]
-        )
+        self.dropout = ModalityDropout.from_config(self.policy.modalities, model["masking"])
         self.ema = EMA(self.policy, float(ema["decay"])) if ema["enabled"] else None
         self.num_samples = int(model["num_samples"])
         self.val_metrics = make_metrics("val/")
