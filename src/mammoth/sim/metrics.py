@@ -26,8 +26,12 @@ Definitions (all from simulator ground truth, never from the policy's sensors):
     ``metrics.stuck_time`` s), ``flipped`` (chassis up-vector z below ``metrics.flip_cos``) and
     ``out_of_bounds`` (left the world): the operator would take over; the vehicle is reset;
   - ``collision_relocation``: the operator's relocation after each collision (a manual takeover too,
-    as the paper counts them), so UB per minute is at least CR with the default reset-on-collision.
-  UB is reported as a count per run (the paper's unit) and per autonomous minute.
+    as the paper counts them), so UB is at least CR with the default reset-on-collision.
+  **UB** = these events / autonomous minutes, like CR: the one unit every report and table uses. The paper
+  reports a "mean number" of such events over drives of fixed length (40 min per condition in Table I,
+  12 min in Tables II-IV) without a time base; per minute makes runs of any length comparable. The
+  per-run event count (``UB`` in :meth:`MetricTracker.summary`, with ``UB_per_minute`` beside it) is raw
+  bookkeeping for pooling, not a reported figure.
 * **SR** = share of goal-navigation runs whose vehicle centre came within ``metrics.goal_radius`` m of
   the final goal before the run's time limit.
 """
