@@ -334,3 +334,40 @@ def test_init_source_guesses_on_a_plain_robot(tmp_path: Path, capsys: pytest.Cap
     data = yaml.safe_load(capsys.readouterr().out)
     assert data["name"] == "plain" and data["topics"]["thermal"] is None and data["topics"]["depth"] is None
     assert data["imu_vertical_axis"] == "z" and data["yaw_offset"] == 0.0 and data["lidar_extrinsic"] is None
+
+
+DRAFT_CASES = {
+    "gravity_y": (RobotSpec(imu_up="y", lidar_yaw=None), {"imu_vertical_axis": "y"}),
+    "gravity_minus_x": (RobotSpec(imu_up="-x", lidar_yaw=None), {"imu_vertical_axis": "-x"}),
+    "reversed_yaw": (RobotSpec(yaw_error=math.pi, lidar_yaw=None), {"yaw_offset": math.pi}),
+    "sideways_yaw": (RobotSpec(yaw_error=math.pi / 2, lidar_yaw=None), {"yaw_offset": -math.pi / 2}),
+    "sideways_lidar_tf": (RobotSpec(lidar_yaw=-math.pi / 2, tf_static=True), {"lidar_yaw": -math.pi / 2}),
+    "imu_30hz": (RobotSpec(imu_hz=30.0, lidar_yaw=None), {"imu_vertical_axis": "z"}),
+    "header_less_tf": (RobotSpec(tf_dynamic=True, lidar_yaw=0.0), {"lidar_extrinsic": None}),
+    "compressed_depth_16": (RobotSpec(depth="16UC1", lidar_yaw=None), {}),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DRAFT_CASES))
+def test_init_source_guesses_right_on_every_test_bag(tmp_path: Path, case: str, capsys: pytest.CaptureFixture) -> None:
+    spec, want = DRAFT_CASES[case]
+    bag = write_robot_bag(tmp_path / f"{case}.bag", spec)
+    out = tmp_path / "map.yaml"
+    assert main(["init-source", str(bag), "--out", str(out)]) == 0
+    data = yaml.safe_load(out.read_text())
+    expected_topics = {k: (v if (k != "lidar" or spec.lidar_yaw is not None) and (k != "depth" or spec.depth)
+                           else None) for k, v in ROBOT_TOPICS.items()}
+    assert data["topics"] == expected_topics
+    assert data["imu_vertical_axis"] == want.get("imu_vertical_axis", spec.imu_up)
+    assert data["yaw_offset"] == pytest.approx(want.get("yaw_offset", 0.0), abs=1e-9)
+    if "lidar_yaw" in want:
+        assert data["lidar_extrinsic"]["rotation_rpy"] == pytest.approx([0, 0, want["lidar_yaw"]], abs=1e-9)
+    else:
+        assert data["lidar_extrinsic"] is None
+    # no edits: preprocess and verify succeed on the drafted map, with no warning about the guesses
+    ds = tmp_path / "ds"
+    assert main(["preprocess", str(bag), "--source", str(out), "--out", str(ds), "--workers", "1"]) == 0
+    assert main(["verify", str(ds)]) == 0
+    m = json.loads((ds / "manifest.json").read_text())
+    assert not m["warnings"] and m["shards"][0]["num_anchors"] > 20 and m["cost_available"]
+    capsys.readouterr()

@@ -560,7 +560,8 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                                       lab.num_waypoints * lab.waypoint_spacing)
         num_perturbed = int((hit & wp_valid).sum())
         wp_valid = wp_valid & ~hit
-    _check_heading_and_anchors(bag, source, cfg, odo, n, int(wp_valid.sum()))
+    # calibration problems are collected so that one run names every fix the topic map needs
+    refusals = _heading_and_anchor_problems(bag, source, cfg, odo, n, int(wp_valid.sum()))
     if imu_t:
         it = np.asarray(imu_t, np.int64)
         io = np.argsort(it, kind="stable")
@@ -571,13 +572,18 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
             axis, axis_how = resolve_vertical_axis(mean_acc, source.imu_vertical_axis, lab.gravity_tolerance,
                                                    f"{bag}: topic {source.topics['imu']} (imu)")
         except CalibrationError as err:
-            raise BagProblem(str(err)) from None
+            refusals.insert(0, str(err))
+            axis, axis_how = "z", "refused"
+        if refusals:
+            raise BagProblem("\n    ".join(refusals))
         bp = band_power(it[ik], vertical_axis(iv[ik, :3], axis), sample_t, lab)
         dts = np.diff(it[ik])
         imu_info = {"vertical_axis": axis, "axis_from": axis_how,
                     "mean_specific_force": [round(float(v), 4) for v in mean_acc],
                     **(psd_plan(1e9 / float(np.median(dts)), lab).to_dict() if len(dts) else {})}
     else:
+        if refusals:
+            raise BagProblem("\n    ".join(refusals))
         if source.topics.get("imu"):
             warns.append(f"{bag}: topic {source.topics['imu']} (imu): no IMU data; cost unknown (0)")
         bp = np.full(n, np.nan)
@@ -651,24 +657,25 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
     }
 
 
-def _check_heading_and_anchors(bag: Path, source: SourceConfig, cfg: PreprocessConfig, odo: Any, n: int,
-                               anchors: int) -> None:
-    """Refuse a bag whose heading points away from the direction of travel (naming the fixing
-    ``yaw_offset``) or that yields no usable sample at all."""
+def _heading_and_anchor_problems(bag: Path, source: SourceConfig, cfg: PreprocessConfig, odo: Any, n: int,
+                                 anchors: int) -> list[str]:
+    """Why the bag must be refused: a heading that points away from the direction of travel (naming the
+    fixing ``yaw_offset``), or no usable sample at all."""
     lab = cfg.labels
     if cfg.heading_disagree_share is not None:
         chk = heading_disagreement(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, cfg.heading_min_speed, lab.max_speed)
         if chk.moving_steps >= 4 and chk.disagree_share > cfg.heading_disagree_share:
             fix = chk.suggested_yaw_offset(source.yaw_offset)
-            raise BagProblem(
+            return [
                 f"{bag}: topic {source.topics['odom']} (odom): the heading (odometry yaw + yaw_offset "
                 f"{source.yaw_offset:.4f}) is more than 45 deg off the direction of travel on "
                 f"{chk.disagree_share:.0%} of {chk.moving_steps} moving steps (mean offset "
                 f"{math.degrees(chk.offset):+.1f} deg); every such sample would count as reversing or sideways. "
-                f"Set yaw_offset: {fix:.6f} in the topic map ({source.path or source.name})")
+                f"Set yaw_offset: {fix:.6f} in the topic map ({source.path or source.name})"]
     if anchors == 0:
-        raise BagProblem(f"{bag}: no usable samples: 0 of {n} frames anchor a sample (none has "
-                         f"{lab.num_waypoints} future waypoints in the same forward run)")
+        return [f"{bag}: no usable samples: 0 of {n} frames anchor a sample (none has "
+                f"{lab.num_waypoints} future waypoints in the same forward run)"]
+    return []
 
 
 def perturbed_label_windows(perturbed_ns: np.ndarray, sample_ns: np.ndarray, period_ns: int,

@@ -71,12 +71,12 @@ class Draft:
         else:
             out.append(line("lidar_extrinsic:", self.comments.get("lidar_extrinsic")))
             for key, vals in self.lidar_extrinsic.items():
-                out.append(f"  {key}: [{', '.join(repr(round(float(v), 12)) for v in vals)}]")
-        out += ["thermal:                                     # mono16 LWIR counts -> K (FLIR Boson TLinear: 100/K),",
-                "  min_kelvin: 253.15                          # then this window -> 0..255 (-20..+50 C)",
+                out.append(f"  {key}: [{', '.join(repr(round(float(v), 12) + 0.0) for v in vals)}]")  # no -0.0
+        out += [line("thermal:", "defaults: mono16 LWIR counts / counts_per_kelvin = K (FLIR Boson TLinear),"),
+                line("  min_kelvin: 253.15", "then min..max kelvin -> 0..255 (-20..+50 C); check your camera"),
                 "  max_kelvin: 323.15",
                 "  counts_per_kelvin: 100.0",
-                "depth_max_m: 20.0                             # depth beyond this saturates"]
+                line("depth_max_m: 20.0", "default: depth beyond this saturates")]
         return "\n".join(out) + "\n"
 
 
