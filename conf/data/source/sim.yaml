@@ -9,7 +9,7 @@ topics:
   depth: /camera/depth/image     # 32FC1 metres from the RGB camera (registered to it), 0 = no return
   perturbation: /expert/perturbation  # TwistStamped: DART noise added to the expert's command (perturbed recordings)
 yaw_offset: 0.0
-imu_vertical_axis: z
+imu_vertical_axis: z            # the simulator writes gravity on +z (checked against the data like any map)
 thermal:
   min_kelvin: 253.15
   max_kelvin: 323.15

@@ -666,15 +666,15 @@ def _heading_and_anchor_problems(bag: Path, source: SourceConfig, cfg: Preproces
         chk = heading_disagreement(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, cfg.heading_min_speed, lab.max_speed)
         if chk.moving_steps >= 4 and chk.disagree_share > cfg.heading_disagree_share:
             fix = chk.suggested_yaw_offset(source.yaw_offset)
-            return [
+            return [(
                 f"{bag}: topic {source.topics['odom']} (odom): the heading (odometry yaw + yaw_offset "
                 f"{source.yaw_offset:.4f}) is more than 45 deg off the direction of travel on "
                 f"{chk.disagree_share:.0%} of {chk.moving_steps} moving steps (mean offset "
                 f"{math.degrees(chk.offset):+.1f} deg); every such sample would count as reversing or sideways. "
-                f"Set yaw_offset: {fix:.6f} in the topic map ({source.path or source.name})"]
+                f"Set yaw_offset: {fix:.6f} in the topic map ({source.path or source.name})")]
     if anchors == 0:
-        return [f"{bag}: no usable samples: 0 of {n} frames anchor a sample (none has "
-                f"{lab.num_waypoints} future waypoints in the same forward run)"]
+        return [(f"{bag}: no usable samples: 0 of {n} frames anchor a sample (none has "
+                 f"{lab.num_waypoints} future waypoints in the same forward run)")]
     return []
 
 
