@@ -371,3 +371,33 @@ def test_init_source_guesses_right_on_every_test_bag(tmp_path: Path, case: str, 
     m = json.loads((ds / "manifest.json").read_text())
     assert not m["warnings"] and m["shards"][0]["num_anchors"] > 20 and m["cost_available"]
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("compression", ["lz4", "bz2"])
+def test_recovery_reads_compressed_chunks_up_to_the_cut(tmp_path: Path, compression: str) -> None:
+    from mammoth.data.bags.recover import recover_ros1
+    from mammoth.data.bags.writer import BagWriter
+
+    path = tmp_path / "c.bag"
+    with BagWriter(path, "ros1", compression, chunk_bytes=4096) as bw:  # type: ignore[arg-type]
+        for i in range(400):
+            bw.write_imu("/imu", 10**9 + i * 5_000_000, (0.0, 0.0, 9.8 + 0.001 * i), (0.0, 0.0, 0.0))
+    blob = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(blob[: int(len(blob) * 0.7)])
+    rec = recover_ros1(cut, tmp_path / "fixed.bag")
+    assert rec.chunks >= 2 and 0.4 * 400 < rec.num_messages < 400 and "cut off" in rec.stop_reason
+    with open_bag(tmp_path / "fixed.bag") as reader:
+        acc = [dec.decode_imu(reader.deserialize(raw, c.msgtype))[2] for c, _t, raw in reader.messages()]
+    np.testing.assert_allclose(acc, 9.8 + 0.001 * np.arange(rec.num_messages))  # the first messages, in order
+
+
+def test_tf_lookup_composes_a_chain_in_either_direction() -> None:
+    from mammoth.data.bags.checks import lookup_transform, rigid, rpy_matrix
+
+    edges = {("base_link", "mount"): rigid(rpy_matrix(0, 0, math.pi / 2), (1.0, 0, 0)),
+             ("mount", "os_sensor"): rigid(np.eye(3), (0, 2.0, 0))}
+    m = lookup_transform(edges, "/base_link", "os_sensor")
+    np.testing.assert_allclose(m @ [0, 0, 0, 1], [-1.0, 0, 0, 1], atol=1e-12)   # (0,2) in mount -> (-2,0) + (1,0)
+    np.testing.assert_allclose(lookup_transform(edges, "os_sensor", "base_link"), np.linalg.inv(m), atol=1e-12)
+    assert lookup_transform(edges, "base_link", "camera") is None
