@@ -180,6 +180,7 @@ def drive(
         atomic_write_text(out / "run.json", json.dumps(record, indent=1))
         return record
     finally:
+        driver.end()
         env.close()
 
 
@@ -257,6 +258,9 @@ def evaluate_condition(
             log.info("reusing %s", done)
         else:
             todo.append(w)
+    if workers > 1 and len(todo) > 1 and "inference" in nav_cfg:
+        # the cores go to the worker processes: one torch thread and no encoder threads inside each
+        nav_cfg = {**nav_cfg, "inference": {**nav_cfg["inference"], "threads": 1, "encoder_threads": 1}}
     jobs = [(policy, nav_cfg, condition, w, out / f"world{w:03d}", drive_kw) for w in todo]
     if workers > 1 and len(jobs) > 1:
         # one process per world at a time (spawned: no forked MuJoCo/OpenMP state), one torch thread each

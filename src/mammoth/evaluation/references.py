@@ -55,6 +55,9 @@ class Driver(Protocol):
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> DriverStep:
         """Decide at simulated time ``now`` (``info`` is the env's last step info, e.g. whether it reset)."""
 
+    def end(self) -> None:
+        """Release what the run held (threads, the simulator)."""
+
 
 def _feed(navigator: Any, obs: Mapping[str, np.ndarray], now: float) -> None:
     """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
@@ -78,6 +81,13 @@ class _RunState:
 
     def __getstate__(self) -> dict[str, Any]:
         return {k: (None if k in self._run_state else v) for k, v in self.__dict__.items()}
+
+    def end(self) -> None:
+        for k in self._run_state:
+            closer = getattr(getattr(self, k, None), "close", None) if k == "navigator" else None
+            if closer is not None:
+                closer()  # the Navigator's encoder threads
+            setattr(self, k, None)
 
 
 class PolicyDriver(_RunState):
@@ -164,6 +174,9 @@ class StraightDriver:
         self.waypoints = wp
 
     def begin(self, env: Any, task: str, seed: int) -> None:
+        pass
+
+    def end(self) -> None:
         pass
 
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> DriverStep:
