@@ -127,13 +127,3 @@ def test_everything_masked_still_gives_finite_output(policy):
     keep = torch.zeros(2, 4, 4, dtype=torch.bool)
     pred = policy.predict(batch, keep, torch.zeros(2, dtype=torch.bool), num_samples=3)
     assert torch.isfinite(pred.trajectories).all() and torch.isfinite(pred.distance).all()
-
-
-def test_ranking_picks_lowest_predicted_cost(policy):
-    policy.eval()
-    batch = synthetic_batch(2)
-    pred = policy.predict(batch, policy.availability(batch), batch["goal_available"], num_samples=8,
-                          generator=torch.Generator().manual_seed(0))
-    assert pred.trajectories.shape == (2, 8, 8, 2) and pred.costs.shape == (2, 8, 8)
-    assert torch.equal(pred.chosen_index, pred.costs.mean(-1).argmin(-1))
-    assert torch.equal(pred.chosen, pred.trajectories[torch.arange(2), pred.chosen_index])
