@@ -9,7 +9,8 @@ batch_size: 100
 num_workers: 4
 context: ${model.context}
 horizon: ${model.horizon}
-context_spacing: 1
+context_spacing: 2           # frames between context frames: 2 at the 4 Hz dataset rate = 0.5 s, the policy's 2 Hz step (paper),
+                             # so a deployed context (one frame per step) spans the same 1.5 s as in training
 goal:
   min_goal_distance: 0
   max_goal_distance: 20

@@ -9,13 +9,15 @@ batch_size: 100              # paper
 num_workers: 0               # on 2 CPU cores the main process loads fastest (benchmarks/bench_data.py)
 context: ${model.context}
 horizon: ${model.horizon}
-context_spacing: 1           # frames between context frames (at the dataset rate, 4 Hz)
+context_spacing: 2           # frames between context frames: 2 at the 4 Hz dataset rate = 0.5 s, the policy's 2 Hz step (paper),
+                             # so a deployed context (one frame per step) spans the same 1.5 s as in training
 goal:                        # NoMaD goal sampling
   min_goal_distance: 0
   max_goal_distance: 20      # goals up to 20 frames ahead
   negative_mining: true      # plus one "negative" outcome: a goal from another run (action_valid false)
 split_seed: 0
 val_fraction: 0.2            # 80/20 per dataset (paper); stored in each dataset folder
+split_unit: block            # block: 10 s blocks of every bag (paper) | shard: whole bags held out (unseen worlds)
 max_points: 48000            # LiDAR points per scan: the paper's 48,000; a recipe may lower it (the log says how many it drops)
 include_depth: false         # true adds the FlowNav depth key; every dataset must then store depth
 samples_per_epoch: null      # null = size of all training splits

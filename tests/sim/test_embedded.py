@@ -21,3 +21,27 @@ def test_embedded_dataset_is_generated_once_and_cached(tmp_path):
     assert ensure_embedded_dataset(tmp_path, minutes=8.0 / 60, worlds=1, seed=0, **TINY) == out
     assert time.perf_counter() - t < 5.0 and done.stat().st_mtime_ns == stamp  # served from the cache
     assert embedded_key(8.0 / 60, 1, 1, **TINY) != embedded_key(8.0 / 60, 1, 0, **TINY)
+
+
+def test_interrupted_generation_resumes_keeping_finished_bags(tmp_path):
+    out = ensure_embedded_dataset(tmp_path, minutes=8.0 / 60, worlds=2, seed=0, **TINY)
+    root = Path(out[0]).parent
+    bags = sorted((root / "bags").glob("*.bag"))
+    assert len(bags) == 2
+    kept, redo = bags
+    kept_stamp = kept.stat().st_mtime_ns
+    # as if killed after the first bag: not published, second bag's sidecar never written
+    (root / "DONE").unlink()
+    Path(str(redo) + ".json").unlink()
+    assert ensure_embedded_dataset(tmp_path, minutes=8.0 / 60, worlds=2, seed=0, **TINY) == out
+    assert kept.stat().st_mtime_ns == kept_stamp  # not recorded again
+    assert Path(str(redo) + ".json").is_file() and (root / "DONE").is_file()
+    meta = __import__("json").loads((root / "meta.json").read_text())
+    assert meta["anchors"] > 0 and meta["dataset_bytes"] > 0 and meta["driving_seconds"] > 7
+
+
+def test_recovery_option_is_part_of_the_cache_key():
+    assert embedded_key(1.0, 2, 0, recovery="dart") != embedded_key(1.0, 2, 0)
+    assert embedded_key(1.0, 2, 0, recovery="none") == embedded_key(1.0, 2, 0)
+    with pytest.raises(ValueError, match="recovery"):
+        embedded_key(1.0, 2, 0, recovery="dagger?")

@@ -12,7 +12,7 @@ import torch
 from torch.utils.data import ConcatDataset, DataLoader
 
 from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
-from mammoth.data.storage import load_or_make_split, open_dataset
+from mammoth.data.storage import SPLIT_UNITS, load_or_make_split, open_dataset
 from mammoth.training.resume import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 
 log = logging.getLogger("mammoth.data")
@@ -62,6 +62,8 @@ class MammothDataModule(L.LightningDataModule):
         context_spacing: frames between context frames.
         goal: NoMaD goal sampling (:class:`GoalConfig` fields).
         split_seed, val_fraction: per-dataset split; stored in the dataset folder so it stays fixed.
+        split_unit: ``block`` (10 s blocks of every bag, the paper's 80/20) or ``shard`` (whole bags held out:
+            validation on worlds or drives never trained on).
         max_points: LiDAR points kept per scan (evenly strided subset, random phase when training); the
             paper's 48,000 by default, a recipe may lower it (the log says how many points it drops).
         include_depth: add the optional ``depth`` and ``depth_available`` keys; every dataset must store
@@ -83,6 +85,7 @@ class MammothDataModule(L.LightningDataModule):
         goal: Mapping[str, Any] | GoalConfig | None = None,
         split_seed: int = 0,
         val_fraction: float = 0.2,
+        split_unit: str = "block",
         max_points: int = DEFAULT_MAX_POINTS,
         include_depth: bool = False,
         samples_per_epoch: int | None = None,
@@ -101,6 +104,9 @@ class MammothDataModule(L.LightningDataModule):
         goal = _plain(goal)
         self.goal = goal if isinstance(goal, GoalConfig) else GoalConfig.from_dict(goal)
         self.split_seed, self.val_fraction = int(split_seed), float(val_fraction)
+        if split_unit not in SPLIT_UNITS:
+            raise ValueError(f"data.split_unit={split_unit!r}; allowed {list(SPLIT_UNITS)}")
+        self.split_unit = split_unit
         self.max_points, self.include_depth = int(max_points), bool(include_depth)
         self.samples_per_epoch = samples_per_epoch
         self.prepare = prepare
@@ -156,7 +162,7 @@ class MammothDataModule(L.LightningDataModule):
             if not path.exists():
                 raise FileNotFoundError(f"dataset {path} does not exist; run `mammoth-data preprocess` first")
             stored = open_dataset(path, verify=self.verify)
-            val_blocks = load_or_make_split(stored, self.split_seed, self.val_fraction)
+            val_blocks = load_or_make_split(stored, self.split_seed, self.val_fraction, self.split_unit)
             kw = {"context": self.context, "horizon": self.horizon, "context_spacing": self.context_spacing,
                   "goal": self.goal, "max_points": self.max_points, "include_depth": self.include_depth,
                   "seed": self.split_seed}

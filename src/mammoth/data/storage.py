@@ -274,19 +274,40 @@ def split_masks(ds: StoredDataset, val_blocks: list[list[int]], block_frames: in
     return masks
 
 
-def load_or_make_split(ds: StoredDataset, seed: int, val_fraction: float) -> list[list[int]]:
-    """The stored split for (seed, val_fraction): the manifest's, a file in ``splits/``, or a new one
-    (written atomically to ``splits/`` so every later run uses the same frames)."""
+def compute_shard_split(anchors_per_shard: Iterable[np.ndarray], seed: int, val_fraction: float,
+                        block_frames: int) -> list[list[int]]:
+    """Whole shards (bags: unseen worlds or drives) held out for validation, as the ``[[shard, block], ...]``
+    list that :func:`compute_split` returns: shards are drawn like blocks (weighted by their anchors, at least
+    one shard on each side when there are two), then every block of a chosen shard is listed."""
+    masks = [np.asarray(m, bool) for m in anchors_per_shard]
+    whole = max((len(m) for m in masks), default=1)
+    chosen = {s for s, _ in compute_split(masks, seed, val_fraction, max(whole, 1))}
+    return [[s, b] for s in sorted(chosen) for b in range(int(np.ceil(len(masks[s]) / block_frames)))]
+
+
+SPLIT_UNITS = ("block", "shard")
+
+
+def load_or_make_split(ds: StoredDataset, seed: int, val_fraction: float, unit: str = "block") -> list[list[int]]:
+    """The stored split for (seed, val_fraction, unit): the manifest's, a file in ``splits/``, or a new one
+    (written atomically to ``splits/`` so every later run uses the same frames).
+
+    ``unit="block"`` holds out contiguous blocks of every bag (the paper's 80/20 split); ``unit="shard"``
+    holds out whole bags, so validation measures generalisation to worlds (or drives) never trained on."""
+    if unit not in SPLIT_UNITS:
+        raise ValueError(f"data.split_unit={unit!r}; allowed {list(SPLIT_UNITS)}")
     sp = ds.manifest.get("split") or {}
     block = int(sp.get("block_frames", 40))
-    if sp.get("seed") == seed and abs(float(sp.get("val_fraction", -1)) - val_fraction) < 1e-9:
+    if unit == "block" and sp.get("seed") == seed and abs(float(sp.get("val_fraction", -1)) - val_fraction) < 1e-9:
         return sp["val_blocks"]
-    path = ds.root / "splits" / f"seed{seed}_val{val_fraction:g}.json"
+    path = ds.root / "splits" / (f"seed{seed}_val{val_fraction:g}.json" if unit == "block"
+                                 else f"seed{seed}_val{val_fraction:g}_{unit}.json")
     if path.is_file():
         return json.loads(path.read_text())["val_blocks"]
-    val = compute_split([np.asarray(s.array("waypoint_valid")) for s in ds.shards], seed, val_fraction, block)
+    make = compute_split if unit == "block" else compute_shard_split
+    val = make([np.asarray(s.array("waypoint_valid")) for s in ds.shards], seed, val_fraction, block)
     try:
-        atomic_write_json(path, {"seed": seed, "val_fraction": val_fraction, "block_frames": block,
+        atomic_write_json(path, {"seed": seed, "val_fraction": val_fraction, "block_frames": block, "unit": unit,
                                  "val_blocks": val})
     except OSError:
         pass

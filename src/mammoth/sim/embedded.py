@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
-import shutil
 import time
 from pathlib import Path
 from typing import Any
 
 from mammoth.sim.config import load_config
 
+log = logging.getLogger(__name__)
+
 #: bump when the simulator changes in a way that should invalidate cached datasets
-#: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth)
-EMBEDDED_VERSION = 2
+#: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth;
+#: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map)
+EMBEDDED_VERSION = 3
 
 
 def _source_fingerprint() -> dict[str, Any]:
@@ -28,9 +31,19 @@ def _source_fingerprint() -> dict[str, Any]:
                         float(src.thermal.counts_per_kelvin)]}
 
 
+#: data-collection recovery options (named data options; the paper's rows imitate whichever data is given)
+RECOVERY = {
+    "none": {},                                             # the expert's own driving only
+    "dart": {"recorder.perturbation.enabled": True},        # DART bursts of command noise, clean labels
+}
+
+
 def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dict[str, Any]:
     ec = load_config().embedded
-    return {
+    recovery = str(kw.get("recovery", "none"))
+    if recovery not in RECOVERY:
+        raise ValueError(f"data.prepare.recovery={recovery!r}; allowed {list(RECOVERY)}")
+    s = {
         "version": EMBEDDED_VERSION,
         "source": _source_fingerprint(),
         "minutes": float(minutes),
@@ -44,13 +57,19 @@ def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dic
         "thermal": [int(kw.get("thermal_width", ec.thermal.width)), int(kw.get("thermal_height", ec.thermal.height))],
         "overrides": dict(kw.get("overrides", {}) or {}),
     }
+    if recovery != "none":  # only then, so that plain datasets keep their cache key
+        s["recovery"] = recovery
+    return s
+
+
+def _key(s: dict[str, Any]) -> str:
+    return hashlib.sha1(json.dumps(s, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def embedded_key(minutes: float | None = None, worlds: int | None = None, seed: int = 0, **kw: Any) -> str:
     """Cache key (hash of the generation settings) of an embedded dataset."""
     ec = load_config().embedded
-    s = _settings(ec.minutes if minutes is None else minutes, ec.worlds if worlds is None else worlds, seed, kw)
-    return hashlib.sha1(json.dumps(s, sort_keys=True).encode()).hexdigest()[:12]
+    return _key(_settings(ec.minutes if minutes is None else minutes, ec.worlds if worlds is None else worlds, seed, kw))
 
 
 def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None, worlds: int | None = None,
@@ -59,65 +78,71 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
     it is not cached yet.
 
     The bags are recorded with the ``sim`` topic map (training split worlds, biomes cycled, about a
-    third at night) by :func:`mammoth.sim.recorder.record_dataset`, then processed with
-    :func:`mammoth.data.preprocess.preprocess_bags`. Everything is built in a temporary folder under
-    ``cache_dir`` and renamed into ``cache_dir/sim-<hash of the settings>`` when complete, so an
-    interrupted run leaves no half dataset behind.
+    third at night) by :func:`mammoth.sim.recorder.record_dataset`, in parallel processes, then processed
+    with :func:`mammoth.data.preprocess.preprocess_bags`. Everything lives in ``cache_dir/sim-<hash of the
+    settings>``: finished bags and shards are kept when a generation is interrupted, so the next call resumes
+    where it stopped; ``DONE`` (written atomically, last) publishes the dataset, and a lock file keeps two
+    processes from generating the same dataset at once. ``meta.json`` states the size and generation time.
 
     Args:
         cache_dir: cache root.
         minutes: total minutes of driving (default ``embedded.minutes`` in conf/sim/default.yaml).
-        worlds: number of worlds (default ``embedded.worlds``).
+        worlds: number of worlds (default ``embedded.worlds``); one bag each.
         seed: dataset seed (selects other training worlds and noise).
-        **kw: ``fmt`` (ros1|mcap), ``night_share``, ``biomes``, ``lidar_points``, ``rgb_width``,
-            ``rgb_height``, ``thermal_width``, ``thermal_height``, ``overrides`` (sim config overrides),
-            ``workers`` (parallel recording processes; default min(worlds, cpus)), ``progress``.
+        **kw: ``recovery`` (``none`` | ``dart``: see :data:`RECOVERY`), ``fmt`` (ros1|mcap), ``night_share``,
+            ``biomes``, ``lidar_points``, ``rgb_width``, ``rgb_height``, ``thermal_width``, ``thermal_height``,
+            ``overrides`` (sim config overrides), ``workers`` (parallel recording processes; default
+            min(worlds, cpus)), ``progress``.
     """
+    import fcntl
+
     from mammoth.sim.recorder import cpu_count, record_dataset
 
     ec = load_config().embedded
     minutes = float(ec.minutes if minutes is None else minutes)
     worlds = int(ec.worlds if worlds is None else worlds)
     s = _settings(minutes, worlds, seed, kw)
-    key = hashlib.sha1(json.dumps(s, sort_keys=True).encode()).hexdigest()[:12]
-    root = Path(cache_dir)
-    final = root / f"sim-{key}"
+    final = Path(cache_dir) / f"sim-{_key(s)}"
     if (final / "DONE").exists():
-        return [str(p) for p in json.loads((final / "DONE").read_text())["datasets"]]
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = root / f".sim-{key}.tmp-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    t0 = time.time()
-    try:
+        return _published(final)
+    final.mkdir(parents=True, exist_ok=True)
+    with open(final / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits here, then finds DONE
+        if (final / "DONE").exists():
+            return _published(final)
+        t0 = time.time()
         ov = {"sensors.lidar.points_per_scan": s["lidar_points"], "sensors.rgb.width": s["rgb"][0],
               "sensors.rgb.height": s["rgb"][1], "sensors.thermal.width": s["thermal"][0],
-              "sensors.thermal.height": s["thermal"][1], **s["overrides"]}
+              "sensors.thermal.height": s["thermal"][1], **RECOVERY[s.get("recovery", "none")], **s["overrides"]}
         workers = int(kw.get("workers", min(worlds, cpu_count())))
-        results = record_dataset(tmp / "bags", minutes, worlds, fmt=s["format"], source="sim", seed=seed,
+        results = record_dataset(final / "bags", minutes, worlds, fmt=s["format"], source="sim", seed=seed,
                                  split="train", night_share=s["night_share"], overrides=ov, workers=workers,
                                  progress=bool(kw.get("progress", True)), biomes=s["biomes"])
         t_rec = time.time() - t0
         from mammoth.data.preprocess import preprocess_bags
 
-        preprocess_bags([r.path for r in results], "sim", tmp / "dataset")
-        meta = {"settings": s, "record_seconds": t_rec, "total_seconds": time.time() - t0,
-                "bags": [r.path.name for r in results],
+        preprocess_bags([r.path for r in results], "sim", final / "dataset")  # resumes per shard
+        size = sum(f.stat().st_size for f in (final / "dataset").rglob("*") if f.is_file())
+        manifest = json.loads((final / "dataset" / "manifest.json").read_text())
+        meta = {"settings": s, "record_seconds_this_call": t_rec, "total_seconds_this_call": time.time() - t0,
+                "bags": [r.path.name for r in results], "dataset_bytes": size,
+                "frames": sum(int(sh.get("num_frames", 0)) for sh in manifest.get("shards", [])),
+                "anchors": sum(int(sh.get("num_anchors", 0)) for sh in manifest.get("shards", [])),
+                "driving_seconds": sum(r.seconds for r in results),
                 "expert_metrics": [r.metrics for r in results]}
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=float))
-        # DONE is written before the rename, so the rename alone publishes a complete dataset.
-        (tmp / "DONE").write_text(json.dumps({"datasets": [str(final / "dataset")]}))
-        if final.exists() and not (final / "DONE").exists():  # a broken leftover: replace it
-            shutil.rmtree(final, ignore_errors=True)
-        try:
-            os.replace(tmp, final)
-        except OSError:  # another process published first: use theirs
-            if not (final / "DONE").exists():
-                raise
-            shutil.rmtree(tmp, ignore_errors=True)
-            return [str(p) for p in json.loads((final / "DONE").read_text())["datasets"]]
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return [str(final / "dataset")]
+        _atomic_write(final / "meta.json", json.dumps(meta, indent=2, default=float))
+        _atomic_write(final / "DONE", json.dumps({"datasets": [str(final / "dataset")]}))
+        log.info("embedded dataset %s: %.0f s of driving over %d worlds, %d frames (%d anchors), %.0f MB, "
+                 "generated in %.1f min", final, meta["driving_seconds"], worlds, meta["frames"], meta["anchors"],
+                 size / 1e6, meta["total_seconds_this_call"] / 60)
+    return _published(final)
+
+
+def _published(final: Path) -> list[str]:
+    return [str(p) for p in json.loads((final / "DONE").read_text())["datasets"]]
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)

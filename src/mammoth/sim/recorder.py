@@ -182,8 +182,29 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), float(seconds), counts, metrics)
     meta = {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds, "counts": counts,
             "source": source, "format": fmt, "expert_metrics": metrics, "world": world.summary()}
-    Path(str(out_path) + ".json").write_text(json.dumps(meta, indent=2, default=float))
+    # the sidecar is written last (atomically): its presence marks a finished recording for resuming
+    sidecar = Path(str(out_path) + ".json")
+    tmp = sidecar.with_name(f".{sidecar.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(meta, indent=2, default=float))
+    os.replace(tmp, sidecar)
     return res
+
+
+def finished_recording(out_path: Path) -> RecordResult | None:
+    """The result of an earlier, complete :func:`record_world` of ``out_path`` (bag and sidecar), else None.
+    A bag without its sidecar (killed between the two) is removed so that it is recorded again."""
+    sidecar = Path(str(out_path) + ".json")
+    if not sidecar.is_file() or not Path(out_path).exists():
+        if Path(out_path).is_file():
+            Path(out_path).unlink()
+        elif Path(out_path).is_dir():
+            import shutil
+
+            shutil.rmtree(out_path)
+        return None
+    meta = json.loads(sidecar.read_text())
+    return RecordResult(Path(out_path), int(meta["seed"]), str(meta["biome"]), bool(meta["night"]),
+                        float(meta["seconds"]), dict(meta["counts"]), dict(meta["expert_metrics"]))
 
 
 def _record_job(args: dict[str, Any], queue: Any = None) -> RecordResult:
@@ -213,7 +234,8 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
                    biomes: list[str] | None = None) -> list[RecordResult]:
     """Record ``minutes`` of expert driving spread over ``worlds`` worlds, one bag per world, into
     ``out_dir``. With ``workers > 1`` worlds record in parallel processes. Shows a tqdm bar of
-    simulated seconds when ``progress``."""
+    simulated seconds when ``progress``. Bags finished by an earlier, interrupted call are kept, not
+    recorded again (:func:`finished_recording`), so a killed generation resumes where it stopped."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -224,8 +246,22 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
         name = f"{source}_{split}_{j['biome']}_s{j['seed']}_{'night' if j['night'] else 'day'}{EXT[fmt]}"
         jobs.append({**j, "out_path": out_dir / name, "fmt": fmt, "source": source, "overrides": ov,
                      "sensor_seed": int(seed)})
-    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim record", disable=not progress)
+    done = {str(j["out_path"]): r for j in jobs if (r := finished_recording(j["out_path"])) is not None}
+    todo = [j for j in jobs if str(j["out_path"]) not in done]
+    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim record", disable=not progress,
+               initial=int(sum(j["minutes"] * 60 for j in jobs if str(j["out_path"]) in done)))
+    results = _record_jobs(todo, workers, bar)
+    bar.update(max(bar.total - bar.n, 0))
+    bar.close()
+    new = {str(r.path): r for r in results}
+    return [done.get(str(j["out_path"])) or new[str(j["out_path"])] for j in jobs]
+
+
+def _record_jobs(jobs: list[dict[str, Any]], workers: int, bar: Any) -> list[RecordResult]:
+    """Record ``jobs`` (in parallel processes when ``workers > 1``), advancing the progress ``bar``."""
     results: list[RecordResult] = []
+    if not jobs:
+        return results
     if workers <= 1 or len(jobs) == 1:
         for j in jobs:
             results.append(record_world(**j, progress=lambda s: bar.update(round(s))))
@@ -238,15 +274,13 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
             queue = manager.Queue()
             futures = [ex.submit(_record_job, j, queue) for j in jobs]
             pending = set(futures)
-            done_s = 0.0
+            start, done_s = bar.n, 0.0
             while pending:
                 _, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 while not queue.empty():
                     done_s += float(queue.get())
-                    bar.update(int(done_s) - bar.n)
+                    bar.update(start + int(done_s) - bar.n)
             results = [f.result() for f in futures]  # in job order; re-raises worker errors
-    bar.update(max(bar.total - bar.n, 0))
-    bar.close()
     return results
 
 

@@ -1,0 +1,32 @@
+# @package _global_
+# CPU recipe (issue 12): one MAMMOTH training that learns to drive on 2 CPU cores in at most 60 minutes of
+# training wall time, with the paper's architecture. Everything reduced to fit is a value here (the report
+# header repeats them):
+#   data    40 min of simulated expert driving over 24 training worlds (paper: 9 h of robot logs), a third at
+#           night, recorded with DART recovery bursts (data.prepare.recovery=dart; `none` = the expert's own
+#           driving only); 6,000-ray LiDAR scans (paper: 48,000; the closed-loop env scans 6,000 rays too) and
+#           160x120 cameras (the env's) resized to the paper's 96x96.
+#   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
+#   steps   a fixed optimizer-step budget (the cosine schedule needs its length up front) sized from the
+#           measured training throughput; trainer.max_time is the hard 60-minute cap.
+data:
+  batch_size: 16
+  max_points: 6000
+  split_unit: shard
+  val_fraction: 0.15
+  prepare:
+    minutes: 40.0
+    worlds: 24
+    recovery: dart
+    lidar_points: 6000
+    rgb_width: 160
+    rgb_height: 120
+    thermal_width: 160
+    thermal_height: 120
+trainer:
+  max_epochs: -1
+  max_steps: 1500
+  max_time: "00:01:00:00"
+  val_check_interval: 250
+  check_val_every_n_epoch: null
+  limit_val_batches: 25
