@@ -95,7 +95,10 @@ class MammothDataset(Dataset):
         # cost percentiles from the training frames of the split in use (both splits share them), so no
         # validation label shapes the training targets; GNM imports have none (cost unknown)
         train_raw = [r[v & ~mk] for r, v, mk in zip(raws, valids, masks)]
-        labels = LabelConfig.from_dict((m.get("preprocess") or {}).get("labels"))
+        # only the settings cost_statistics reads: other label keys differ between manifest versions
+        stored_labels = ((m.get("preprocess") or {}).get("labels")) or {}
+        labels = LabelConfig.from_dict({k: stored_labels[k] for k in ("cost_percentiles", "cost_band_hz", "cost_window_s")
+                                        if k in stored_labels})
         stats = cost_statistics(np.concatenate([t.reshape(-1) for t in train_raw]) if train_raw else np.zeros(0), labels)
         self.cost_stats = stats
         self.action = stored_action_normalisation(m, [sh.array("waypoints") for sh in stored.shards], valids,
