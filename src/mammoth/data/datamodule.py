@@ -12,6 +12,7 @@ import torch
 from torch.utils.data import ConcatDataset, DataLoader
 
 from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
+from mammoth.data.stats import CLIP_WARNING_SHARE
 from mammoth.data.storage import SPLIT_UNITS, load_or_make_split, open_dataset
 from mammoth.training.resume import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 
@@ -193,9 +194,10 @@ class MammothDataModule(L.LightningDataModule):
                  "label speed median %.2f, max %.2f m/s", path, a["step_m"], a["max_speed_mps"], a["origin"],
                  a["sample_period_s"], a["label_speed_p50_mps"], a["label_speed_max_mps"])
         if a["clip_fraction"] > 0:
-            log.warning("dataset %s: %.2f%% of waypoint steps are faster than max speed %.2f m/s and are clipped "
-                        "to +-1 (fastest %.2f m/s); raise max_speed_mps in its source config and re-run "
-                        "preprocessing", path, 100 * a["clip_fraction"], a["max_speed_mps"], a["label_speed_max_mps"])
+            level = logging.WARNING if a["clip_fraction"] > CLIP_WARNING_SHARE else logging.INFO
+            log.log(level, "dataset %s: %.3f%% of waypoint steps are faster than max speed %.2f m/s and are clipped "
+                    "to +-1 (fastest %.2f m/s); if that is many, raise max_speed_mps in its source config and re-run "
+                    "preprocessing", path, 100 * a["clip_fraction"], a["max_speed_mps"], a["label_speed_max_mps"])
         log.info("dataset %s: LiDAR scans hold up to %d points (mean %.0f); data.max_points=%d drops %.1f%% of "
                  "points (%.1f%% of scans subsampled)", path, pts["max"], pts["mean"], self.max_points,
                  100 * pts["dropped_fraction"], 100 * pts["capped_scans"])

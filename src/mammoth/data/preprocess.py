@@ -836,7 +836,7 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
 
     The cost percentiles are taken over the default split's training frames only (the loader recomputes
     them for any other split, see :class:`mammoth.data.dataset.MammothDataset`)."""
-    from mammoth.data.stats import action_normalisation, cost_valid_share, point_drop
+    from mammoth.data.stats import CLIP_WARNING_SHARE, action_normalisation, cost_valid_share, point_drop
 
     def load(m: Mapping[str, Any], name: str) -> np.ndarray:
         return np.load(out_dir / "shards" / m["name"] / f"{name}.npy", mmap_mode="r")
@@ -859,10 +859,12 @@ def write_manifest(out_dir: Path, source: SourceConfig, cfg: PreprocessConfig, s
     cost_share = cost_valid_share(raws, anchors) if stats is not None else 0.0
     points = point_drop([load(m, "point_offsets") for m in shard_metas], 1 << 62)
     if action["clip_fraction"] > 0:
-        log.warning("%s: %.2f%% of waypoint steps exceed max speed %.2f m/s x %.2f s = %.2f m and will be clipped "
-                    "(fastest label step %.2f m/s); raise max_speed_mps in the source config", out_dir,
-                    100 * action["clip_fraction"], action["max_speed_mps"], action["sample_period_s"],
-                    action["step_m"], action["label_speed_max_mps"])
+        # a few overshooting steps (bumps, downhill) are expected; more than CLIP_WARNING_SHARE is a wrong max speed
+        level = logging.WARNING if action["clip_fraction"] > CLIP_WARNING_SHARE else logging.INFO
+        log.log(level, "%s: %.3f%% of waypoint steps exceed max speed %.2f m/s x %.2f s = %.2f m and will be "
+                "clipped (fastest label step %.2f m/s); raise max_speed_mps in the source config if that is many",
+                out_dir, 100 * action["clip_fraction"], action["max_speed_mps"], action["sample_period_s"],
+                action["step_m"], action["label_speed_max_mps"])
     manifest = {
         "schema_version": SCHEMA_VERSION,
         "kind": kind,

@@ -19,6 +19,10 @@ import numpy as np
 
 log = logging.getLogger("mammoth.data")
 
+#: share of label displacement values beyond +-step_m above which preprocessing and the loader warn (below it
+#: they log the share at info level): the simulator's labels overshoot its 1.2 m/s on 0.03% of their values
+CLIP_WARNING_SHARE = 0.001
+
 
 def waypoint_steps(waypoints: np.ndarray) -> np.ndarray:
     """Per-step displacements ``[n, N, 2]`` of waypoints ``[n, N, 2]`` (the first from the robot's origin)."""
