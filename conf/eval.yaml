@@ -25,7 +25,7 @@ sim_overrides: {}            # simulator config overrides (conf/sim/default.yaml
 reuse: true                  # keep finished runs (run.json) instead of driving them again
 results_dir: ${paths.root_dir}/results/${scale_label}
 wandb: false                 # also log the summary to W&B (job_type=eval, group=table)
-wandb_offline: true
+wandb_offline: ${oc.decode:${oc.env:MAMMOTH_WANDB_OFFLINE,true}}   # MAMMOTH_WANDB_OFFLINE=false goes online
 
 hydra:
   run:

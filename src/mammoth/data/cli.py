@@ -16,9 +16,10 @@ from mammoth.data.bags.reader import BagReadError, find_bags, summarise_bag
 from mammoth.data.preprocess import EXPECTED_TYPES, PreprocessConfig, PreprocessError, preprocess_bags
 from mammoth.data.sources import SourceConfigError, load_source
 from mammoth.data.storage import DatasetIntegrityError, open_dataset
+from mammoth.resources import config_dir
 
 #: preprocessing defaults mirrored in YAML (``--config`` overrides any subset of them)
-DEFAULT_PREPROCESS_YAML = Path(__file__).resolve().parents[3] / "conf" / "data" / "preprocess" / "default.yaml"
+DEFAULT_PREPROCESS_YAML = config_dir() / "data" / "preprocess" / "default.yaml"
 
 
 def _inspect(args: argparse.Namespace) -> int:

@@ -10,6 +10,8 @@ from typing import Any
 
 import yaml
 
+from mammoth.resources import config_dir
+
 #: modalities a topic map may name; ``imu`` feeds the cost label, ``odom`` waypoints and velocity;
 #: ``perturbation`` (geometry_msgs/TwistStamped, optional) is the noise a data-collection run added to the
 #: driver's command (DART): samples whose label window overlaps a non-zero perturbation anchor no sample
@@ -17,7 +19,7 @@ TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth"
 _VERTICAL_AXES = ("x", "y", "z", "-x", "-y", "-z")
 
 #: where the bundled topic maps live (repository ``conf/data/source``)
-SOURCE_DIR = Path(__file__).resolve().parents[3] / "conf" / "data" / "source"
+SOURCE_DIR = config_dir() / "data" / "source"
 
 
 class SourceConfigError(ValueError):

@@ -283,14 +283,22 @@ def evaluate_condition(
     return summary
 
 
-def log_summary_to_wandb(summary: Mapping[str, Any], out_dir: str | Path, offline: bool = True) -> None:
-    """One W&B run per (experiment, condition): ``group`` = table, ``job_type`` = eval, tags per axis."""
+def log_summary_to_wandb(summary: Mapping[str, Any], out_dir: str | Path, offline: bool | None = None) -> None:
+    """One W&B run per (experiment, condition): ``group`` = table, ``job_type`` = eval, tags per axis; the
+    scalar figures, the per-world rows as a ``wandb.Table`` and every run's ``map.png``/``strip.png`` as images.
+    ``offline=None`` reads ``MAMMOTH_WANDB_OFFLINE`` (default offline)."""
     import wandb
 
+    from mammoth.training.wandb_run import decode_offline, log_folder_media, log_table, offline_from_env
+
+    offline = offline_from_env() if offline is None else decode_offline(offline, "wandb_offline")
     exp, cond = summary.get("experiment", "?"), summary["condition_key"]
     run = wandb.init(project="mammoth", group=summary.get("table") or exp, job_type="eval", name=f"{exp}/{cond}",
-                     mode="offline" if offline else "online", dir=str(out_dir), reinit=True,
+                     mode="offline" if offline else "online", dir=str(out_dir), reinit="finish_previous",
                      tags=[f"experiment={exp}", f"condition={cond}", f"scale={summary.get('scale')}"],
                      config={"experiment": exp, "condition": cond, "scale": summary.get("scale")})
     run.log({k: v for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    log_table(run, "per_world", list(summary.get("per_world") or []))
+    log_folder_media(run, out_dir, "**/map.png")
+    log_folder_media(run, out_dir, "**/strip.png")
     run.finish()

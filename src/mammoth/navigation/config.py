@@ -8,8 +8,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from mammoth.resources import config_dir
+
 #: repository ``conf/navigation``
-NAV_CONF_DIR = Path(__file__).resolve().parents[3] / "conf" / "navigation"
+NAV_CONF_DIR = config_dir() / "navigation"
 
 
 def load_navigation_config(

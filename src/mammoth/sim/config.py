@@ -9,14 +9,15 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from mammoth.resources import config_dir
+
 
 def conf_dir() -> Path:
     """Directory holding the simulator YAML files (``$MAMMOTH_SIM_CONF`` overrides)."""
     env = os.environ.get("MAMMOTH_SIM_CONF")
     if env:
         return Path(env)
-    # src/mammoth/sim/config.py -> repository root is three levels above the package dir.
-    return Path(__file__).resolve().parents[3] / "conf" / "sim"
+    return config_dir() / "sim"  # the installed package's configs, else the checkout's conf/
 
 
 def biomes() -> list[str]:

@@ -13,17 +13,20 @@ from lightning.pytorch.callbacks import LearningRateMonitor
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from mammoth.training.callbacks import atomic_write_text
 from mammoth.models.builder import ConfigError
+from mammoth.resources import config_dir
+from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.config_checks import validate_config
 from mammoth.training.module import MammothModule
+from mammoth.training.wandb_run import WandbRunId, saved_run_id, wandb_logger_kwargs
 
 log = logging.getLogger(__name__)
 
 #: exit status of a run stopped by SIGTERM (128 + 15, what a shell reports for a terminated job)
 PREEMPTED_EXIT_CODE = 143
 
-CONF_DIR = str(Path(__file__).resolve().parents[3] / "conf")
+#: the configs: the installed package's ``mammoth.conf`` data, else the checkout's ``conf/`` (mammoth.resources)
+CONF_DIR = str(config_dir())
 
 
 def run_tags(cfg: DictConfig) -> list[str]:
@@ -44,15 +47,38 @@ def run_tags(cfg: DictConfig) -> list[str]:
     return tags
 
 
+def is_wandb(cfg: DictConfig) -> bool:
+    """Whether the configured logger is W&B."""
+    return cfg.logger is not None and str(cfg.logger.get("_target_") or "").endswith("WandbLogger")
+
+
 def build_logger(cfg: DictConfig):
-    """Instantiate the configured logger (or none), adding W&B group/tags/config."""
+    """Instantiate the configured logger (or none), adding W&B group/tags/config.
+
+    A W&B run resumed with ``ckpt_path=`` continues the W&B run whose id that checkpoint carries.
+    """
     if cfg.logger is None or cfg.logger.get("_target_") is None:
         return False
-    if cfg.logger._target_.endswith("WandbLogger"):
-        logger = instantiate(cfg.logger, tags=run_tags(cfg))
+    if is_wandb(cfg):
+        kwargs = wandb_logger_kwargs(cfg)
+        run_id = saved_run_id(cfg.get("ckpt_path"))
+        if run_id:
+            kwargs.update(id=run_id, resume="allow")
+            log.info("continuing W&B run %s from %s", run_id, cfg.ckpt_path)
+        logger = instantiate({"_target_": cfg.logger._target_, **kwargs}, tags=run_tags(cfg))
         logger.log_hyperparams(OmegaConf.to_container(cfg, resolve=True))
         return logger
     return instantiate(cfg.logger)
+
+
+def _finish_wandb(logger, preempted: bool) -> None:
+    """End this process's W&B run so the next job of a multirun (same process) starts its own run."""
+    if getattr(logger, "_experiment", None) is None:
+        return
+    run = logger.experiment
+    if preempted and hasattr(run, "mark_preempting"):
+        run.mark_preempting()
+    run.finish(exit_code=PREEMPTED_EXIT_CODE if preempted else 0)
 
 
 def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
@@ -95,6 +121,8 @@ def run(cfg: DictConfig) -> dict:
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
     if logger is False:  # Lightning refuses a learning-rate monitor without a logger
         callbacks = [c for c in callbacks if not isinstance(c, LearningRateMonitor)]
+    if is_wandb(cfg):
+        callbacks.append(WandbRunId())
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=logger)
     if cfg.get("validate_only"):
         results = trainer.validate(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
@@ -104,8 +132,12 @@ def run(cfg: DictConfig) -> dict:
         except SIGTERMException:  # Lightning exits with status 0 here; a pre-empted run is not a finished one
             log.warning("stopped by SIGTERM after step %d; resume with ckpt_path=%s", trainer.global_step,
                         output_dir / "checkpoints" / "last.ckpt")
+            if is_wandb(cfg):
+                _finish_wandb(logger, preempted=True)
             raise SystemExit(PREEMPTED_EXIT_CODE) from None
         results = [{k: float(v) for k, v in trainer.callback_metrics.items()}]
+    if is_wandb(cfg):
+        _finish_wandb(logger, preempted=False)
     metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
     atomic_write_text(output_dir / "metrics.json", json.dumps(metrics, indent=1, sort_keys=True))
     return metrics
