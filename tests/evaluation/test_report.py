@@ -106,3 +106,14 @@ def test_report_shows_references_intervals_distance_sites_and_rows_not_run(tmp_p
     claims = json.loads((index.parent / "claims.json").read_text())
     assert {c["claim"] for c in claims} == {"a", "b", "c", "d"}
     assert (index.parent / "table1_bars.png").stat().st_size > 0
+
+
+def test_make_claims_evaluates_every_cell_the_claims_compare():
+    from mammoth.evaluation.claims import CLAIMS, claims_specs
+
+    made = {(t, e.replace("/", "_"), c.key) for t, spec in claims_specs().items() for e in spec.experiments
+            for _, c in spec.conditions}
+    for claim in CLAIMS:
+        for part in claim.parts:
+            for cell in (part.a, part.b):
+                assert cell in made, (claim.key, cell)

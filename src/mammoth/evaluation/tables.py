@@ -79,12 +79,18 @@ FT_BASE = {"nomad_ft": "nomad", "flownav_ft": "flownav"}
 SCALES = {
     "smoke": {"train": ["scale=smoke", "trainer.limit_train_batches=20", "logger=wandb"],
               "eval": {"worlds": 1, "minutes": 0.5, "nav_max_seconds": 60.0}},
-    "demo": {"train": ["scale=smoke", "logger=wandb"], "eval": {"worlds": 1, "minutes": 1.5, "nav_max_seconds": 60.0}},
+    # `make demo` (conf/scale/demo.yaml): 3 held-out worlds x 1.5 autonomous minutes by day and by night, the
+    # references beside MAMMOTH; sized with the CPU recipe's evaluation speed to fit the 30-minute budget.
+    "demo": {"train": ["scale=demo", "logger=csv"],
+             "eval": {"worlds": 3, "minutes": 1.5, "nav_max_seconds": 60.0, "workers": 2}},
     "paper": {"train": ["scale=paper", "trainer=gpu", "logger=wandb"], "eval": {"worlds": 5, "minutes": 8.0, "nav_max_seconds": 300.0}},
     # The 2-core CPU recipe (conf/scale/cpu.yaml). Evaluation: 6 held-out worlds (two of each test biome) x 2
     # autonomous minutes = 12 minutes per condition, enough for exact Poisson intervals to separate a rate
-    # of ~0.3/min (CI about 0.1-0.9) from ~1.4/min (0.8-2.2); see README for the measured wall times.
-    # workers=2: two worlds at once, one per core.
+    # of ~0.3/min (4 events: CI 0.09-0.85) from ~1.4/min (17 events: 0.82-2.27). workers=2: two worlds at
+    # once, one per core. Measured 2026-12-15 on the shared 2-core machine: full-size MAMMOTH costs 0.50
+    # CPU-min per autonomous minute (sim + rendering + policy, one torch thread), so one condition is about
+    # 6 CPU-min (about 3 min wall on 2 idle cores; 12 min wall at load 8); the expert / straight references
+    # (no rendering) take about 1 min per condition.
     "cpu": {"train": ["scale=cpu", "logger=csv"],
             "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2}},
 }
