@@ -1,8 +1,11 @@
 """``make demo``: the main job on a fresh machine, no download and no dataset at hand.
 
-It generates the embedded simulator data (first use only, cached), trains MAMMOTH at smoke scale, drives it
-in a held-out world by day and by night (exploration) and along an expert route (visual-goal navigation),
-and writes the report beside the paper's Table I row. Reruns reuse everything already finished.
+It generates the embedded simulator data (12 minutes of DART-perturbed expert driving over 12 worlds, first use
+only, cached), trains MAMMOTH with the shortened CPU recipe (conf/scale/demo.yaml: 12-minute budget), drives
+it in held-out worlds by day and by night (exploration) and along expert routes (visual-goal navigation)
+beside the references (privileged expert, untrained policy of the same architecture, straight-ahead driver)
+on the same worlds, and writes the report (intervals in every cell) beside the paper's Table I row. Reruns
+reuse everything already finished.
 """
 
 from __future__ import annotations

@@ -205,8 +205,9 @@ def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict
     from mammoth.sim.config import load_config
 
     sim_cfg = load_config(None, ev.get("sim_overrides") or {})
-    model_cfg = reference_model_config(root, scale, list(train_overrides or []))
-    for name in names or REFERENCES:
+    names = tuple(names or REFERENCES)
+    model_cfg = reference_model_config(root, scale, list(train_overrides or [])) if "untrained" in names else None
+    for name in names:
         driver = reference_driver(name, model_cfg, nav_cfg, sim_cfg, seed=int(ev.get("seed", 0)))
         for cond in conditions:
             if cond.task == "nav" and name == "untrained" and driver.policy.goal_encoder is None:

@@ -102,7 +102,7 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
     minutes = float(ec.minutes if minutes is None else minutes)
     worlds = int(ec.worlds if worlds is None else worlds)
     s = _settings(minutes, worlds, seed, kw)
-    final = Path(cache_dir) / f"sim-{_key(s)}"
+    final = Path(cache_dir).resolve() / f"sim-{_key(s)}"  # absolute: DONE must not depend on the cwd
     if (final / "DONE").exists():
         return _published(final)
     final.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,15 @@
+# @package _global_
+# `make demo`: the CPU recipe (conf/scale/cpu.yaml) shortened so that data generation, training and the closed-
+# loop evaluation fit in 30 minutes on a fresh 2-core machine: 12 minutes of DART-perturbed driving over 12
+# worlds and a 12-minute training budget. Same architecture, data layout and code path as scale=cpu.
+defaults:
+  - cpu
+data:
+  prepare:
+    minutes: 12.0
+    worlds: 12
+trainer:
+  max_steps: 400
+  max_time: "00:00:12:00"
+  val_check_interval: 200
+  limit_val_batches: 10

@@ -1,0 +1,46 @@
+"""The CPU recipe (scale=cpu) and its demo cut (scale=demo) train through the real entry point on data the
+simulator records for them: a few steps, on a tiny version of the recipe's data (same generation, DART
+recovery, held-out validation worlds and step budget code path)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from .helpers import REPO, compose_config
+
+TINY_DATA = ["data.prepare.minutes=0.4", "data.prepare.worlds=2", "data.prepare.lidar_points=500",
+             "data.prepare.rgb_width=64", "data.prepare.rgb_height=48", "data.prepare.thermal_width=64",
+             "data.prepare.thermal_height=48", "+data.prepare.overrides={world.half_extent: 10.0}",
+             "+data.prepare.workers=1", "data.batch_size=2", "data.val_fraction=0.5"]
+
+
+@pytest.mark.parametrize("scale", ["cpu", "demo"])
+def test_recipe_config_is_the_recipe(scale):
+    cfg = compose_config(["data=sim", f"scale={scale}"])
+    assert cfg.data.prepare.recovery == "dart" and cfg.data.split_unit == "shard"
+    assert cfg.data.context_spacing == 2  # 0.5 s between context frames = the 2 Hz deployed step
+    assert cfg.trainer.max_steps > 0 and cfg.trainer.max_time is not None
+    assert cfg.model.fusion.type == "moe" and cfg.model.fusion.num_experts == 16  # the paper's architecture
+    assert cfg.data.max_points == cfg.data.prepare.lidar_points  # scans are not cut further
+
+
+@pytest.mark.slow
+def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
+    env = dict(os.environ, MAMMOTH_ROOT=str(tmp_path), OMP_NUM_THREADS="1", MUJOCO_GL="egl")
+    out = tmp_path / "run"
+    args = ["scale=cpu", *TINY_DATA, "trainer.max_steps=3", "trainer.val_check_interval=3",
+            "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}"]
+    r = subprocess.run([sys.executable, str(REPO / "train.py"), *args], cwd=tmp_path, env=env, capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert "val/ade" in metrics and "val/cos_sim" in metrics  # validated on the held-out world
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
+    meta = json.loads(data[0].read_text())
+    assert meta["settings"]["recovery"] == "dart" and meta["anchors"] > 0
+    split = list((tmp_path / ".cache" / "mammoth").glob("sim-*/dataset/splits/*_shard.json"))
+    assert split, "validation did not hold out whole worlds"
