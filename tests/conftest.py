@@ -6,6 +6,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("WANDB_SILENT", "true")
 
-import torch  # noqa: E402
+import torch
 
 torch.set_num_threads(max(1, (os.cpu_count() or 2) // 2))

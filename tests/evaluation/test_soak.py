@@ -4,12 +4,11 @@ import numpy as np
 import pytest
 import torch
 
+from framework.helpers import compose_config, small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, drive
 from mammoth.models.builder import build_policy
 from mammoth.navigation.config import load_navigation_config
 from mammoth.navigation.navigator import Navigator
-
-from framework.helpers import compose_config, small_model_overrides
 
 SMALL_SIM = {"env.lidar_points": 800, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
              "sensors.thermal.width": 64, "sensors.thermal.height": 48}

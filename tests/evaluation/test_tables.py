@@ -5,10 +5,9 @@ import re
 
 import pytest
 
+from framework.helpers import small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, aggregate
 from mammoth.evaluation.tables import run_table, table_specs
-
-from framework.helpers import small_model_overrides
 
 
 def test_table_specs_cover_the_papers_rows():

@@ -16,7 +16,12 @@ import torch
 
 from mammoth.models.builder import build_policy
 from mammoth.models.heads.dense_sampler import DenseSampler
-from mammoth.models.nomad import NoMaDCheckpointError, load_nomad_checkpoint, nomad_to_policy_state, sinusoidal_positions
+from mammoth.models.nomad import (
+    NoMaDCheckpointError,
+    load_nomad_checkpoint,
+    nomad_to_policy_state,
+    sinusoidal_positions,
+)
 from mammoth.training.module import MammothModule
 
 from .helpers import compose_config

@@ -12,9 +12,9 @@ import torch
 from framework.helpers import compose_config, small_model_overrides
 from mammoth.data.bags.writer import BagWriter
 from mammoth.data.sources import load_source
-from mammoth.training.module import load_eval_policy
 from mammoth.navigation import replay as replay_mod
 from mammoth.navigation.viz import PinholeCamera
+from mammoth.training.module import load_eval_policy
 
 
 @pytest.fixture(scope="module")

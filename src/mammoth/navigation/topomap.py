@@ -65,8 +65,8 @@ class TopoMap:
         """One RGB frame every ``spacing_s`` seconds of a recorded run (poses from its odometry if present)."""
         from mammoth.data.bags import decoders as dec
         from mammoth.data.bags.reader import iter_raw, open_bag
-        from mammoth.data.sources import load_source
         from mammoth.data.preprocess import resize_frame
+        from mammoth.data.sources import load_source
 
         src = load_source(source)
         rgb_topic, odom_topic = src.topic("rgb"), src.topic("odom")

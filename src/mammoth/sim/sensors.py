@@ -91,13 +91,15 @@ class Cameras:
         r.disable_depth_rendering()
         r.disable_segmentation_rendering()
         r.update_scene(data, camera="rgb")
+        # mujoco.Renderer has no public call for one render pass read back as colour *and* depth, so this and
+        # seg_depth use its private _gl_context/_rect/_mjr_context (pyproject pins the MuJoCo range tested).
         if r._gl_context:
             r._gl_context.make_current()
         rgb = np.empty((r.height, r.width, 3), np.uint8)
         z = np.empty((r.height, r.width), np.float32)
-        mujoco.mjr_render(r._rect, r._scene, r._mjr_context)
+        mujoco.mjr_render(r._rect, r.scene, r._mjr_context)
         mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
-        d = z_to_metres(r._model, z)
+        d = z_to_metres(r.model, z)
         if r._gl_context:  # EGL / OSMesa images come out upside down
             rgb, d = rgb[::-1], d[::-1]
         d = np.ascontiguousarray(d)
@@ -164,7 +166,7 @@ def seg_depth(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> tuple[np.
     Same decoding as :meth:`mujoco.Renderer.render` in segmentation and depth mode, but one render
     pass instead of two (the thermal camera needs both)."""
     r.update_scene(data, camera=camera)
-    scene = r._scene
+    scene = r.scene
     flags = scene.flags.copy()
     try:
         scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
@@ -178,7 +180,7 @@ def seg_depth(r: mujoco.Renderer, data: mujoco.MjData, camera: str) -> tuple[np.
         mujoco.mjr_readPixels(rgb, z, r._rect, r._mjr_context)
     finally:
         np.copyto(scene.flags, flags)
-    depth = z_to_metres(r._model, z)
+    depth = z_to_metres(r.model, z)
     im = rgb.astype(np.uint32)
     segimage = im[..., 0] + im[..., 1] * 256 + im[..., 2] * 65536
     n = scene.ngeom
