@@ -139,6 +139,11 @@ def ensure_trained(root: Path, scale: str, experiment: str, table: str, extra: l
     log.info("training %s: python train.py %s", experiment, " ".join(args))
     env = dict(os.environ, MAMMOTH_ROOT=str(root))
     t0 = time.perf_counter()
+    # One `train.py` per row rather than one Hydra multirun over the rows (which would also give SLURM through
+    # hydra/launcher=mammoth_slurm): a sweep's jobs are independent grid points, but here each row has its own
+    # fixed run dir that is reused or resumed from its own last.ckpt, *_ft rows need their base row's checkpoint
+    # first (init_from), and rows without local weights are skipped. A multirun needs ckpt_path resolved per job
+    # (an "auto" resume) and the two-stage base/fine-tune order; left for the tables rewrite (issue 16 note).
     subprocess.run([sys.executable, str(REPO / "train.py"), *args], check=True, env=env, cwd=root)
     log_file = out / "tables_train.json"
     prev = json.loads(log_file.read_text()) if log_file.is_file() else {"wall_s": 0.0, "commands": []}
