@@ -8,10 +8,11 @@ import sysconfig
 from pathlib import Path
 
 import pytest
-import tomllib
 from setuptools import find_namespace_packages
 
 from .helpers import REPO
+
+tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
 
 
 def test_package_list_names_every_package_under_src():
@@ -25,8 +26,9 @@ def test_package_list_names_every_package_under_src():
 def test_non_editable_install_trains_from_another_folder(tmp_path):
     src = tmp_path / "checkout"  # only what a user's clone has, so nothing else in this tree can leak in
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "local")
+    src.mkdir()
     for name in ("pyproject.toml", "README.md"):
-        shutil.copy(REPO / name, src / name) if src.exists() else (src.mkdir(), shutil.copy(REPO / name, src / name))
+        shutil.copy(REPO / name, src / name)
     for name in ("src", "conf"):
         shutil.copytree(REPO / name, src / name, ignore=ignore)
     venv = tmp_path / "venv"

@@ -1,5 +1,6 @@
-# Preprocessing defaults (mirror of mammoth.data.preprocess.PreprocessConfig; `mammoth-data preprocess
-# --config my.yaml` overrides any subset). Not a datamodule: used by the mammoth-data CLI.
+# Preprocessing defaults: the values of mammoth.data.preprocess.PreprocessConfig, merged onto that dataclass
+# as a structured schema (unknown keys / wrong types refused; tests/data/test_preprocess_schema.py keeps them
+# equal). `mammoth-data preprocess --config my.yaml` overrides any subset. Not a datamodule: used by mammoth-data.
 rate_hz: 4.0                 # dataset sample rate (NoMaD/paper)
 image_tolerance_s: 0.1       # nearest camera frame must be this close to the sample time, else unavailable
 lidar_tolerance_s: 0.1

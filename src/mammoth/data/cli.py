@@ -94,12 +94,23 @@ def _recover(args: argparse.Namespace) -> int:
 
 
 def _load_preprocess_config(path: str | None, overrides: dict) -> PreprocessConfig:
-    data: dict = {}
-    for p in (DEFAULT_PREPROCESS_YAML, Path(path) if path else None):
-        if p is not None and p.is_file():
-            data.update(yaml.safe_load(p.read_text()) or {})
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return PreprocessConfig.from_dict(data)
+    """Defaults YAML, then ``--config``, then CLI flags, each merged onto the :class:`PreprocessConfig` schema
+    (``OmegaConf.structured``): an unknown key or a wrongly typed value fails naming the file and the key,
+    and the YAML cannot grow keys the dataclass lacks (tests/data/test_preprocess_schema.py keeps the
+    defaults equal)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    merged = OmegaConf.structured(PreprocessConfig)
+    layers = [(str(p), OmegaConf.load(p)) for p in (DEFAULT_PREPROCESS_YAML, Path(path) if path else None)
+              if p is not None and p.is_file()]
+    layers.append(("command-line flags", OmegaConf.create({k: v for k, v in overrides.items() if v is not None})))
+    for where, layer in layers:
+        try:
+            merged = OmegaConf.merge(merged, layer)
+        except OmegaConfBaseException as err:
+            raise PreprocessError(f"{where}: {err}") from None
+    return PreprocessConfig.from_dict(OmegaConf.to_container(merged, resolve=True))
 
 
 def _preprocess(args: argparse.Namespace) -> int:

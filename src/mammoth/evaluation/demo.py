@@ -10,6 +10,7 @@ reuse everything already finished.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import time
@@ -18,7 +19,11 @@ from pathlib import Path
 from mammoth.evaluation.tables import TableSpec, run_table, table_specs
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``mammoth-demo`` / ``make demo`` (``--help`` answers without starting any work)."""
+    parser = argparse.ArgumentParser(prog="mammoth-demo", description=__doc__.split("\n\n")[0],
+                                     epilog="MAMMOTH_ROOT sets the project root (default: the current folder).")
+    parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     root = Path(os.environ.get("MAMMOTH_ROOT", ".")).resolve()
     t0 = time.perf_counter()
