@@ -15,9 +15,14 @@
    experts of hidden 1024, top-4): ``SparseMoE._experts_sparse`` vs ``experts_dense_reference`` (same
    routing), forward and forward+backward, measured alternately.
 3. Heuristic on vs off: the cached step of two policies that differ only in ``heuristic``, alternately.
-4. Training step (forward, backward, AdamW, EMA) samples/s at ``--train-batch`` (batch 100 on 2 CPU cores
-   takes minutes per step, so the default is smaller; the figure is per sample) and peak memory, projected
-   onto the paper's schedule: 20 epochs of 9 h of data at 4 Hz.
+4. Training step (forward, backward, AdamW, EMA; issue 13) samples/s at ``--train-batch`` for
+   ``experiment=mammoth`` at ``--train-points`` (48,000) and ``--train-small-points`` (the CPU recipe's 6,000)
+   and ``experiment=nomad``, each in fp32 (``32-true``) and ``bf16-mixed``, plus the plain path the issue
+   started from (decorated pillar net, per-parameter AdamW), all interleaved in one run; wall and process-CPU
+   time per step, FLOPs per sample against this machine's matmul rate of that precision, and projections:
+   the paper's schedule (20 epochs of 9 h of data at 4 Hz) and the CPU recipe (``--recipe-batch`` x
+   ``--recipe-steps``, conf/scale/cpu.yaml). Batch 100 on 2 CPU cores takes about a minute per step, so the
+   CPU default is batch 8; the GPU script runs batch 100.
 Plus the floor: FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one cached policy step and one
 training step next to the measured time and this machine's measured fp32/bf16 matmul rate.
 
@@ -401,6 +406,57 @@ def bench_moe(repeats: int, results: dict, batch: int = 100) -> None:
     progress("moe done")
 
 
+def bench_experts(repeats: int, results: dict) -> None:
+    """Issue 14: the cost of one robot step as the expert pool grows (Table IV's 8 / 16 / 32 experts).
+
+    The MoE layer at one step's 18 tokens (72 (token, expert) pairs): the dispatch the runtime uses (gathered
+    per expert, traced as in the export) against the padded batch it replaced, with the rows each computes;
+    then the whole cached MAMMOTH step (deployed backend) per expert count, interleaved."""
+    from mammoth.models.fusion.moe import SparseMoE
+    from mammoth.navigation.export import StaticMoE
+
+    class _Layer(torch.nn.Module):  # routing + experts, what the export traces per fusion layer
+        def __init__(self, moe, padded: bool) -> None:
+            super().__init__()
+            self.moe, self.padded = moe, padded
+
+        def forward(self, x, rid):
+            idx, gates, _, _ = self.moe.route(x, rid)
+            return (self.moe._experts_padded if self.padded else self.moe._experts_sparse)(x, idx, gates)
+
+    out: dict[str, Any] = {}
+    x1, r1 = torch.randn(18, 256, device=DEVICE), torch.randint(0, 5, (18,), device=DEVICE)
+    layer_fns, steps = {}, {}
+    backend = ["inference.backend=traced"] if DEVICE.type == "cpu" else []
+    for e in (8, 16, 32):
+        torch.manual_seed(e)
+        moe = SparseMoE(256, e, 4, 1024, num_routers=5).eval().to(DEVICE)
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            idx, _, _, _ = moe.route(x1, r1)
+            largest = int(torch.bincount(idx.reshape(-1), minlength=e).max())
+            out[f"experts_{e}"] = {"pairs": idx.numel(), "rows_gathered": idx.numel(), "rows_padded": e * largest}
+            layer_fns[f"layer_{e}_gathered_traced"] = torch.jit.trace(_Layer(moe, False), (x1, r1))
+            layer_fns[f"layer_{e}_padded_traced"] = torch.jit.trace(_Layer(moe, True), (x1, r1))
+            layer_fns[f"layer_{e}_export_static_moe"] = StaticMoE(moe)
+        policy, _ = make_policy([f"model.fusion.num_experts={e}"])
+        steps[f"step_{e}"] = StepRunner(policy, backend)
+    with torch.inference_mode():
+        t = interleave({k: (lambda f=f: f(x1, r1)) for k, f in layer_fns.items()}, repeats, warmup=3)
+        for run in steps.values():
+            run()
+        ts = interleave(steps, repeats, warmup=2)
+    for e in (8, 16, 32):
+        r = out[f"experts_{e}"]
+        r["layer_gathered_traced"] = stats(t[f"layer_{e}_gathered_traced"])
+        r["layer_padded_traced"] = stats(t[f"layer_{e}_padded_traced"])
+        r["layer_eager_static_moe"] = stats(t[f"layer_{e}_export_static_moe"])
+        r["mammoth_cached_step"] = stats(ts[f"step_{e}"])
+    out["step_backend"] = backend[0] if backend else "eager"
+    results["experts"] = out
+    progress("experts done")
+
+
 # ------------------------------------------------------------------------------------------ 3. heuristic
 def bench_heuristic(repeats: int, results: dict) -> None:
     on, _ = make_policy(["heuristic=on"], seed=0)
@@ -419,47 +475,136 @@ def bench_heuristic(repeats: int, results: dict) -> None:
 
 
 # ------------------------------------------------------------------------------------------ 4. training
-def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS) -> None:
+PAPER_SCHEDULE_SAMPLES = 20 * 9 * 3600 * 4  # 20 epochs x 9 h of data at 4 Hz (129,600 samples/epoch)
+#: Training samples/s of the issue-13 baseline (2026-12-14, same 2-core machine kind, batch 8, fp32).
+TRAINING_BEFORE = {"mammoth_48k": 2.09, "nomad": 12.15, "authors_nomad": 9.85}
+
+
+def training_step_fn(experiment: str, batch: int, points: int, precision: str, seed: int = 0,
+                     overrides: list[str] | None = None) -> tuple[Callable[[], Any], Callable[[int], int]]:
+    """One training step (forward, backward, AdamW as configured, EMA) of ``experiment`` on a fixed
+    synthetic batch, and a FLOP counter of the same step at a given batch size (FLOPs are linear in it).
+
+    ``precision`` is Lightning's name: ``32-true`` or ``bf16-mixed`` (autocast of the forward, as its
+    MixedPrecision plugin does; the optimizer and weights stay fp32)."""
     from mammoth.data.dataset import collate
     from mammoth.data.synthetic import SyntheticNavigationDataset
-    from mammoth.training.module import MammothModule
+    from mammoth.training.module import MammothModule, build_adamw
 
-    torch.manual_seed(0)
-    cfg = compose_config([])
+    if precision not in ("32-true", "bf16-mixed"):
+        raise ValueError(f"precision {precision!r}: expected 32-true or bf16-mixed")
+    torch.manual_seed(seed)
+    cfg = compose_config(([] if experiment == "mammoth" else [f"experiment={experiment}"]) + list(overrides or []))
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train().to(DEVICE)
-    ds = SyntheticNavigationDataset(batch, 4, 8, seed=0, points_per_scan=points)
-    data = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(batch)]).items()}
-    opt = torch.optim.AdamW(module.policy.parameters(), lr=1e-4)
+    opt = build_adamw(module.policy.parameters(), cfg.optim)
+    ds = SyntheticNavigationDataset(batch, 4, 8, seed=seed, points_per_scan=points)
+    full = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(batch)]).items()}
+    current = {"data": full}
 
-    def step():
-        loss = module.losses(data)["loss"]
+    def step() -> None:
+        with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
+            loss = module.losses(current["data"])["loss"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         if module.ema is not None:
             module.ema.update(module.policy)
 
+    def flops(n: int) -> int:
+        current["data"] = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(n)]).items()}
+        try:
+            return count_flops(step)
+        finally:
+            current["data"] = full
+
+    return step, flops
+
+
+def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS, small_points: int = 6000,
+                   precisions: tuple[str, ...] = ("32-true", "bf16-mixed"), before: bool = True,
+                   recipe: tuple[int, int] = (16, 1500)) -> None:
+    """Training samples/s of MAMMOTH (at ``points`` and ``small_points`` per scan) and NoMaD, fp32 and
+    bf16-mixed, side by side (interleaved blocks), with wall and process-CPU time per step, FLOPs per sample
+    against the measured matmul rate of the precision, and projections onto the paper's schedule and the CPU
+    recipe (``recipe`` = (batch, optimizer steps) of conf/scale/cpu.yaml, run at ``small_points``)."""
+    runs: dict[str, tuple[str, int, str, list[str]]] = {}
+    for prec in precisions:
+        tag = "fp32" if prec == "32-true" else "bf16"
+        runs[f"mammoth_{points // 1000}k_{tag}"] = ("mammoth", points, prec, [])
+        runs[f"mammoth_{small_points // 1000}k_{tag}"] = ("mammoth", small_points, prec, [])
+        runs[f"nomad_{tag}"] = ("nomad", points, prec, [])
+    if before:  # the plain path this issue started from: decorated pillar net, per-parameter AdamW loop
+        runs[f"mammoth_{points // 1000}k_fp32_before"] = ("mammoth", points, "32-true",
+                                                          ["model.encoders.lidar.train_pillars=decorated",
+                                                           "optim.implementation=for_loop"])
+    fns, counters = {}, {}
+    for name, (exp, pts, prec, ov) in runs.items():
+        fns[name], counters[name] = training_step_fn(exp, batch, pts, prec, overrides=ov)
+    progress(f"training: {len(fns)} configurations built")
     gc.collect()
     reset_peak_rss()
-    step()  # warm-up (oneDNN primitives, optimizer state)
-    ts = [timed(step) for _ in range(repeats)]
-    s = stats(ts)
-    sps = batch / (s["median_ms"] / 1e3)
-    samples = 9 * 3600 * 4 * 20
-    # FLOPs are linear in the batch: count a 2-sample step (the counting itself is slow) and scale
-    small = {k: v for k, v in collate([ds[i] for i in range(2)]).items()}
-    small = {k: v.to(DEVICE) for k, v in small.items()}
-    full = data
-    data = small
-    flops = count_flops(step) * batch / 2
-    data = full
-    results["training"] = {
-        "batch": batch, "points_per_scan": points, **s, "samples_per_s": round(sps, 2), "peak_rss_mb": peak_rss_mb(),
-        "peak_gpu_mb": peak_gpu_mb(),
-        "gflop_per_step": round(flops / 1e9, 1),
-        "projection_paper_schedule": {"samples": samples, "hours": round(samples / sps / 3600, 1),
-                                      "note": "20 epochs x 9 h of data at 4 Hz (129,600 samples/epoch), this device"},
-    }
+    cpu_times: dict[str, list[float]] = {k: [] for k in fns}
+
+    def with_cpu(name: str) -> Callable[[], None]:
+        def run() -> None:
+            c = time.process_time()
+            fns[name]()
+            cpu_times[name].append(time.process_time() - c)
+        return run
+
+    times = interleave({k: with_cpu(k) for k in fns}, repeats, warmup=1)
+    progress("training: timed")
+    rates = results.get("matmul_gflops", {})
+    out: dict[str, Any] = {"batch": batch, "points_per_scan": points, "small_points_per_scan": small_points,
+                           "peak_rss_mb_all_configs": peak_rss_mb(), "peak_gpu_mb_all_configs": peak_gpu_mb()}
+    gflop_cache: dict[tuple[str, int], float] = {}
+    for name, (exp, pts, prec, ov) in runs.items():
+        s = stats(times[name])
+        sps = batch / (s["median_ms"] / 1e3)
+        key = (exp if exp == "nomad" else f"{exp}_{pts}", len(ov))
+        if key not in gflop_cache:  # FLOPs do not depend on the precision; count a 2-sample step and scale
+            gflop_cache[key] = counters[name](2) / 2 / 1e9
+        gps = gflop_cache[key]
+        cpu_ms = statistics.median(cpu_times[name][-len(times[name]):]) * 1e3
+        rate = rates.get("bf16" if prec == "bf16-mixed" else "fp32")
+        r = {"experiment": exp, "points_per_scan": pts, "precision": prec, "overrides": ov, **s,
+             "samples_per_s": round(sps, 2), "process_cpu_ms_median": round(cpu_ms, 1),
+             "gflop_per_sample": round(gps, 2), "achieved_gflops": round(gps * sps, 1),
+             "fraction_of_matmul_peak": round(gps * sps / rate, 3) if rate else None,
+             "projection_paper_schedule_h": round(PAPER_SCHEDULE_SAMPLES / sps / 3600, 1)}
+        if exp == "mammoth" and pts == small_points and not ov:
+            r["projection_cpu_recipe_min"] = round(recipe[0] * recipe[1] / sps / 60, 1)
+        out[name] = r
+    out["projection_note"] = (f"paper: {PAPER_SCHEDULE_SAMPLES:,} samples (20 epochs x 9 h at 4 Hz, batch 100) at "
+                              f"this batch-{batch} rate on this device; CPU recipe: {recipe[0]} x {recipe[1]} "
+                              f"samples (conf/scale/cpu.yaml) at {small_points} points")
+    b = f"mammoth_{points // 1000}k_fp32_before"
+    if b in out:
+        out["speedup_vs_before"] = {k: round(v["samples_per_s"] / out[b]["samples_per_s"], 2)
+                                    for k, v in out.items() if isinstance(v, dict) and "samples_per_s" in v
+                                    and v["experiment"] == "mammoth" and v["points_per_scan"] == points}
+    results["training"] = out
+    progress("training done")
+
+
+def bench_train_loop(batch: int, steps: int, precision: str, points: int, results: dict) -> None:
+    """``steps`` consecutive training steps of MAMMOTH (the GPU check: batch 100, bf16-mixed): samples/s over
+    the steps after the first 5% (compile/allocator warm-up), peak memory, loss at the start and the end."""
+    step, _ = training_step_fn("mammoth", batch, points, precision)
+    gc.collect()
+    reset_peak_rss()
+    ts = []
+    for _ in range(steps):
+        ts.append(timed(step))
+    warm = max(1, steps // 20)
+    steady = ts[warm:] or ts
+    sps = batch * len(steady) / sum(steady)
+    results["train_loop"] = {"batch": batch, "steps": steps, "precision": precision, "points_per_scan": points,
+                             "samples_per_s": round(sps, 2), "first_step_s": round(ts[0], 2),
+                             "median_step_ms": stats(steady)["median_ms"], "peak_gpu_mb": peak_gpu_mb(),
+                             "peak_rss_mb": peak_rss_mb(),
+                             "projection_paper_schedule_h": round(PAPER_SCHEDULE_SAMPLES / sps / 3600, 2)}
+    progress(f"train loop: {steps} steps at batch {batch}, {sps:.1f} samples/s")
 
 
 # ------------------------------------------------------------------------------------------ report
@@ -492,13 +637,47 @@ def goals(results: dict) -> list[dict]:
     if m:
         add("MoE sparse vs dense speed-up, forward", m["speedup_fwd"], ">= 3x", m["speedup_fwd"] >= 3)
         add("MoE sparse vs dense speed-up, forward+backward", m["speedup_fwd_bwd"], ">= 3x", m["speedup_fwd_bwd"] >= 3)
+    ex = results.get("experts", {})
+    for e in (8, 16, 32):
+        r = ex.get(f"experts_{e}")
+        if r:
+            add(f"MAMMOTH step, caches on, {e} experts ({ex['step_backend']}), median ms",
+                r["mammoth_cached_step"]["median_ms"], "(report)", True)
+            add(f"  MoE layer at 18 tokens, {e} experts: gathered {r['rows_gathered']} rows vs padded "
+                f"{r['rows_padded']}, median ms", f"{r['layer_gathered_traced']['median_ms']} vs "
+                f"{r['layer_padded_traced']['median_ms']}", "(report)", True)
     h = results.get("heuristic", {})
     if h:
         add("heuristic on vs off, relative difference (paired median of ratios)", h["paired_relative_difference"],
             "< 5%", h["paired_relative_difference"] < 0.05)
     tr = results.get("training", {})
+    loop = results.get("train_loop")
+    if loop:
+        add(f"training loop samples/s, MAMMOTH batch {loop['batch']} {loop['precision']}, {loop['steps']} steps",
+            loop["samples_per_s"], "(report)", True)
+        add("  its peak GPU memory MB", loop["peak_gpu_mb"], "(report)", True)
     if tr:
-        add(f"training samples/s (batch {tr['batch']})", tr["samples_per_s"], "(report)", True)
+        k = tr["points_per_scan"] // 1000
+        cfgs = {n: v for n, v in tr.items() if isinstance(v, dict) and "samples_per_s" in v}
+        best48 = max((v["samples_per_s"] for n, v in cfgs.items() if n.startswith(f"mammoth_{k}k_")
+                      and not v["overrides"]), default=None)
+        for n, v in cfgs.items():
+            add(f"training samples/s, {n} (batch {tr['batch']})", v["samples_per_s"], "(report)", True)
+        if best48 is not None:
+            add(f"training samples/s, MAMMOTH {k}k points, best precision (batch {tr['batch']})", best48,
+                f">= 10 (was {TRAINING_BEFORE['mammoth_48k']})", best48 >= 10)
+        nomad = cfgs.get("nomad_fp32")
+        if nomad:
+            add("training samples/s, NoMaD config fp32", nomad["samples_per_s"],
+                f">= {TRAINING_BEFORE['nomad']} (before)", nomad["samples_per_s"] >= TRAINING_BEFORE["nomad"])
+        for n, v in cfgs.items():
+            if "projection_cpu_recipe_min" in v:
+                add(f"CPU recipe projected training wall time, {n} (min)", v["projection_cpu_recipe_min"],
+                    "(report)", True)
+        best = max(cfgs.values(), key=lambda v: v["samples_per_s"] if v["experiment"] == "mammoth"
+                   and v["points_per_scan"] == tr["points_per_scan"] else -1)
+        add(f"paper schedule projected on this device, {best['precision']} (h)", best["projection_paper_schedule_h"],
+            "(report)", True)
     return rows
 
 
@@ -513,9 +692,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--train-batch", type=int, default=8)
+    ap.add_argument("--train-points", type=int, default=POINTS, help="LiDAR points per scan (paper: 48,000)")
+    ap.add_argument("--train-small-points", type=int, default=6000,
+                    help="the reduced point count measured beside it (conf/scale/cpu.yaml: 6,000)")
+    ap.add_argument("--train-precisions", default="32-true,bf16-mixed")
+    ap.add_argument("--no-train-before", action="store_true", help="skip the pre-issue-13 reference configuration")
+    ap.add_argument("--train-steps", type=int, default=300, help="steps of --only trainloop (the GPU check)")
+    ap.add_argument("--recipe-batch", type=int, default=16, help="CPU recipe batch (conf/scale/cpu.yaml)")
+    ap.add_argument("--recipe-steps", type=int, default=1500, help="CPU recipe optimizer steps (conf/scale/cpu.yaml)")
     ap.add_argument("--train-repeats", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
-    ap.add_argument("--only", default="step,moe,heuristic,training,floor")
+    ap.add_argument("--only", default="step,moe,experts,heuristic,training,floor")
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
     ap.add_argument("--device", default="cpu", help="cpu or cuda (the GPU script)")
     args = ap.parse_args(argv)
@@ -538,10 +725,17 @@ def main(argv: list[str] | None = None) -> int:
         bench_policy_step(reps, results)
     if "moe" in only:
         bench_moe(reps, results)
+    if "experts" in only:
+        bench_experts(reps, results)
     if "heuristic" in only:
         bench_heuristic(reps, results)
     if "training" in only:
-        bench_training(args.train_batch, 2 if args.quick else args.train_repeats, results)
+        bench_training(args.train_batch, 2 if args.quick else args.train_repeats, results, points=args.train_points,
+                       small_points=args.train_small_points, precisions=tuple(args.train_precisions.split(",")),
+                       before=not args.no_train_before, recipe=(args.recipe_batch, args.recipe_steps))
+    if "trainloop" in only:
+        bench_train_loop(args.train_batch, args.train_steps, args.train_precisions.split(",")[-1], args.train_points,
+                         results)
     if "floor" in only and "matmul_gflops" in results:
         rate = results["matmul_gflops"]["fp32"]
         floor = {}
@@ -551,10 +745,11 @@ def main(argv: list[str] | None = None) -> int:
                                     "floor_ms_at_fp32_matmul_rate": round(p["gflop"] / rate * 1e3, 2),
                                     "fraction_of_peak": round(p["gflop"] / rate * 1e3 / p["median_ms"], 3)}
         if "training" in results:
-            t = results["training"]
-            floor["training_step"] = {"gflop": t["gflop_per_step"], "measured_ms": t["median_ms"],
-                                      "floor_ms_at_fp32_matmul_rate": round(t["gflop_per_step"] / rate * 1e3, 1),
-                                      "fraction_of_peak": round(t["gflop_per_step"] / rate * 1e3 / t["median_ms"], 3)}
+            for name, t in results["training"].items():
+                if isinstance(t, dict) and "gflop_per_sample" in t:
+                    floor[f"training_step_{name}"] = {"gflop_per_sample": t["gflop_per_sample"],
+                                                      "achieved_gflops": t["achieved_gflops"],
+                                                      "fraction_of_matmul_peak": t["fraction_of_matmul_peak"]}
         results["floor"] = floor
     results["machine"]["load1_end"] = load1()
     results["wall_s"] = round(time.perf_counter() - t0, 1)

@@ -30,7 +30,8 @@ def collect() -> list[dict]:
     rows: list[dict] = []
     pol = json.loads((RESULTS / "policy.json").read_text()) if (RESULTS / "policy.json").is_file() else {}
     rows += pol.get("goals", [])
-    train_sps = next((r["value"] for r in pol.get("goals", []) if r["figure"].startswith("training samples/s")), None)
+    train_rows = [r for r in pol.get("goals", []) if r["figure"].startswith("training samples/s, MAMMOTH")]
+    train_sps = train_rows[0]["value"] if train_rows else None  # the 48k-point figure at its best precision
     if (RESULTS / "data.json").is_file():
         d = json.loads((RESULTS / "data.json").read_text())
         rows.append(_row("preprocessing, x real time (RGB+LiDAR 10 Hz, 48k points, IMU 200 Hz)",
