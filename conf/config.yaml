@@ -54,6 +54,7 @@ optim:
   lr: 1.0e-4                 # paper
   weight_decay: 0.01
   betas: [0.9, 0.999]
+  implementation: fused      # AdamW: fused | foreach | for_loop (same update to fp32 rounding; fused is fewest kernels)
   warmup_fraction: 0.05      # linear warm-up over this share of all steps, then cosine decay
   min_lr_ratio: 0.0
 

@@ -2,7 +2,7 @@ _target_: lightning.Trainer
 accelerator: cpu
 devices: 1
 max_epochs: 20               # paper
-precision: 32-true
+precision: 32-true          # exact; bf16-mixed = bf16 autocast on AMX cores (pillars, BatchNorm stats, optimizer stay fp32)
 gradient_clip_val: 1.0
 log_every_n_steps: 10
 deterministic: ${deterministic}

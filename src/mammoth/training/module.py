@@ -209,8 +209,7 @@ class MammothModule(L.LightningModule):
     # -------------------------------------------------------------------------------------- optimiser
     def configure_optimizers(self):
         cfg = self.hparams.optim
-        opt = torch.optim.AdamW(self.policy.parameters(), lr=float(cfg["lr"]), weight_decay=float(cfg["weight_decay"]),
-                                betas=tuple(cfg["betas"]))
+        opt = build_adamw(self.policy.parameters(), cfg)
         total = self._total_steps()
         warmup = int(float(cfg["warmup_fraction"]) * total)
         floor = float(cfg["min_lr_ratio"])
@@ -260,6 +259,25 @@ class MammothModule(L.LightningModule):
             log.warning("init_from=%s: ignoring %d unexpected keys, e.g. %s", path, len(unexpected), unexpected[:3])
         if self.ema is not None:
             self.ema.shadow.load_state_dict(self.policy.state_dict())
+
+
+#: ``optim.implementation``: AdamW's per-parameter loop, its multi-tensor (foreach) form, or its fused kernel.
+ADAMW_IMPLEMENTATIONS = ("for_loop", "foreach", "fused")
+
+
+def build_adamw(params: Any, optim: Mapping[str, Any]) -> torch.optim.AdamW:
+    """AdamW from the ``optim`` config (``lr``, ``weight_decay``, ``betas``, ``implementation``).
+
+    The three implementations compute the same update (equal to float32 rounding, tested); ``fused`` and
+    ``foreach`` run it in a few kernels over all parameters instead of ~10 small ops per parameter tensor
+    (this policy has ~300), which is dispatch overhead on CPU. A missing key means ``for_loop`` (old configs).
+    """
+    impl = str(optim.get("implementation", "for_loop"))
+    if impl not in ADAMW_IMPLEMENTATIONS:
+        raise ValueError(f"optim.implementation={impl!r}; expected one of {ADAMW_IMPLEMENTATIONS}")
+    kw: dict[str, bool] = {"fused": True} if impl == "fused" else {"foreach": impl == "foreach"}
+    return torch.optim.AdamW(params, lr=float(optim["lr"]), weight_decay=float(optim["weight_decay"]),
+                             betas=tuple(optim["betas"]), **kw)
 
 
 def load_eval_policy(checkpoint: str | Path, device: str = "cpu") -> MammothPolicy:
