@@ -1,5 +1,7 @@
 """Sparse MoE maths: sparse dispatch equals the dense reference, gating, noise and the balance loss."""
 
+import warnings
+
 import pytest
 import torch
 from hypothesis import given, settings, strategies as st
@@ -27,7 +29,8 @@ def test_sparse_equals_dense_reference(tokens, experts, k_frac, gating, routers)
     rid = torch.randint(0, routers, (tokens,))
     idx, gates, _, _ = moe.route(x, rid)
     dense = moe.experts_dense_reference(x, idx, gates)
-    # both dispatch forms (padded batched matmul for few pairs, per-expert segments for many)
+    # both dispatch forms (gathered per expert for few pairs, split segments for many) and the padded comparison
+    assert (moe._experts_gathered(x, idx, gates) - dense).abs().max() < 1e-5
     assert (moe._experts_padded(x, idx, gates) - dense).abs().max() < 1e-5
     assert (moe._experts_segments(x, idx, gates) - dense).abs().max() < 1e-5
     sparse = moe._experts_sparse(x, idx, gates)
@@ -39,11 +42,11 @@ def test_dispatch_switches_to_segments_at_the_configured_size():
     moe = make().eval()
     calls = []
     moe._experts_segments = lambda *a: calls.append("segments") or SparseMoE._experts_segments(moe, *a)
-    moe._experts_padded = lambda *a: calls.append("padded") or SparseMoE._experts_padded(moe, *a)
+    moe._experts_gathered = lambda *a: calls.append("gathered") or SparseMoE._experts_gathered(moe, *a)
     for tokens in (moe.segment_min_pairs // moe.top_k - 1, moe.segment_min_pairs // moe.top_k):
         x = torch.randn(tokens, 32)
         moe(x, torch.zeros(tokens, dtype=torch.long))
-    assert calls == ["padded", "segments"]
+    assert calls == ["gathered", "segments"]
 
 
 def test_gates_are_softmax_over_kept_k_and_laplace_logits_are_negative_distances():
@@ -102,19 +105,21 @@ def test_top_k_above_experts_is_rejected():
         SparseMoE(8, num_experts=4, top_k=5)
 
 
-def test_segment_and_padded_forms_have_the_same_gradients():
-    """Training at the paper's batch takes the segment path: its backward must match the padded form's."""
+def test_segment_gathered_and_padded_forms_have_the_same_gradients():
+    """Training at the paper's batch takes the segment path, small batches the gathered one: their backward
+    must match the padded form's."""
     moe = make().train()
     x = torch.randn(300, 32)
     idx, gates, _, _ = moe.route(x, torch.randint(0, 5, (300,)))
     grads = []
-    for form in (moe._experts_segments, moe._experts_padded):
+    for form in (moe._experts_segments, moe._experts_gathered, moe._experts_padded):
         moe.zero_grad(set_to_none=True)
         xg, gg = x.clone().requires_grad_(True), gates.detach().clone().requires_grad_(True)
         form(xg, idx, gg).pow(2).sum().backward()
         grads.append([xg.grad, gg.grad, moe.w1.grad, moe.b1.grad, moe.w2.grad, moe.b2.grad])
-    for a, b in zip(*grads):
-        assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+    for ref in grads[1:]:
+        for a, b in zip(grads[0], ref):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
 
 
 def _gate_stats(moe: SparseMoE, tokens: int = 2000) -> tuple[float, float]:
@@ -149,3 +154,46 @@ def test_softmax_and_laplace_gating_start_with_the_same_gate_entropy():
     assert 0.3 < lap[1] < 0.5  # soft at the start: far from one-hot (top-k = 4 -> 0.25 is uniform)
     shared = _gate_stats(_paper_moe(["experiment=ablation/softmax_gating", "model.fusion.router_init=shared"]))
     assert shared[1] > 0.85  # the confounded old setting, still available by name
+
+
+class _Experts(torch.nn.Module):
+    """What the export traces: the expert computation alone, routing given."""
+
+    def __init__(self, moe: SparseMoE) -> None:
+        super().__init__()
+        self.moe = moe
+
+    def forward(self, x, idx, gates):
+        return self.moe._experts_sparse(x, idx, gates)
+
+
+def _flops(fn) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        fn()
+    return counter.get_total_flops()
+
+
+@pytest.mark.parametrize("experts", [8, 16, 32])
+def test_inference_cost_follows_the_chosen_pairs_eager_and_traced(experts):
+    """One robot step (18 tokens, top-4 = 72 pairs) costs the 72 pairs' matmuls whatever the expert count, also
+    in the traced export; the padded batch computed experts x largest group rows (151 at 16, 229 at 32)."""
+    dim, hidden, tokens = 64, 128, 18
+    torch.manual_seed(experts)
+    moe = SparseMoE(dim, experts, 4, hidden, num_routers=5).eval()
+    x = torch.nn.functional.layer_norm(torch.randn(tokens, dim), (dim,))
+    idx, gates, _, _ = moe.route(x, torch.randint(0, 5, (tokens,)))
+    assert idx.numel() < moe.segment_min_pairs
+    pair_flops = 2 * idx.numel() * (dim * hidden + hidden * dim)
+    assert _flops(lambda: moe._experts_sparse(x, idx, gates)) == pair_flops
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        traced = torch.jit.trace(_Experts(moe), (x, idx, gates))
+    assert _flops(lambda: traced(x, idx, gates)) == pair_flops
+    # the trace sizes each expert's group at run time: other tokens, other routing, still exact and pair-priced
+    x2 = torch.nn.functional.layer_norm(torch.randn(30, dim), (dim,))
+    idx2, gates2, _, _ = moe.route(x2, torch.randint(0, 5, (30,)))
+    with torch.no_grad():
+        assert (traced(x2, idx2, gates2) - moe.experts_dense_reference(x2, idx2, gates2)).abs().max() < 1e-5
+    assert _flops(lambda: traced(x2, idx2, gates2)) == 2 * idx2.numel() * 2 * dim * hidden

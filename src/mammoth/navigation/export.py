@@ -9,10 +9,10 @@ explicit noise -> trajectories, costs, chosen index; the head in its exact dense
 plugs into the :class:`~mammoth.navigation.navigator.Navigator`, so a robot needs torch and this package
 only. ``mixed_bf16`` (opt-in, not exact) traces the LiDAR BEV backbone and the MoE experts in bf16.
 
-Tracing bakes Python integers into the graph. The only data-dependent integer on the policy's path is the
-MoE's padded capacity, which ``SparseMoE._experts_sparse`` takes as the length of a tensor so that the
-trace sizes it at run time (tested: a trace evaluated on tokens routed differently from its example
-input equals the eager fusion). ``fuse`` is traced from :class:`StaticFusion`, the fusion without the
+Tracing bakes Python integers into the graph. The only data-dependent sizes on the policy's path are the
+MoE's per-expert groups, which ``SparseMoE._experts_sparse`` gathers with ``nonzero`` under a trace, so that
+the trace sizes them at run time and computes only the chosen (token, expert) pairs (tested: a trace
+evaluated on tokens routed differently from its example input equals the eager fusion). ``fuse`` is traced from :class:`StaticFusion`, the fusion without the
 training-only routing statistics; everything else is traced from the policy's own modules.
 The round trip is tested: same context and noise -> same trajectories (1e-4 m) as ``policy.predict``.
 """
@@ -60,7 +60,7 @@ class StaticMoE(nn.Module):
         if not self.bf16:
             return moe._experts_sparse(x, topk_idx, gates)
         weights = (self.w1_bf16, self.b1_bf16, self.w2_bf16, self.b2_bf16)
-        return moe._experts_padded(x, topk_idx, gates, weights=weights)
+        return moe._experts_gathered(x, topk_idx, gates, weights=weights)
 
 
 class StaticFusion(nn.Module):

@@ -9,8 +9,9 @@ Known traps of public copies that this module avoids, each covered by a test:
 * routers start from random (not zero) weights, so experts are not tied at initialisation;
 * softmax and Laplace routers start with the same gate entropy (``router_init="matched"``), so the
   softmax-gating ablation compares gatings, not a near-hard top-1 router with a soft one;
-* only the chosen experts compute for a token (sorted segments, or sort-and-pad under a trace), never
-  compute-all-then-mask.
+* only the chosen experts compute for a token, and only for the chosen (token, expert) pairs: sorted
+  segments for many pairs, one gathered segment per expert for few pairs and under a trace; never
+  compute-all-then-mask, and no padding of every expert to the largest group.
 """
 
 from __future__ import annotations
@@ -104,9 +105,9 @@ class SparseMoE(nn.Module):
         router_init_std: std of the random router initialisation (the Laplace centres').
         router_init: ``"matched"``: softmax projections scaled to start with the Laplace gate entropy;
             ``"shared"``: ``router_init_std`` for both gatings (see :class:`Router`).
-        segment_min_pairs: (token, expert) pairs from which per-expert segments replace the padded batched
-            matmul (CPU crossover measured between 720 and 1440 pairs: 18 tokens padded 2x faster, 1800
-            tokens segments 1.2x faster).
+        segment_min_pairs: (token, expert) pairs from which the split segments (one host sync for the sizes)
+            replace the gathered ones (one ``nonzero`` per expert, traceable); both compute exactly the chosen
+            pairs' rows.
     """
 
     def __init__(
@@ -175,11 +176,35 @@ class SparseMoE(nn.Module):
 
     # ----------------------------------------------------------------------------------------- experts
     def _experts_sparse(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
-        """Only the chosen experts compute: per-expert segments for many tokens, the padded batched matmul for few
-        tokens (one robot step) and under a trace (segment sizes would be baked into the graph)."""
+        """Only the chosen (token, expert) pairs compute: split segments for many pairs, gathered segments for
+        few pairs (one robot step) and under a trace (split sizes would be baked into the graph)."""
         if torch.jit.is_tracing() or topk_idx.numel() < self.segment_min_pairs:
-            return self._experts_padded(x, topk_idx, gates)
+            return self._experts_gathered(x, topk_idx, gates)
         return self._experts_segments(x, topk_idx, gates)
+
+    def _experts_gathered(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor,
+                          weights: tuple[torch.Tensor, ...] | None = None) -> torch.Tensor:
+        """Per expert, gather the tokens that chose it (``nonzero``: a run-time size, so a trace stays exact for
+        any routing) and run its two matmuls on exactly those rows: cost follows the chosen pairs, an expert
+        nobody chose costs a few empty kernel calls and no weight reads.
+
+        ``weights``: ``(w1, b1, w2, b2)`` to use instead of the parameters (the runtime's bf16 copies); the
+        matmuls then run in their dtype and the per-token sum of the gated expert outputs stays in ``x``'s.
+        """
+        w1, b1, w2, b2 = weights if weights is not None else (self.w1, self.b1, self.w2, self.b2)
+        k = topk_idx.shape[1]
+        flat_expert = topk_idx.reshape(-1)
+        token = torch.div(torch.arange(flat_expert.numel(), device=x.device), k, rounding_mode="floor")
+        flat_gate = gates.reshape(-1)
+        xw = x.to(w1.dtype)
+        out = x.new_zeros(x.shape)
+        for e in range(self.num_experts):
+            pair = (flat_expert == e).nonzero().squeeze(1)
+            tok = token.index_select(0, pair)
+            h = nn.functional.gelu(torch.addmm(b1[e], xw.index_select(0, tok), w1[e]))
+            y = torch.addmm(b2[e], h, w2[e]).to(x.dtype) * flat_gate.index_select(0, pair).unsqueeze(1).to(x.dtype)
+            out = out.index_add(0, tok, y)
+        return out
 
     def _experts_segments(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor) -> torch.Tensor:
         """Sort (token, expert) pairs by expert once, then one matmul pair per expert on its contiguous segment:
@@ -200,6 +225,9 @@ class SparseMoE(nn.Module):
     def _experts_padded(self, x: torch.Tensor, topk_idx: torch.Tensor, gates: torch.Tensor,
                         weights: tuple[torch.Tensor, ...] | None = None) -> torch.Tensor:
         """Sort tokens by expert, pad each expert's group to the largest one and run one batched matmul.
+
+        Not on the dispatch path any more (it computes ``num_experts x`` the largest group's rows, 151 for 72
+        pairs at 16 experts): kept as the comparison for tests and ``benchmarks/bench_policy.py``.
 
         ``weights``: ``(w1, b1, w2, b2)`` to use instead of the parameters (the runtime's bf16 copies); the
         matmuls then run in their dtype and the per-token sum of the gated expert outputs stays in ``x``'s.
