@@ -16,3 +16,4 @@ limit_val_batches: 1.0
 val_check_interval: 1.0
 check_val_every_n_epoch: 1
 accumulate_grad_batches: 1
+use_distributed_sampler: false  # mammoth.data.sampling.EpochSeededSampler splits by DDP rank itself (exact resume)

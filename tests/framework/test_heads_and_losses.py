@@ -2,7 +2,8 @@
 
 import torch
 from diffusers import DDPMScheduler
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mammoth.models.actions import ActionCodec
 from mammoth.models.heads.generative import DDPMHead, masked_mse
@@ -98,5 +99,14 @@ def test_training_step_skips_non_finite_loss():
     batch = synthetic_batch(4)
     batch["waypoints"][0, 0, 0] = float("nan")
     before = [p.clone() for p in module.policy.parameters()]
-    assert module.training_step(batch, 1) is None
+    # A finite zero loss over every parameter (not None: with DDP every rank must still run backward) ...
+    loss = module.training_step(batch, 1)
+    assert loss is not None and bool(torch.isfinite(loss)) and float(loss) == 0.0 and module._skipped_step
+    loss.backward()
+    module.on_after_backward()
+    # ... whose gradients are dropped, so AdamW leaves weights, moments and weight decay alone.
+    assert all(p.grad is None for p in module.policy.parameters())
+    opt = torch.optim.AdamW(module.policy.parameters(), lr=1e-2, weight_decay=0.1)
+    opt.step()
+    assert not opt.state
     assert all(torch.equal(a, b) for a, b in zip(before, module.policy.parameters()))

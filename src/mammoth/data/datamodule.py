@@ -12,9 +12,9 @@ import torch
 from torch.utils.data import ConcatDataset, DataLoader
 
 from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
+from mammoth.data.sampling import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 from mammoth.data.stats import CLIP_WARNING_SHARE
 from mammoth.data.storage import SPLIT_UNITS, load_or_make_split, open_dataset
-from mammoth.training.resume import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 
 log = logging.getLogger("mammoth.data")
 
@@ -227,7 +227,7 @@ class MammothDataModule(L.LightningDataModule):
         self.setup("fit")
         assert self.train_set is not None and self._train_weights is not None
         n = int(self.samples_per_epoch or len(self.train_set))
-        # Epoch-seeded weighted sampling: resumable mid-epoch (see mammoth.training.resume).
+        # Epoch-seeded weighted sampling, split by DDP rank, resumable mid-epoch (mammoth.data.sampling).
         sampler = EpochSeededSampler(len(self.train_set), self.seed, weights=self._train_weights, num_samples=n,
                                      encode_epoch=True)
         drop = self.drop_last and n >= self.batch_size

@@ -135,7 +135,7 @@ class MammothDataset(Dataset):
             return np.random.default_rng([self.seed, index])
         # (seed, epoch, index): goals and point subsets differ across epochs yet do not depend on which
         # worker reads a sample, so a run resumed mid-epoch sees exactly the samples it would have seen.
-        # ``epoch`` is set by mammoth.training.resume.EpochKeyedDataset.
+        # ``epoch`` is set by mammoth.data.sampling.EpochKeyedDataset.
         return np.random.default_rng([self.seed, self.epoch, index])
 
     def _image(self, si: int, name: str, i: int, channels: int) -> np.ndarray:

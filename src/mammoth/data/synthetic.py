@@ -15,8 +15,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from mammoth.data.batch import MODALITIES
 from mammoth.data.dataset import collate
-from mammoth.training.resume import EpochSeededSampler, ResumableDataLoader
-
+from mammoth.data.sampling import EpochSeededSampler, ResumableDataLoader
 
 #: step scale of the synthetic "platform" (m per waypoint step mapping to +-1), like the simulator's 1.2 m/s x 0.25 s
 SYNTHETIC_ACTION_SCALE = 0.3

@@ -125,6 +125,12 @@ class MammothModule(L.LightningModule):
             return batch["action_scale"]
         return None
 
+    def _all_ranks(self, decision: bool, every: bool) -> bool:
+        """``decision`` of every rank combined (``every``: and, else or); this process's alone outside a trainer."""
+        if self._trainer is None:
+            return bool(decision)
+        return bool(self.trainer.strategy.reduce_boolean_decision(bool(decision), all=every))
+
     def training_step(self, batch: Mapping[str, torch.Tensor], batch_idx: int):
         if batch_idx == 0 and self.current_epoch == 0:
             validate_batch(batch, self.policy.context, self.policy.horizon)
@@ -135,20 +141,32 @@ class MammothModule(L.LightningModule):
             log.warning("%.2f%% of waypoint steps in this batch exceed the platform step scale and are clipped to "
                         "+-1: the labels are faster than the configured max speed (model.action / the source's "
                         "max_speed_mps)", 100 * float(terms["label_clip_fraction"]))
-        self._skipped_step = not bool(torch.isfinite(terms["loss"]))
+        # Every rank must agree: with DDP one rank skipping backward (returning None) while the others run it
+        # hangs the gradient all-reduce, and a partial skip would average a real gradient with nothing.
+        finite = bool(torch.isfinite(terms["loss"]))
+        self._skipped_step = not self._all_ranks(finite, every=True)
         if self._skipped_step:
             self._nonfinite += 1
-            log.warning("non-finite loss at step %d (dist=%s diff=%s moe=%s): step skipped, weights untouched",
-                        self.global_step, terms["dist"].item(), terms["diff"].item(), terms["moe"].item())
+            log.warning("non-finite loss at step %d on %s (dist=%s diff=%s moe=%s): step skipped on every rank, "
+                        "weights untouched", self.global_step, "this rank" if not finite else "another rank",
+                        terms["dist"].item(), terms["diff"].item(), terms["moe"].item())
             if self._nonfinite > int(self.hparams.max_nonfinite_steps):
                 raise NonFiniteLossError(f"{self._nonfinite} consecutive non-finite losses; stopping training")
-            return None  # Lightning skips backward and the optimizer step
+            # A zero loss over every trainable parameter keeps backward (and DDP's all-reduce) in step on all
+            # ranks without NaN; on_after_backward then drops the gradients so the optimizer leaves the
+            # weights, moments and weight decay alone.
+            return sum((p * 0.0).sum() for p in self.policy.parameters() if p.requires_grad)
         self._nonfinite = 0
         b = batch["waypoints"].shape[0]
         self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, on_step=True, on_epoch=True, batch_size=b,
                       prog_bar=False)
         self.log("train/loss_step", terms["loss"].detach(), prog_bar=True, on_step=True, on_epoch=False, batch_size=b)
         return terms["loss"]
+
+    def on_after_backward(self) -> None:
+        if self._skipped_step:  # see training_step: AdamW skips parameters whose gradient is None
+            for p in self.policy.parameters():
+                p.grad = None
 
     def optimizer_step(self, *args, **kwargs) -> None:
         super().optimizer_step(*args, **kwargs)
@@ -191,13 +209,21 @@ class MammothModule(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         values = {}
         for name, metric in self.val_metrics.items():
-            if metric.update_count:  # metrics never updated (e.g. cost without heuristic) are not logged
+            # Metrics never updated (e.g. cost without heuristic) are not logged. The decision is taken over
+            # all ranks: compute() synchronises, so a rank that saw no update must still take part.
+            if self._all_ranks(bool(metric.update_count), every=False):
                 values[name] = metric.compute()
             metric.reset()
         if values:
             self.log_dict(values, prog_bar=True)
-        if self._val_counts is not None:
-            counts = self._val_counts
+        counts = self._val_counts
+        if self._trainer is not None and self.trainer.world_size > 1:  # expert-load counts of all ranks
+            have_all = self._all_ranks(counts is not None, every=True)
+            if self._all_ranks(counts is not None, every=False):
+                if not have_all:  # raised on every rank alike, so none waits in the reduction below
+                    raise RuntimeError("expert-load counts on some ranks only: every rank must validate batches")
+                counts = self.trainer.strategy.reduce(counts.float(), reduce_op="sum")
+        if counts is not None:
             load = counts / counts.sum(-1, keepdim=True).clamp_min(1.0)
             names = [*self.policy.modalities, "context"] if load.shape[0] > 1 else ["joint"]
             self.last_expert_load = {n: load[i].tolist() for i, n in enumerate(names)}

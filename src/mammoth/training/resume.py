@@ -4,10 +4,12 @@ Lightning restores the weights, optimiser, scheduler, EMA (it lives in the modul
 not where the data loader was inside an epoch, nor the random state that modality dropout and diffusion
 noise draw from. Three pieces close that gap:
 
-* :class:`EpochSeededSampler` draws its order from ``(seed, epoch)`` only and can skip what was consumed,
-  and :class:`ResumableDataLoader` exposes that position to Lightning's loader checkpointing;
-* :class:`ResumeState` (a callback) counts consumed samples and stores the RNG states in every checkpoint,
-  restoring them before the first new batch;
+* :class:`~mammoth.data.sampling.EpochSeededSampler` draws its order from ``(seed, epoch)`` only, splits it by
+  DDP rank and can skip what was consumed, and :class:`~mammoth.data.sampling.ResumableDataLoader` exposes
+  that position to Lightning's loader checkpointing;
+* :class:`ResumeState` (a callback) counts consumed samples and stores the RNG states of every rank in every
+  checkpoint, restoring each rank's own before the first new batch; with several ranks it first reseeds
+  each rank differently (``seed + rank``), so their halves of a global batch draw independent masks and noise;
 * :class:`AtomicLastCheckpoint` writes ``last.ckpt`` every N steps, at epoch end and when SIGTERM arrives
   (pre-empting schedulers such as SLURM send it), to a temporary name first, so a SIGKILL during the write
   leaves the previous checkpoint intact.
@@ -19,107 +21,19 @@ import logging
 import os
 import random
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Sampler
+
+# The sampler and loader are data concerns (mammoth.data.sampling); imported here for the callbacks and for
+# code that imported them from this module before they moved.
+from mammoth.data.sampling import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
+
+__all__ = ["AtomicLastCheckpoint", "EpochKeyedDataset", "EpochSeededSampler", "ResumableDataLoader", "ResumeState"]
 
 log = logging.getLogger(__name__)
-
-
-class EpochSeededSampler(Sampler[int]):
-    """Shuffled (or weighted, with replacement) indices whose order depends only on ``seed`` and the epoch.
-
-    It also counts the samples the training loop has consumed this epoch (:class:`ResumeState` reports each
-    finished batch), which is the position a resumed run skips to.
-
-    Args:
-        size: dataset length.
-        seed: base seed.
-        weights: optional per-index sampling weights (then ``num_samples`` draws with replacement).
-        num_samples: samples per epoch (default ``size``).
-        encode_epoch: yield ``epoch * size + index`` for an :class:`EpochKeyedDataset`.
-    """
-
-    def __init__(self, size: int, seed: int, weights: Sequence[float] | torch.Tensor | None = None,
-                 num_samples: int | None = None, encode_epoch: bool = False) -> None:
-        if size <= 0:
-            raise ValueError("EpochSeededSampler needs a non-empty dataset")
-        self.size, self.seed = int(size), int(seed)
-        self.weights = None if weights is None else torch.as_tensor(weights, dtype=torch.double)
-        self.num_samples = int(num_samples or size)
-        self.epoch = 0
-        self.consumed = 0
-        self._skip = 0
-        self.encode_epoch = encode_epoch
-
-    def set_epoch(self, epoch: int) -> None:
-        """Called by Lightning at the start of each epoch."""
-        self.epoch = int(epoch)
-
-    def skip_next(self, count: int) -> None:
-        """Drop the first ``count`` indices of the next iteration (already consumed before a restart)."""
-        self._skip = int(count)
-
-    def order(self, epoch: int) -> torch.Tensor:
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
-        if self.weights is not None:
-            return torch.multinomial(self.weights, self.num_samples, replacement=True, generator=g)
-        return torch.randperm(self.size, generator=g)[: self.num_samples]
-
-    def __iter__(self) -> Iterator[int]:
-        order = self.order(self.epoch)[self._skip :]
-        self.consumed, self._skip = self._skip, 0
-        if self.encode_epoch:
-            order = order + self.epoch * self.size
-        return iter(order.tolist())
-
-    def __len__(self) -> int:
-        return self.num_samples
-
-
-class EpochKeyedDataset(torch.utils.data.Dataset):
-    """Lets per-sample randomness depend on ``(seed, epoch, index)`` only, never on a worker's RNG stream.
-
-    Paired with ``EpochSeededSampler(..., encode_epoch=True)``, which yields ``epoch * len + index``: the
-    wrapper splits the key and sets ``epoch`` on the wrapped dataset(s) before reading the sample, so a run
-    resumed mid-epoch draws the same goals and point subsets as the uninterrupted run.
-    """
-
-    def __init__(self, base: torch.utils.data.Dataset) -> None:
-        self.base = base
-        self.children = list(getattr(base, "datasets", [base]))
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def __getitem__(self, key: int):
-        epoch, index = divmod(int(key), len(self.base))
-        for child in self.children:
-            child.epoch = epoch
-        return self.base[index]
-
-
-class ResumableDataLoader(DataLoader):
-    """A DataLoader over an :class:`EpochSeededSampler` that Lightning saves and restores mid-epoch.
-
-    Lightning stores ``state_dict()`` in every checkpoint and calls ``load_state_dict`` before it creates
-    the iterator of a resumed run, so the epoch continues with the first batch not yet trained on.
-    """
-
-    def __init__(self, dataset, sampler: EpochSeededSampler, **kwargs: Any) -> None:
-        if not isinstance(sampler, EpochSeededSampler):
-            raise TypeError("ResumableDataLoader needs an EpochSeededSampler")
-        super().__init__(dataset, sampler=sampler, **kwargs)
-
-    def state_dict(self) -> dict[str, int]:
-        return {"epoch": self.sampler.epoch, "consumed": self.sampler.consumed}
-
-    def load_state_dict(self, state: dict[str, int]) -> None:
-        self.sampler.set_epoch(state["epoch"])
-        self.sampler.skip_next(state["consumed"])
 
 
 def _find_sampler(trainer: L.Trainer) -> EpochSeededSampler | None:
@@ -150,11 +64,27 @@ def _set_rng_state(state: dict[str, Any]) -> None:
     random.setstate((3, tuple(state["python"]), None))
 
 
+def _all_gather_objects(obj: Any) -> list[Any]:
+    """``obj`` of every rank (a one-element list without a process group)."""
+    if not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return [obj]
+    out: list[Any] = [None] * torch.distributed.get_world_size()
+    torch.distributed.all_gather_object(out, obj)
+    return out
+
+
 class ResumeState(L.Callback):
     """Counts consumed samples for the sampler and saves/restores the RNG states (see module docstring)."""
 
     def __init__(self) -> None:
         self._rng_to_restore: dict[str, Any] | None = None
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        # After the model was built with the same seed on every rank (DDP also broadcasts rank 0's weights):
+        # without this, every rank would draw the same dropout masks and noise for its share of the batch.
+        if stage == "fit" and trainer.world_size > 1:
+            base = int(os.environ.get("PL_GLOBAL_SEED", 0))
+            L.seed_everything(base + trainer.global_rank, workers=True, verbose=False)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
         sampler = _find_sampler(trainer)
@@ -162,10 +92,19 @@ class ResumeState(L.Callback):
             sampler.consumed += trainer.train_dataloader.batch_size or 1
 
     def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict) -> None:
-        checkpoint["mammoth_rng"] = _rng_state()
+        # Every rank runs this hook when a checkpoint is saved (rank 0 then writes the file): gather all states.
+        states = _all_gather_objects(_rng_state())
+        checkpoint["mammoth_rng"] = states[0]
+        if len(states) > 1:
+            checkpoint["mammoth_rng_ranks"] = states
 
     def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict) -> None:
-        self._rng_to_restore = checkpoint.get("mammoth_rng")
+        ranks = checkpoint.get("mammoth_rng_ranks")
+        if ranks is not None and len(ranks) != trainer.world_size:
+            log.warning("checkpoint saved by %d ranks, resumed on %d: RNG streams restart from rank 0's state",
+                        len(ranks), trainer.world_size)
+            ranks = None
+        self._rng_to_restore = ranks[trainer.global_rank] if ranks else checkpoint.get("mammoth_rng")
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx: int) -> None:
         # Restored at the first batch: creating the data iterator and the sanity checks draw from the RNG.
