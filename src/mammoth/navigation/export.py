@@ -29,8 +29,8 @@ import torch
 from torch import nn
 
 from mammoth.models.fusion.moe import SparseMoE
-from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.fusion.transformer import FusionTransformer, masked_mean
+from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
 
 COMPONENTS = ("fuse", "sample", "distance")
