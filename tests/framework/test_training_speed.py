@@ -82,3 +82,92 @@ def test_pillars_stay_fp32_under_bf16_autocast():
 def test_unknown_training_pillar_path_is_rejected():
     with pytest.raises(ValueError, match="train_pillars"):
         PointPillarsEncoder(train_pillars="fast")
+
+
+# ------------------------------------------------------------------------------------------ whole model
+def _module(overrides: list[str] | None = None):
+    from framework.helpers import compose_config, small_model_overrides
+    from mammoth.training.module import MammothModule
+
+    cfg = compose_config([*small_model_overrides(), *(overrides or [])])
+    torch.manual_seed(0)
+    return MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train(), cfg
+
+
+def _loss_and_grads(module, batch, seed: int = 0, autocast: bool = False):
+    module.zero_grad(set_to_none=True)
+    torch.manual_seed(seed)  # same modality masks, diffusion noise and stochastic depth
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        loss = module.losses(batch)["loss"]
+    loss.backward()
+    return loss.detach(), {n: p.grad.detach().clone() for n, p in module.policy.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("implementation", ["foreach", "fused"])
+def test_adamw_implementations_take_the_same_steps(implementation):
+    from framework.helpers import synthetic_batch
+    from mammoth.training.module import build_adamw
+
+    module, cfg = _module()
+    other = copy.deepcopy(module)
+    batch = synthetic_batch(4)
+    opts = [build_adamw(m.policy.parameters(), {**cfg.optim, "implementation": impl})
+            for m, impl in ((module, "for_loop"), (other, implementation))]
+    for step in range(3):
+        # the same gradients for both (computed once: conv backward's summation order may vary run to run,
+        # and Adam's normalisation turns the rounding of a near-zero gradient into an lr-sized step)
+        _loss_and_grads(module, batch, seed=step)
+        for p, q in zip(module.policy.parameters(), other.policy.parameters()):
+            q.grad = None if p.grad is None else p.grad.clone()
+        for opt in opts:
+            opt.step()
+    for (name, p), q in zip(module.policy.named_parameters(), other.policy.parameters()):
+        assert torch.allclose(p, q, rtol=1e-5, atol=1e-6), name
+    assert any(not torch.equal(p, q0) for p, q0 in zip(module.policy.parameters(), _module()[0].policy.parameters()))
+
+
+def test_unknown_adamw_implementation_is_rejected():
+    from mammoth.training.module import build_adamw
+
+    with pytest.raises(ValueError, match="optim.implementation"):
+        build_adamw([torch.zeros(1, requires_grad=True)], {"lr": 1e-4, "weight_decay": 0.0, "betas": [0.9, 0.999],
+                                                          "implementation": "apex"})
+
+
+def test_bf16_mixed_loss_and_gradients_are_close_to_fp32():
+    """bf16 autocast (``trainer.precision=bf16-mixed``) against fp32, same masks and noise: loss within 5%,
+    the whole gradient (all parameters as one vector) within cosine 0.85 and relative L2 error 0.6.
+
+    Why these bounds: bf16 keeps 8 mantissa bits (~0.4% per rounding, compounded over ~100 layers); the pillar
+    net, BatchNorm statistics and the optimizer stay fp32. Per-tensor bounds do not hold: tensors whose exact
+    gradient is ~0 (e.g. biases cancelled by a following BatchNorm) get bf16 rounding noise of any direction
+    (worst per-tensor cosine measured -0.24). Measured here: loss 0.8953 vs 0.8772 (2.1%), whole-gradient
+    cosine 0.923, relative L2 0.393 (small random-init model; most of that is the near-zero tensors).
+    """
+    from framework.helpers import synthetic_batch
+
+    module, _ = _module()
+    batch = synthetic_batch(4)
+    l32, g32 = _loss_and_grads(module, batch)
+    l16, g16 = _loss_and_grads(module, batch, autocast=True)
+    assert l16.dtype == torch.float32
+    assert set(g16) == set(g32)
+    v32 = torch.cat([g32[n].flatten() for n in g32])
+    v16 = torch.cat([g16[n].flatten() for n in g32])
+    cos = float(torch.nn.functional.cosine_similarity(v32, v16, dim=0))
+    rel = float((v16 - v32).norm() / v32.norm())
+    print(f"bf16 vs fp32: loss {float(l16):.4f} vs {float(l32):.4f}, gradient cosine {cos:.4f}, relative L2 {rel:.4f}")
+    assert abs(float(l16 - l32)) <= 0.05 * abs(float(l32))
+    assert cos > 0.85
+    assert rel < 0.6
+
+
+def test_sync_batchnorm_keeps_the_decorated_path(monkeypatch):
+    """trainer=ddp converts BatchNorm to SyncBatchNorm, whose statistics span ranks: the fold must not bypass it."""
+    enc = PointPillarsEncoder(embed_dim=16, pillar_channels=8, backbone_channels=(8, 16)).train()
+    enc.pfn_norm = torch.nn.SyncBatchNorm(8)
+    called = []
+    monkeypatch.setattr(enc, "_pillars_decorated", lambda *a: called.append(1) or torch.zeros(a[-1], 8))
+    pts, frame = _scan(5)
+    enc.bev(pts, frame, 3)
+    assert called

@@ -136,7 +136,10 @@ class PointPillarsEncoder(nn.Module):
             batch_stats = self.pfn_norm.training or not self.pfn_norm.track_running_stats
             if not self.training and not batch_stats:
                 canvas = self._pillars_folded(points, cell, mean, ncell)
-            elif batch_stats and self.train_pillars == "folded" and points.shape[0] > 1:
+            # Only plain BatchNorm1d is folded: SyncBatchNorm (trainer=ddp) reduces its statistics across
+            # ranks inside its own forward, which the fold would bypass.
+            elif (batch_stats and self.train_pillars == "folded" and points.shape[0] > 1
+                  and type(self.pfn_norm) is nn.BatchNorm1d):
                 canvas = self._pillars_folded_train(points, ix, iy, cell, mean, ncell)
             else:
                 canvas = self._pillars_decorated(points, ix, iy, cell, mean, ncell)
