@@ -480,6 +480,11 @@ PAPER_SCHEDULE_SAMPLES = 20 * 9 * 3600 * 4  # 20 epochs x 9 h of data at 4 Hz (1
 TRAINING_BEFORE = {"mammoth_48k": 2.09, "nomad": 12.15, "authors_nomad": 9.85}
 
 
+def kpts(points: int) -> str:
+    """``48000`` -> ``48k``, ``500`` -> ``0.5k`` (configuration names)."""
+    return f"{points / 1000:g}k"
+
+
 def training_step_fn(experiment: str, batch: int, points: int, precision: str, seed: int = 0,
                      overrides: list[str] | None = None) -> tuple[Callable[[], Any], Callable[[int], int]]:
     """One training step (forward, backward, AdamW as configured, EMA) of ``experiment`` on a fixed
@@ -511,11 +516,21 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
             module.ema.update(module.policy)
 
     def flops(n: int) -> int:
+        """FLOPs of a step with every modality and the goal kept (masked frames are not encoded, so a random
+        mask draw would make the count vary from call to call): the per-sample upper bound."""
         current["data"] = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(n)]).items()}
+        sample = module.dropout.sample
+
+        def keep_all(b: int, device: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
+            drop, goal_drop = sample(b, device=device)
+            return torch.zeros_like(drop), torch.zeros_like(goal_drop)
+
+        module.dropout.sample = keep_all
         try:
             return count_flops(step)
         finally:
             current["data"] = full
+            del module.dropout.sample  # back to the class's method
 
     return step, flops
 
@@ -530,11 +545,11 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
     runs: dict[str, tuple[str, int, str, list[str]]] = {}
     for prec in precisions:
         tag = "fp32" if prec == "32-true" else "bf16"
-        runs[f"mammoth_{points // 1000}k_{tag}"] = ("mammoth", points, prec, [])
-        runs[f"mammoth_{small_points // 1000}k_{tag}"] = ("mammoth", small_points, prec, [])
+        runs[f"mammoth_{kpts(points)}_{tag}"] = ("mammoth", points, prec, [])
+        runs[f"mammoth_{kpts(small_points)}_{tag}"] = ("mammoth", small_points, prec, [])
         runs[f"nomad_{tag}"] = ("nomad", points, prec, [])
     if before:  # the plain path this issue started from: decorated pillar net, per-parameter AdamW loop
-        runs[f"mammoth_{points // 1000}k_fp32_before"] = ("mammoth", points, "32-true",
+        runs[f"mammoth_{kpts(points)}_fp32_before"] = ("mammoth", points, "32-true",
                                                           ["model.encoders.lidar.train_pillars=decorated",
                                                            "optim.implementation=for_loop"])
     fns, counters = {}, {}
@@ -578,7 +593,7 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
     out["projection_note"] = (f"paper: {PAPER_SCHEDULE_SAMPLES:,} samples (20 epochs x 9 h at 4 Hz, batch 100) at "
                               f"this batch-{batch} rate on this device; CPU recipe: {recipe[0]} x {recipe[1]} "
                               f"samples (conf/scale/cpu.yaml) at {small_points} points")
-    b = f"mammoth_{points // 1000}k_fp32_before"
+    b = f"mammoth_{kpts(points)}_fp32_before"
     if b in out:
         out["speedup_vs_before"] = {k: round(v["samples_per_s"] / out[b]["samples_per_s"], 2)
                                     for k, v in out.items() if isinstance(v, dict) and "samples_per_s" in v
@@ -657,14 +672,14 @@ def goals(results: dict) -> list[dict]:
             loop["samples_per_s"], "(report)", True)
         add("  its peak GPU memory MB", loop["peak_gpu_mb"], "(report)", True)
     if tr:
-        k = tr["points_per_scan"] // 1000
+        k = kpts(tr["points_per_scan"])
         cfgs = {n: v for n, v in tr.items() if isinstance(v, dict) and "samples_per_s" in v}
-        best48 = max((v["samples_per_s"] for n, v in cfgs.items() if n.startswith(f"mammoth_{k}k_")
+        best48 = max((v["samples_per_s"] for n, v in cfgs.items() if n.startswith(f"mammoth_{k}_")
                       and not v["overrides"]), default=None)
         for n, v in cfgs.items():
             add(f"training samples/s, {n} (batch {tr['batch']})", v["samples_per_s"], "(report)", True)
         if best48 is not None:
-            add(f"training samples/s, MAMMOTH {k}k points, best precision (batch {tr['batch']})", best48,
+            add(f"training samples/s, MAMMOTH {k} points, best precision (batch {tr['batch']})", best48,
                 f">= 10 (was {TRAINING_BEFORE['mammoth_48k']})", best48 >= 10)
         nomad = cfgs.get("nomad_fp32")
         if nomad:
