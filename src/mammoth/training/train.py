@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import signal
+import threading
 from pathlib import Path
 
 import hydra
@@ -104,9 +107,30 @@ def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
              cfg.model.action.step_m, stats[0]["name"], dict(cfg.model.action.platforms))
 
 
+def _as_sigterm(signum: int, frame) -> None:
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def forward_preemption_signals(names) -> list[signal.Signals]:
+    """Make each signal in ``names`` (``preemption_signals``) act as SIGTERM, whose handling (Lightning's flag,
+    :class:`~mammoth.training.resume.AtomicLastCheckpoint`, exit 143) then stops the run resumably."""
+    out: list[signal.Signals] = []
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        log.warning("run() outside the main thread: preemption_signals %s not forwarded", list(names or []))
+        return out
+    for name in names or []:
+        sig = getattr(signal, str(name), None)
+        if not isinstance(sig, signal.Signals) or sig in (signal.SIGKILL, signal.SIGSTOP, signal.SIGTERM):
+            raise ConfigError(f"preemption_signals: {name!r} is not a catchable signal name other than SIGTERM")
+        signal.signal(sig, _as_sigterm)
+        out.append(sig)
+    return out
+
+
 def run(cfg: DictConfig) -> dict:
     """Train (or validate) one configuration; returns the final metrics."""
     validate_config(cfg)
+    forward_preemption_signals(cfg.get("preemption_signals"))
     L.seed_everything(int(cfg.seed), workers=True)
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
