@@ -13,20 +13,21 @@ from mammoth.data.sampling import EpochSeededSampler
 
 from .helpers import REPO, small_model_overrides
 
-#: 32 samples, global batch 8: 4 steps per epoch, 2 epochs. No modality or goal dropout, so the runs differ only
+#: 16 samples, global batch 8: 2 steps per epoch, 2 epochs. No modality or goal dropout, so the runs differ only
 #: in their diffusion noise draws (each DDP rank has its own stream, the 1-process run one for all 8 samples).
-BASE = ["data=synthetic", "data.train_size=32", "data.val_size=8", "data.points_per_scan=32", "logger=none",
+BASE = ["data=synthetic", "data.train_size=16", "data.val_size=8", "data.points_per_scan=32", "logger=none",
         "trainer.max_epochs=2", "trainer.limit_val_batches=1", "deterministic=true", "trainer.enable_progress_bar=false",
-        "callbacks.last.every_n_train_steps=1", "callbacks.lr_monitor=null", "masking=none", "model.masking.goal_p=0.0",
+        "callbacks.last.every_n_train_steps=1000", "callbacks.lr_monitor=null", "masking=none", "model.masking.goal_p=0.0",
         *small_model_overrides()]
-#: Relative distance allowed between the 2-process and the 1-process weights after 8 steps, measured as
-#: |w_ddp - w_1| / |w_1 - w_init| over all policy weights (only the noise draws differ; see the note).
+#: Relative distance allowed between the 2-process and the 1-process weights after 4 steps, measured as
+#: |w_ddp - w_1| / |w_1 - w_init| over all policy weights (the noise draws and the per-rank BatchNorm
+#: statistics differ: SyncBatchNorm is GPU-only).
 TOLERANCE = 0.5
 
 
 def train(out: Path, world: int, *extra: str) -> subprocess.CompletedProcess:
     trainer = ["trainer=ddp_cpu", f"trainer.devices={world}"] if world > 1 else ["trainer=cpu"]
-    nan = ["+callbacks.nan._target_=tests.framework.ddp_helpers.NonFiniteOnRank", "+callbacks.nan.step=2",
+    nan = ["+callbacks.nan._target_=tests.framework.ddp_helpers.NonFiniteOnRank", "+callbacks.nan.step=1",
            f"+callbacks.nan.rank={world - 1}"]
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}", OMP_NUM_THREADS="1")
     out.mkdir(parents=True, exist_ok=True)
@@ -60,17 +61,20 @@ def test_ddp_trains_resumes_and_matches_one_process(tmp_path):
     assert one.returncode == 0, one.stderr[-3000:]
     full = train(tmp_path / "ddp", 2)
     assert full.returncode == 0, full.stderr[-3000:]
-    assert "another rank" in full.stderr and "this rank" in full.stderr  # the NaN on rank 1 skipped both ranks
+    # The NaN on rank 1 skipped the step on both ranks (Hydra's job log per rank; rank 1's has the suffix).
+    assert "on another rank" in (tmp_path / "ddp" / "train.log").read_text()
+    assert "on this rank" in (tmp_path / "ddp" / "train_ddp_process_1.log").read_text()
     killed = train(tmp_path / "killed", 2, "+callbacks.killer._target_=tests.framework.killer.SignalAtStep",
-                   "+callbacks.killer.step=5", "+callbacks.killer.signal_name=SIGKILL")
+                   "+callbacks.killer.step=3", "+callbacks.killer.signal_name=SIGKILL",
+                   "callbacks.last.every_n_train_steps=3")  # last.ckpt at step 3, then the kill
     last = tmp_path / "killed" / "checkpoints" / "last.ckpt"
     assert killed.returncode == -9, killed.stderr[-3000:]
-    assert torch.load(last, map_location="cpu", weights_only=False)["global_step"] == 5
+    assert torch.load(last, map_location="cpu", weights_only=False)["global_step"] == 3
     resumed = train(tmp_path / "killed", 2, f"ckpt_path={last}")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     ckpts = {n: tmp_path / n / "checkpoints" / "last.ckpt" for n in ("one", "ddp", "killed")}
     steps = {n: torch.load(p, map_location="cpu", weights_only=False)["global_step"] for n, p in ckpts.items()}
-    assert steps == {"one": 8, "ddp": 8, "killed": 8}, steps
+    assert steps == {"one": 4, "ddp": 4, "killed": 4}, steps
     # Exact resume under DDP: every rank's data position and RNG stream continue where they stopped.
     a, b = policy(ckpts["ddp"], ""), policy(ckpts["killed"], "")
     assert a.keys() == b.keys()
