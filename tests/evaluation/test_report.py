@@ -117,3 +117,22 @@ def test_make_claims_evaluates_every_cell_the_claims_compare():
         for part in claim.parts:
             for cell in (part.a, part.b):
                 assert cell in made, (claim.key, cell)
+
+
+def test_bundled_report_is_self_contained(tmp_path):
+    res, runs = tmp_path / "results", tmp_path / "runs"
+    _write(res, "table1", "mammoth", "explore-day-all", _summary(2, 3))
+    (res / "table1" / "mammoth" / "explore-day-all" / "world000").mkdir()
+    (res / "table1" / "mammoth" / "explore-day-all" / "world000" / "map.png").write_bytes(b"png")
+    _write(res, "references", "straight", "explore-day-all", _summary(20, 20))
+    (runs / "mammoth" / "checkpoints").mkdir(parents=True)
+    (runs / "mammoth" / "checkpoints" / "last.ckpt").write_bytes(b"weights")
+    (runs / "mammoth" / "metrics.json").write_text('{"val/cos_sim": 0.9}')
+    index = write_report(res, runs, tmp_path / "report", scale="cpu", bundle=True)
+    out = index.parent
+    assert (out / "cells" / "table1" / "mammoth" / "explore-day-all" / "summary.json").is_file()
+    assert (out / "cells" / "references" / "straight" / "explore-day-all" / "summary.json").is_file()
+    assert (out / "runs" / "mammoth" / "metrics.json").is_file()
+    assert not list(out.rglob("*.ckpt"))  # never checkpoints
+    links = re.findall(r"\]\(([^)]+map\.png)\)", index.read_text())
+    assert links and all((out / link).resolve().is_file() and ".." not in link for link in links)

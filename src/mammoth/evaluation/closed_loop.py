@@ -218,8 +218,13 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def git_commit(repo: str | Path | None = None) -> str:
-    """The checkout's commit (with ``-dirty`` when tracked files differ), or ``unknown`` outside git."""
+    """The checkout's commit (with ``-dirty`` when tracked files differ); outside git (a tree exported with
+    ``git archive``) the ``MAMMOTH_COMMIT`` environment variable, else ``unknown``."""
+    import os
     import subprocess
+
+    if os.environ.get("MAMMOTH_COMMIT"):
+        return os.environ["MAMMOTH_COMMIT"]
 
     cwd = str(repo or Path(__file__).resolve().parent)
     try:

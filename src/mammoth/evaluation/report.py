@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -275,14 +276,40 @@ def header_lines(scale: str, summaries: dict, runs_root: Path) -> list[str]:
     return out
 
 
-def write_report(results_root: Path, runs_root: Path, out_dir: Path, scale: str = "smoke") -> Path:
+def bundle_results(summaries: dict, runs_root: Path, out_dir: Path) -> None:
+    """Make the report folder self-contained (to commit or share it): copy every cell's ``summary.json`` and its
+    first world's ``map.png``/``strip.png`` to ``cells/<table>/<experiment>/<condition>/``, and each training
+    run's ``config.yaml``, ``metrics.json``, ``tables_train.json`` and ``expert_load.json`` to ``runs/<run>/``
+    (never checkpoints). Cells' ``_dir`` then points into the bundle, so the index links stay inside it."""
+    for (table, exp, cond), s in summaries.items():
+        src = Path(s["_dir"])
+        dst = out_dir / "cells" / table / exp / cond
+        dst.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src / "summary.json", dst / "summary.json")
+        for world in sorted(src.glob("world*"))[:1]:
+            for name in ("map.png", "strip.png"):
+                if (world / name).is_file():
+                    (dst / world.name).mkdir(exist_ok=True)
+                    shutil.copy2(world / name, dst / world.name / name)
+        s["_dir"] = str(dst)
+    for run in sorted(p for p in Path(runs_root).glob("*") if p.is_dir()):
+        for name in ("config.yaml", "metrics.json", "tables_train.json", "expert_load.json"):
+            if (run / name).is_file():
+                (out_dir / "runs" / run.name).mkdir(parents=True, exist_ok=True)
+                shutil.copy2(run / name, out_dir / "runs" / run.name / name)
+
+
+def write_report(results_root: Path, runs_root: Path, out_dir: Path, scale: str = "smoke", bundle: bool = False) -> Path:
     """Write ``index.md`` with every table found (references, intervals, distance per minute, sites, rows not
-    run), the claims and PNG plots, plus ``claims.json``; returns the index path."""
+    run), the claims and PNG plots, plus ``claims.json``; returns the index path. ``bundle`` copies what the
+    report shows into its folder (:func:`bundle_results`)."""
     from mammoth.evaluation.claims import evaluate_claims
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summaries = load_summaries(Path(results_root))
+    if bundle:
+        bundle_results(summaries, Path(runs_root), out_dir)
     not_run = load_not_run(Path(results_root))
     parts = [f"# MAMMOTH reproduction report ({scale} scale)", ""]
     if scale != "paper":
@@ -350,9 +377,12 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description="Gather closed-loop results into the paper's tables.")
     p.add_argument("--root", default=".", type=Path, help="project root holding results/ and runs/")
     p.add_argument("--scale", default="smoke")
+    p.add_argument("--bundle", action="store_true", help="copy summaries, first-world maps/strips and run records "
+                   "(no checkpoints) into the report folder, so it can be committed or shared on its own")
     a = p.parse_args(argv)
     root = a.root.resolve()
-    index = write_report(root / "results" / a.scale, root / "runs" / a.scale, root / "report" / a.scale, a.scale)
+    index = write_report(root / "results" / a.scale, root / "runs" / a.scale, root / "report" / a.scale, a.scale,
+                         bundle=a.bundle)
     print(f"report: {index}")
 
 
