@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,19 +157,13 @@ def run_claims(root: Path, scale: str, train_overrides: list[str] | None = None,
 
 
 def main(argv: list[str] | None = None) -> None:
-    from mammoth.evaluation.tables import SCALES
+    from mammoth.evaluation.tables import add_run_arguments, eval_overrides
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scale", default=os.environ.get("SCALE", "cpu"), choices=list(SCALES))
-    p.add_argument("--root", default=os.environ.get("MAMMOTH_ROOT", "."), type=Path)
-    p.add_argument("--train-override", action="append", default=[], help="extra train.py override (repeatable)")
-    p.add_argument("--eval", action="append", default=[], help="evaluation setting key=value (repeatable)")
+    add_run_arguments(p, "cpu")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    from omegaconf import OmegaConf
-
-    ev = OmegaConf.to_container(OmegaConf.from_dotlist(a.eval)) if a.eval else {}
-    report = run_claims(a.root.resolve(), a.scale, a.train_override, ev)
+    report = run_claims(a.root.resolve(), a.scale, a.train_override, eval_overrides(a.eval))
     claims = json.loads((report.parent / "claims.json").read_text())
     for c in claims:
         print(f"({c['claim']}) {c['text']}: {c['verdict']}")

@@ -264,17 +264,27 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
     return write_report(results, root / "runs" / scale, root / "report" / scale, scale=scale)
 
 
-def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("tables", nargs="+", choices=[*table_specs(), "all"])
-    p.add_argument("--scale", default=os.environ.get("SCALE", "smoke"), choices=list(SCALES))
+def add_run_arguments(p: argparse.ArgumentParser, default_scale: str) -> None:
+    """The options every train-and-evaluate command shares (tables, claims): scale, root, overrides."""
+    p.add_argument("--scale", default=os.environ.get("SCALE", default_scale), choices=list(SCALES))
     p.add_argument("--root", default=os.environ.get("MAMMOTH_ROOT", "."), type=Path)
     p.add_argument("--train-override", action="append", default=[], help="extra train.py override (repeatable)")
     p.add_argument("--eval", action="append", default=[], help="evaluation setting key=value (repeatable)")
+
+
+def eval_overrides(dotlist: list[str]) -> dict:
+    """``--eval key=value`` settings as a dict (empty when none)."""
+    return OmegaConf.to_container(OmegaConf.from_dotlist(dotlist)) if dotlist else {}  # type: ignore[return-value]
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("tables", nargs="+", choices=[*table_specs(), "all"])
+    add_run_arguments(p, "smoke")
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     names = list(table_specs()) if "all" in a.tables else a.tables
-    ev = OmegaConf.to_container(OmegaConf.from_dotlist(a.eval)) if a.eval else {}
+    ev = eval_overrides(a.eval)
     root = a.root.resolve()
     for name in names:
         report = run_table(name, root, a.scale, a.train_override, ev)
