@@ -25,7 +25,7 @@ data:
     thermal_height: 120
 trainer:
   max_epochs: -1
-  max_steps: 1500
+  max_steps: 1100           # 0.32 it/s at batch 16 measured on an idle 2-core machine (2026-12-15): ~1150 in 60 min
   max_time: "00:01:00:00"
   val_check_interval: 250
   check_val_every_n_epoch: null

@@ -9,7 +9,7 @@ data:
     minutes: 12.0
     worlds: 12
 trainer:
-  max_steps: 400
+  max_steps: 220            # 0.32 it/s measured on an idle 2-core machine (2026-12-15): 12 min = ~230 steps
   max_time: "00:00:12:00"
   val_check_interval: 200
   limit_val_batches: 10
