@@ -1,8 +1,8 @@
 """``mammoth-replay``: run a checkpoint over a bag and write what a person wants to look at.
 
     mammoth-replay CHECKPOINT BAG [-o out.mp4|out.png] [--source sim] [--modalities rgb,lidar]
-                   [--realtime] [--rate 4] [--max-steps N] [--goal-image img.png] [--rerun out.rrd]
-                   [--set key=value ...]   # any conf/navigation/default.yaml key
+                   [--realtime] [--rate 4] [--fps F] [--max-steps N] [--goal-image img.png] [--rerun out.rrd]
+                   [--no-progress] [--set key=value ...]   # any conf/navigation/default.yaml key
 
 Messages are decoded with the data pipeline's decoders (:mod:`mammoth.data.bags.decoders`) and fed to a
 :class:`~mammoth.navigation.navigator.Navigator` by header stamp; the policy steps every ``1 / rate`` s of
@@ -10,8 +10,10 @@ bag time (as fast as possible, or paced to the wall clock with ``--realtime``). 
 ``--modalities`` are never fed, so the runtime masks them (exactly how a failed sensor is handled).
 Every step draws the camera image with the candidate trajectories in one colour and the chosen one in
 another (paper Fig. 2), the predicted cost per waypoint and the predicted distance; the frames go to an
-MP4 (OpenCV) or one PNG image strip. ``--rerun`` also writes a Rerun recording when ``rerun-sdk`` is
-importable (camera, point cloud, trajectories).
+H.264 MP4 (:class:`mammoth.navigation.video.Mp4Writer`: plays in browsers and W&B; at ``--fps``, default the
+step rate, i.e. real time) or one PNG image strip. ``--rerun`` also writes a Rerun recording when
+``rerun-sdk`` is importable (camera, point cloud, trajectories). A progress bar of bag seconds is shown on
+a terminal (``--no-progress`` or ``MAMMOTH_PROGRESS=0``: none).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,7 @@ from mammoth.data.bags.reader import iter_raw, open_bag
 from mammoth.data.sources import load_source
 from mammoth.navigation.config import as_plain, load_navigation_config
 from mammoth.navigation.navigator import RUNTIME_MODALITIES, Navigator
+from mammoth.navigation.video import Mp4Writer, progress_bar
 from mammoth.navigation.viz import PinholeCamera, image_strip, render_step
 from mammoth.training.module import load_eval_policy
 
@@ -61,10 +64,14 @@ def decode_sensor(modality: str, msgtype: str, msg: Any) -> Any:
     raise KeyError(modality)
 
 
-def iter_sensor_messages(bag: Path, topics: dict[str, str]) -> Iterator[tuple[str, float, Any]]:
-    """``(modality, header stamp s, decoded data)`` in log order; undecodable messages are skipped (logged)."""
+def iter_sensor_messages(bag: Path, topics: dict[str, str],
+                         on_open: Callable[[Any], None] | None = None) -> Iterator[tuple[str, float, Any]]:
+    """``(modality, header stamp s, decoded data)`` in log order; undecodable messages are skipped (logged).
+    ``on_open(reader)`` is called once the bag is open (e.g. to read its duration)."""
     by_topic = {t: m for m, t in topics.items()}
     with open_bag(bag) as reader:
+        if on_open is not None:
+            on_open(reader)
         for topic, msgtype, log_t, raw in iter_raw(reader, bag, list(by_topic)):
             m = by_topic[topic]
             try:
@@ -136,8 +143,12 @@ def replay(
     max_steps: int | None = None,
     goal_image: np.ndarray | None = None,
     rerun_path: str | Path | None = None,
+    fps: float | None = None,
+    progress: bool | None = None,
 ) -> ReplayResult:
-    """Run ``policy`` over ``bag`` and write an MP4 (``.mp4``) or an image strip (``.png``) to ``output``."""
+    """Run ``policy`` over ``bag`` and write an H.264 MP4 (``.mp4``, ``fps`` frames per second, default the
+    step rate) or an image strip (``.png``) to ``output``. ``progress``: a bar of bag seconds (``None``: only
+    on a terminal, and not with ``MAMMOTH_PROGRESS=0``)."""
     cfg = as_plain(cfg if cfg is not None else load_navigation_config())
     rc = cfg["replay"]
     src = load_source(source or rc["source"])
@@ -164,7 +175,11 @@ def replay(
     rr = _Rerun(Path(rerun_path) if rerun_path else None)
 
     frames: list[np.ndarray] = []
-    writer: cv2.VideoWriter | None = None
+    fps = float(fps or rc.get("fps") or rate)
+    writer = Mp4Writer(output, fps) if output.suffix.lower() == ".mp4" else None
+    progress = rc.get("progress") if progress is None else progress
+    bar = progress_bar(0.0, enabled=progress, desc=f"replay {Path(bag).name}", unit="bag s",
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} bag s [{elapsed}<{remaining}]")
     res = ReplayResult(output=output)
     last_rgb: np.ndarray | None = None
     last_points: np.ndarray | None = None
@@ -172,8 +187,11 @@ def replay(
     wall0 = time.perf_counter()
     bag_t0: float | None = None
 
+    def on_open(reader: Any) -> None:
+        seconds = max(float(reader.duration) * 1e-9, 1.0 / rate)
+        bar.reset(total=min(seconds, max_steps / rate) if max_steps else seconds)
+
     def do_step(t: float) -> None:
-        nonlocal writer
         if realtime and bag_t0 is not None:
             lag = (t - bag_t0) - (time.perf_counter() - wall0)
             if lag > 0:
@@ -188,35 +206,37 @@ def replay(
         base = last_rgb if last_rgb is not None else np.zeros((camera.height, camera.width, 3), np.uint8)
         frame = render_step(base, out, camera, res.steps, t0=bag_t0 or 0.0)
         rr.log(t, last_rgb, last_points, out)
-        if output.suffix.lower() == ".mp4":
-            if writer is None:
-                writer = cv2.VideoWriter(str(output), cv2.VideoWriter_fourcc(*"mp4v"), rate, (frame.shape[1], frame.shape[0]))
-                if not writer.isOpened():
-                    raise RuntimeError(f"OpenCV cannot write {output} (no mp4v encoder?)")
-            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        if writer is not None:
+            writer.write(frame)
         else:
             frames.append(frame)
+        bar.update(max(0.0, min(t - (bag_t0 or t), bar.total or float("inf")) - bar.n))
 
-    for m, stamp, data in iter_sensor_messages(Path(bag), topics):
-        if bag_t0 is None:
-            bag_t0 = stamp
-            next_t = stamp + 1.0 / rate
-        while next_t is not None and stamp >= next_t:
-            do_step(next_t)
-            next_t += 1.0 / rate
+    try:
+        for m, stamp, data in iter_sensor_messages(Path(bag), topics, on_open):
+            if bag_t0 is None:
+                bag_t0 = stamp
+                next_t = stamp + 1.0 / rate
+            while next_t is not None and stamp >= next_t:
+                do_step(next_t)
+                next_t += 1.0 / rate
+                if max_steps and res.steps >= max_steps:
+                    break
             if max_steps and res.steps >= max_steps:
                 break
-        if max_steps and res.steps >= max_steps:
-            break
-        if m == "rgb":
-            last_rgb = data
-        if m == "lidar":
-            last_points = data
-        if m in wanted:
-            nav.observe(m, stamp, data)
-    if writer is not None:
-        writer.release()
-    elif frames:
+            if m == "rgb":
+                last_rgb = data
+            if m == "lidar":
+                last_points = data
+            if m in wanted:
+                nav.observe(m, stamp, data)
+        if writer is not None:
+            writer.close()  # written under a temporary name, renamed into place only now
+    finally:
+        if writer is not None:
+            writer.abort()  # after an error: no half-written MP4 at ``output``
+        bar.close()
+    if writer is None and frames:
         cols = int(rc.get("strip_columns", 4))
         pick = np.linspace(0, len(frames) - 1, min(len(frames), 4 * cols)).round().astype(int)
         strip = image_strip([frames[i] for i in dict.fromkeys(pick)], cols)
@@ -235,6 +255,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--modalities", default=None, help="comma-separated subset, e.g. rgb,lidar")
     ap.add_argument("--realtime", action="store_true", help="pace steps to the wall clock")
     ap.add_argument("--rate", type=float, default=None, help="policy steps per second of bag time")
+    ap.add_argument("--fps", type=float, default=None, help="MP4 frames per second (default: --rate, real time)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar (also MAMMOTH_PROGRESS=0)")
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--goal-image", default=None, help="goal image file (goal mode); exploration without")
     ap.add_argument("--rerun", default=None, help="also write a Rerun recording (.rrd) if rerun-sdk is installed")
@@ -258,7 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         goal = cv2.cvtColor(g, cv2.COLOR_BGR2RGB)
     mods = args.modalities.split(",") if args.modalities else None
     res = replay(policy, args.bag, args.output or cfg.replay.output, cfg, mods, args.source, args.realtime or None,
-                 args.rate, args.max_steps, goal, args.rerun)
+                 args.rate, args.max_steps, goal, args.rerun, fps=args.fps,
+                 progress=False if args.no_progress else None)
     med = float(np.median(res.step_ms)) if res.step_ms else float("nan")
     print(json.dumps({"steps": res.steps, "output": str(res.output), "safe_stops": res.safe_stops,
                       "wall_s": round(res.wall_s, 2), "median_step_ms": round(med, 1),
