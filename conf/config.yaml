@@ -50,6 +50,9 @@ loss:
   alpha: 1.0e-4              # distance-loss weight (NoMaD's)
   beta: 0.99                 # diffusion vs MoE-balance split
   lambda_aux: 1.0            # scale of CV^2(importance) + CV^2(load)
+  lambda_plan: 0.0           # training-only plan regression from the fused context (0 = the paper's loss;
+                             # the cpu recipe sets it: see mammoth.training.module.plan_head)
+  plan_hidden: 256
 
 optim:
   lr: 1.0e-4                 # paper

@@ -7,6 +7,10 @@
 #           driving only); 6,000-ray LiDAR scans (paper: 48,000; the closed-loop env scans 6,000 rays too) and
 #           160x120 cameras (the env's) resized to the paper's 96x96.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
+#   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
+#           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
+#           to a constant within this budget (masking every sensor left val ADE unchanged); lr 1e-3 (paper
+#           1e-4, for its many epochs) so that ~1,100 steps from scratch can move the encoders.
 #   steps   a fixed optimizer-step budget (the cosine schedule needs its length up front) sized from the
 #           measured training throughput; trainer.max_time is the hard 60-minute cap.
 data:
@@ -23,6 +27,10 @@ data:
     rgb_height: 120
     thermal_width: 160
     thermal_height: 120
+loss:
+  lambda_plan: 1.0
+optim:
+  lr: 1.0e-3
 trainer:
   max_epochs: -1
   max_steps: 1100           # 0.32 it/s at batch 16 measured on an idle 2-core machine (2026-12-15): ~1150 in 60 min

@@ -110,3 +110,29 @@ def test_training_step_skips_non_finite_loss():
     opt.step()
     assert not opt.state
     assert all(torch.equal(a, b) for a, b in zip(before, module.policy.parameters()))
+
+
+def test_plan_regression_is_off_by_default_and_adds_exactly_its_weighted_term():
+    assert _module().plan_head is None  # the paper's loss
+    module = _module(["loss.lambda_plan=0.5"])
+    batch = synthetic_batch(4)
+    torch.manual_seed(5)
+    terms = module.losses(batch)
+    paper = _module()
+    paper.load_state_dict(module.state_dict(), strict=False)  # same policy weights, no plan head
+    torch.manual_seed(5)
+    base = paper.losses(batch)
+    assert torch.isclose(terms["loss"] - base["loss"], 0.5 * terms["plan"], rtol=1e-4, atol=1e-7)
+    terms["loss"].backward()
+    # It trains the head and, through the fused context, the encoders; the EMA policy has no plan head.
+    assert module.plan_head[0].weight.grad.abs().sum() > 0
+    assert next(module.policy.encoders["rgb"].parameters()).grad is not None
+    assert not any("plan" in k for k in module.eval_policy.state_dict())
+    assert {id(p) for p in module.plan_head.parameters()} <= {id(p) for p in module.trainable_parameters()}
+
+
+def test_plan_regression_rejects_a_negative_weight():
+    import pytest
+
+    with pytest.raises(ValueError, match="lambda_plan"):
+        _module(["loss.lambda_plan=-1"])

@@ -33,8 +33,9 @@ def validate_config(cfg: DictConfig) -> None:
             raise ConfigError(f"model.masking.joint_modalities: unknown modality {name!r}")
     for key in ("alpha", "beta"):
         _check_probability(f"loss.{key}", cfg.loss[key])
-    if float(cfg.loss.lambda_aux) < 0:
-        raise ConfigError(f"loss.lambda_aux={cfg.loss.lambda_aux} must be >= 0")
+    for key in ("lambda_aux", "lambda_plan"):
+        if float(cfg.loss.get(key, 0.0)) < 0:
+            raise ConfigError(f"loss.{key}={cfg.loss[key]} must be >= 0")
     if float(cfg.optim.lr) <= 0:
         raise ConfigError(f"optim.lr={cfg.optim.lr} must be > 0")
     _check_probability("optim.warmup_fraction", cfg.optim.warmup_fraction)

@@ -22,9 +22,11 @@ from typing import Any, Mapping
 import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torch import nn
 
 from mammoth.data.batch import validate_batch
 from mammoth.models.builder import build_policy
+from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
 from mammoth.models.policy import MammothPolicy
@@ -51,6 +53,26 @@ def loss_weights(batch: Mapping[str, torch.Tensor], action_dim: int) -> torch.Te
     return w
 
 
+def plan_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | None:
+    """Training-only regression of the normalised action ``[T, C]`` from the fused context, weighted by
+    ``loss.lambda_plan`` (None when 0 or absent: the paper's loss).
+
+    Why: with a few thousand samples and a from-scratch encoder stack (the CPU recipe), the denoising loss
+    alone drives the fused context to a constant: the head learns the unconditional trajectory prior first
+    and the context's input-dependent part shrinks (measured: its across-batch spread fell from 0.50 at
+    initialisation to 0.03 after 150-600 steps, and masking every sensor left val ADE unchanged). A direct
+    regression target keeps the context informative about the plan. The head is not part of the policy:
+    never exported, never used at inference; ranking and sampling are the paper's."""
+    weight = float(loss.get("lambda_plan", 0.0) or 0.0)
+    if weight < 0:
+        raise ValueError(f"loss.lambda_plan={weight} must be >= 0")
+    if weight == 0:
+        return None
+    dim, out = policy.embed_dim, policy.horizon * policy.codec.dim
+    hidden = int(loss.get("plan_hidden", dim))
+    return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, out))
+
+
 class NonFiniteLossError(FloatingPointError):
     """Raised when too many consecutive steps had a NaN/inf loss."""
 
@@ -60,7 +82,7 @@ class MammothModule(L.LightningModule):
 
     Args:
         model: the ``model`` config section (modalities, encoders, fusion, head, masking, ...).
-        loss: ``alpha``, ``beta``, ``lambda_aux``.
+        loss: ``alpha``, ``beta``, ``lambda_aux`` and ``lambda_plan`` (optional, default 0: the paper's loss).
         optim: ``lr``, ``weight_decay``, ``betas``, ``warmup_fraction``, ``min_lr_ratio``.
         ema: ``enabled``, ``decay``.
         max_nonfinite_steps: consecutive non-finite losses tolerated (each skipped) before training stops.
@@ -84,6 +106,7 @@ class MammothModule(L.LightningModule):
         self.policy: MammothPolicy = build_policy(model)
         self.dropout = ModalityDropout.from_config(self.policy.modalities, model["masking"])
         self.ema = EMA(self.policy, float(ema["decay"])) if ema["enabled"] else None
+        self.plan_head = plan_head(self.policy, loss)
         self.num_samples = int(model["num_samples"])
         self.val_metrics = make_metrics("val/")
         self._nonfinite = 0
@@ -115,8 +138,17 @@ class MammothModule(L.LightningModule):
         l_moe = float(cfg["lambda_aux"]) * fused.aux_loss
         alpha, beta = float(cfg["alpha"]), float(cfg["beta"])
         total = alpha * l_dist + (1 - alpha) * beta * l_diff + (1 - beta) * l_moe
-        return {"loss": total, "dist": l_dist, "diff": l_diff, "moe": l_moe,
-                "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
+        terms = {"dist": l_dist, "diff": l_diff, "moe": l_moe}
+        if self.plan_head is not None:
+            plan = self.plan_head(fused.context).view_as(x0)
+            terms["plan"] = masked_mse(plan, x0, loss_weights(batch, p.codec.dim))
+            total = total + float(cfg["lambda_plan"]) * terms["plan"]
+        return {"loss": total, **terms, "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """What the optimizer updates: the policy and the training-only plan head (never the EMA copy)."""
+        extra = list(self.plan_head.parameters()) if self.plan_head is not None else []
+        return [p for p in [*self.policy.parameters(), *extra] if p.requires_grad]
 
     def _action_scale(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor | None:
         """Per-sample platform step scale from the batch when ``model.action.from_data`` (else the codec's)."""
@@ -155,7 +187,7 @@ class MammothModule(L.LightningModule):
             # A zero loss over every trainable parameter keeps backward (and DDP's all-reduce) in step on all
             # ranks without NaN; on_after_backward then drops the gradients so the optimizer leaves the
             # weights, moments and weight decay alone.
-            return sum((p * 0.0).sum() for p in self.policy.parameters() if p.requires_grad)
+            return sum((p * 0.0).sum() for p in self.trainable_parameters())
         self._nonfinite = 0
         b = batch["waypoints"].shape[0]
         self.log_dict({f"train/{k}": v.detach() for k, v in terms.items()}, on_step=True, on_epoch=True, batch_size=b,
@@ -165,7 +197,7 @@ class MammothModule(L.LightningModule):
 
     def on_after_backward(self) -> None:
         if self._skipped_step:  # see training_step: AdamW skips parameters whose gradient is None
-            for p in self.policy.parameters():
+            for p in self.trainable_parameters():
                 p.grad = None
 
     def optimizer_step(self, *args, **kwargs) -> None:
@@ -235,7 +267,7 @@ class MammothModule(L.LightningModule):
     # -------------------------------------------------------------------------------------- optimiser
     def configure_optimizers(self):
         cfg = self.hparams.optim
-        opt = build_adamw(self.policy.parameters(), cfg)
+        opt = build_adamw(self.trainable_parameters(), cfg)
         total = self._total_steps()
         warmup = int(float(cfg["warmup_fraction"]) * total)
         floor = float(cfg["min_lr_ratio"])
