@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from drive_schedule import ticks, write_straight_odometry
 
 from mammoth.data.bags.writer import BagWriter
 from mammoth.data.sources import SourceConfig, parse_source
@@ -56,16 +57,16 @@ def write_bag(path: Path, fmt: str = "ros1", compression: str | None = None, spe
     h, w = spec.image_hw
     yaw_q = spec.heading if spec.odom_yaw is None else spec.odom_yaw
     quat = (0.0, 0.0, math.sin(yaw_q / 2), math.cos(yaw_q / 2))
-    events: list[tuple[float, str]] = []
-    events += [(spec.t0_s + i / spec.odom_hz, "odom") for i in range(int(spec.duration_s * spec.odom_hz) + 1)]
+    t0, dur = spec.t0_s, spec.duration_s
+    events = ticks(t0, dur, spec.odom_hz, "odom")
     if spec.imu:
-        events += [(spec.t0_s + i / spec.imu_hz, "imu") for i in range(int(spec.duration_s * spec.imu_hz) + 1)]
+        events += ticks(t0, dur, spec.imu_hz, "imu")
     if spec.rgb:
-        events += [(spec.t0_s + i / spec.cam_hz, "rgb") for i in range(int(spec.duration_s * spec.cam_hz) + 1)]
+        events += ticks(t0, dur, spec.cam_hz, "rgb")
     if spec.thermal:
-        events += [(spec.t0_s + i / spec.cam_hz + 0.01, "thermal") for i in range(int(spec.duration_s * spec.cam_hz))]
+        events += ticks(t0, dur, spec.cam_hz, "thermal", offset=0.01, closed=False)
     if spec.lidar:
-        events += [(spec.t0_s + i / spec.lidar_hz + 0.02, "lidar") for i in range(int(spec.duration_s * spec.lidar_hz))]
+        events += ticks(t0, dur, spec.lidar_hz, "lidar", offset=0.02, closed=False)
     events.sort()
     pts = np.column_stack([rng.uniform(0.5, 20, spec.n_points), rng.uniform(-10, 10, spec.n_points),
                            rng.uniform(-1, 2, spec.n_points), rng.uniform(0, 100, spec.n_points)]).astype(np.float32)
@@ -74,9 +75,7 @@ def write_bag(path: Path, fmt: str = "ros1", compression: str | None = None, spe
             ns = round(ts * 1e9)
             rel = ts - spec.t0_s
             if kind == "odom":
-                d = spec.speed * rel
-                pos = (d * math.cos(spec.heading), d * math.sin(spec.heading), 0.0)
-                bw.write_odometry(t["odom"], ns, pos, quat, (spec.speed, 0.0, 0.0), (0.0, 0.0, 0.0))
+                write_straight_odometry(bw, t["odom"], ns, rel, spec.heading, spec.speed, quat)
                 if spec.extra:
                     spec.extra(bw, ts)
             elif kind == "imu":

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from drive_schedule import ticks, write_straight_odometry
 
 from mammoth.data.bags.checks import rpy_matrix
 from mammoth.data.bags.writer import BagWriter
@@ -83,11 +84,10 @@ def write_robot_bag(path: Path, spec: RobotSpec | None = None, fmt: str = "ros1"
     pts_sensor = to_sensor(base_points(spec.n_points), spec.lidar_yaw) if spec.lidar_yaw is not None else None
     yaw_q = spec.heading + spec.yaw_error
     quat = (0.0, 0.0, math.sin(yaw_q / 2), math.cos(yaw_q / 2))
-    events: list[tuple[float, str]] = [(spec.t0_s + i / 20.0, "odom") for i in range(int(spec.duration_s * 20) + 1)]
-    events += [(spec.t0_s + i / spec.imu_hz, "imu") for i in range(int(spec.duration_s * spec.imu_hz) + 1)]
-    events += [(spec.t0_s + i / 10.0, "cam") for i in range(int(spec.duration_s * 10) + 1)]
+    events = ticks(spec.t0_s, spec.duration_s, 20.0, "odom") + ticks(spec.t0_s, spec.duration_s, spec.imu_hz, "imu")
+    events += ticks(spec.t0_s, spec.duration_s, 10.0, "cam")
     if pts_sensor is not None:
-        events += [(spec.t0_s + i / 10.0 + 0.02, "lidar") for i in range(int(spec.duration_s * 10))]
+        events += ticks(spec.t0_s, spec.duration_s, 10.0, "lidar", offset=0.02, closed=False)
     events.sort()
     with BagWriter(path, fmt, chunk_bytes=spec.chunk_bytes) as bw:  # type: ignore[arg-type]
         if spec.tf_static and spec.lidar_yaw is not None:
@@ -97,9 +97,7 @@ def write_robot_bag(path: Path, spec: RobotSpec | None = None, fmt: str = "ros1"
             ns = round(ts * 1e9)
             rel = ts - spec.t0_s
             if kind == "odom":
-                d = spec.speed * rel
-                pos = (d * math.cos(spec.heading), d * math.sin(spec.heading), 0.0)
-                bw.write_odometry(t["odom"], ns, pos, quat, (spec.speed, 0.0, 0.0), (0.0, 0.0, 0.0))
+                pos = write_straight_odometry(bw, t["odom"], ns, rel, spec.heading, spec.speed, quat)
                 if spec.tf_dynamic:
                     tr = bw.make("geometry_msgs/msg/TransformStamped", header=bw.header("/tf", ns, "odom"),
                                  child_frame_id="base_link",
