@@ -7,6 +7,12 @@ Metrics come from privileged simulator state (:mod:`mammoth.sim.metrics` defines
 condition's summary adds 95% intervals (:mod:`mammoth.evaluation.stats`), distance per minute and distinct
 collision sites. Whatever drives (a trained policy or a reference of :mod:`mammoth.evaluation.references`)
 goes through the same :func:`drive` loop, on the same worlds, seeds and control period.
+
+Each run also writes ``run.mp4`` (H.264, :class:`mammoth.navigation.video.Mp4Writer`): the RGB view with the
+drawn trajectories at every ``video_every``-th control step, ``video_width`` pixels wide, ``video_fps`` frames
+per second (default: every 2 Hz step at 4 fps, twice real time). While it runs, a progress bar counts
+simulated seconds (and worlds, in :func:`evaluate_condition`) on a terminal; ``progress=False`` or
+``MAMMOTH_PROGRESS=0`` turns it off, and it is off by itself when stderr is not a terminal.
 """
 
 from __future__ import annotations
@@ -14,7 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +32,10 @@ from mammoth.data.batch import MODALITIES
 from mammoth.training.callbacks import atomic_write_text
 
 log = logging.getLogger(__name__)
+
+#: the progress bars count simulated seconds: whole numbers, not tqdm's float noise
+_BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]"
+VIDEO_NAME = "run.mp4"
 
 SENSOR_MODALITIES = MODALITIES  # what a condition may switch off: rgb, thermal, lidar, velocity
 
@@ -104,12 +114,24 @@ def drive(
     seed: int = 0,
     strip_frames: int = 6,
     sim_overrides: Mapping[str, Any] | None = None,
+    video: bool = True,
+    video_fps: float = 4.0,
+    video_every: int = 1,
+    video_width: int = 320,
+    progress: bool | None = None,
+    on_progress: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:
-    """Drive one run and write ``run.json``, ``map.png`` and ``strip.png`` into ``out_dir``.
+    """Drive one run and write ``run.json``, ``map.png``, ``strip.png`` and ``run.mp4`` into ``out_dir``.
 
     ``policy`` is a trained policy (driven through the Navigator) or any driver of
-    :mod:`mammoth.evaluation.references` (expert, untrained, straight-ahead): one loop for all of them."""
+    :mod:`mammoth.evaluation.references` (expert, untrained, straight-ahead): one loop for all of them.
+    ``video``: write ``run.mp4`` (H.264) of the RGB view with the drawn trajectories, one frame every
+    ``video_every`` control steps, ``video_width`` px wide, played at ``video_fps``; like the strip, a driver
+    that renders no sensors (expert, straight-ahead) gets none. ``progress``: a bar of simulated seconds
+    (``None``: only on a terminal); ``on_progress(seconds)`` is called instead with each advance (how
+    :func:`evaluate_condition` feeds its own bar, also from worker processes)."""
     from mammoth.evaluation.references import as_driver
+    from mammoth.navigation.video import Mp4Writer, progress_bar
     from mammoth.navigation.viz import draw_trajectories
     from mammoth.sim import maps
     from mammoth.sim.env import OffRoadEnv
@@ -126,12 +148,31 @@ def drive(
     # physics and metrics, a fraction of the time. Its strip would show nothing, so none is drawn.
     faults = condition.faults() if driver.uses_sensors else {m: "missing" for m in ("rgb", "thermal", "lidar")}
     strip_frames = strip_frames if driver.uses_sensors else 0
+    video_every = max(1, int(video_every))
     env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
                      action="waypoint", faults=faults, episode_seconds=seconds,
                      overrides=dict(sim_overrides or {}), depth="depth" in driver.modalities)
+    writer = Mp4Writer(out / VIDEO_NAME, video_fps, width=int(video_width)) if video and driver.uses_sensors else None
+    if writer is None:
+        (out / VIDEO_NAME).unlink(missing_ok=True)  # not an earlier run's video beside this run's run.json
+    video_s = 0.0  # wall time spent drawing and encoding the video (run.json: video_wall_s)
+    bar = progress_bar(seconds, enabled=False if on_progress is not None else progress, leave=False,
+                       desc=f"{condition.key} world {world_index}", bar_format=_BAR_FORMAT)
+    shown = 0.0
+
+    def advance(to_s: float) -> None:
+        nonlocal shown
+        delta = min(to_s, seconds) - shown
+        if delta > 0:
+            shown += delta
+            bar.update(delta)
+            if on_progress is not None:
+                on_progress(delta)
+
     try:
         obs, info = env.reset(seed=seed)
         sim = env.sim
+        t_start = float(sim.t)
         driver.begin(env, condition.task, seed)
         n_wp = int(env.action_space.shape[0])
         camera = sim_camera(env.cfg.sensors.rgb)
@@ -154,10 +195,21 @@ def drive(
                 image = draw_trajectories(obs["rgb"], result.trajectories, result.chosen_index, camera, result.costs,
                                           result.safe_stop)
                 frames.append((image, obs["thermal"]))
+            if writer is not None and (steps - 1) % video_every == 0:
+                t_v = time.perf_counter()
+                writer.write(_video_frame(obs["rgb"], result, camera, int(video_width),
+                                          f"{condition.key}  world {world_index}  t {now - t_start:5.1f} s"))
+                video_s += time.perf_counter() - t_v
             obs, _, terminated, truncated, info = env.step(action)
             reached = reached or bool(terminated)
+            advance(float(sim.t) - t_start)
             if terminated or truncated:
                 break
+        advance(seconds)  # a navigation run that reached its goal early is finished too
+        if writer is not None:
+            t_v = time.perf_counter()
+            writer.close()  # before run.json: a run.json always has its finished video beside it
+            video_s += time.perf_counter() - t_v
         summary = sim.tracker.summary()
         record = {
             "condition": asdict(condition), "condition_key": condition.key, "world_index": world_index,
@@ -165,6 +217,9 @@ def drive(
             "safe_stops": safe_stops, "steps_with_masked_modality": masked_steps, "nonfinite_outputs": nonfinite,
             "metrics": summary, "events": sim.tracker.events_as_dicts(),
             "path": [[float(x), float(y)] for _, x, y in sim.tracker.path[:: max(1, len(sim.tracker.path) // 400)]],
+            "video": None if writer is None or not writer.frames else
+            {"file": VIDEO_NAME, "frames": writer.frames, "fps": float(video_fps), "every_steps": video_every},
+            "video_wall_s": video_s,
         }
         if condition.task == "nav":
             record["success"] = reached
@@ -180,8 +235,29 @@ def drive(
         atomic_write_text(out / "run.json", json.dumps(record, indent=1))
         return record
     finally:
+        if writer is not None:
+            writer.abort()  # no-op after a finished close(); else no half-written run.mp4 is left
+        bar.close()
         driver.end()
         env.close()
+
+
+def _video_frame(rgb: np.ndarray, result: Any, camera: Any, width: int, label: str) -> np.ndarray:
+    """One video frame: the RGB view scaled to ``width`` (so the lines stay sharp), the candidate and chosen
+    trajectories drawn as in the strip, and a caption."""
+    import cv2
+
+    from mammoth.navigation.viz import draw_trajectories
+
+    h = max(2, round(rgb.shape[0] * width / rgb.shape[1]))
+    image = cv2.resize(np.ascontiguousarray(rgb), (width, h), interpolation=cv2.INTER_LINEAR)
+    image = draw_trajectories(image, result.trajectories, result.chosen_index, camera, result.costs, result.safe_stop)
+    size = max(0.35, width / 800)
+    (_, th), base = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, size, 1)
+    band = th + base + 6
+    image[h - band:] = (image[h - band:] * 0.35).astype(np.uint8)  # a dark band under the caption
+    cv2.putText(image, label, (4, h - base - 3), cv2.FONT_HERSHEY_SIMPLEX, size, (255, 255, 255), 1, cv2.LINE_AA)
+    return image
 
 
 def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -238,20 +314,48 @@ def git_commit(repo: str | Path | None = None) -> str:
 
 
 def _drive_world(job: tuple) -> dict[str, Any]:
-    """One world of :func:`evaluate_condition` (top level so a worker process can run it)."""
-    policy, nav_cfg, condition, w, run_dir, drive_kw = job
+    """One world of :func:`evaluate_condition` (top level so a worker process can run it). With a ``queue``
+    (a worker while the parent shows a bar) the simulated seconds driven go to it as ``(world, seconds)``,
+    at most twice a wall-clock second; the worker itself never draws a bar."""
+    policy, nav_cfg, condition, w, run_dir, drive_kw, queue = job
     torch.manual_seed(int(drive_kw.get("seed", 0)) + int(w))
-    return drive(policy, nav_cfg, condition, w, run_dir, **drive_kw)
+    drive_kw = {"on_progress": None, **drive_kw, "progress": False}  # the caller's bar, or none
+    if queue is None:
+        return drive(policy, nav_cfg, condition, w, run_dir, **drive_kw)
+    pending, last = [0.0], [time.monotonic()]
+
+    def report(seconds: float) -> None:
+        pending[0] += seconds
+        if time.monotonic() - last[0] >= 0.5:
+            queue.put((w, pending[0]))
+            pending[0], last[0] = 0.0, time.monotonic()
+
+    try:
+        return drive(policy, nav_cfg, condition, w, run_dir, **{**drive_kw, "on_progress": report})
+    finally:
+        if pending[0]:
+            queue.put((w, pending[0]))
+
+
+def _world_seconds(condition: Condition, drive_kw: Mapping[str, Any]) -> float:
+    """Simulated seconds of one run (what :func:`drive` drives at most)."""
+    if condition.task == "explore":
+        return float(drive_kw.get("minutes", 0.0)) * 60.0
+    return float(drive_kw.get("nav_max_seconds", 0.0))
 
 
 def evaluate_condition(
     policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out_dir: str | Path, *, worlds: Sequence[int],
-    reuse: bool = True, meta: Mapping[str, Any] | None = None, workers: int = 1, **drive_kw: Any,
+    reuse: bool = True, meta: Mapping[str, Any] | None = None, workers: int = 1, progress: bool | None = None,
+    **drive_kw: Any,
 ) -> dict[str, Any]:
     """Run ``condition`` in each held-out world (reusing finished runs) and write ``summary.json``, which also
     holds ``meta`` (experiment, table, scale, checkpoint ...). ``policy`` may be a reference driver.
     ``workers`` > 1 drives that many worlds at once in separate processes (same results: each world's run is
-    seeded by itself)."""
+    seeded by itself). ``progress``: one bar of the simulated seconds left over all worlds, with the worlds
+    done (``None``: only on a terminal; workers report to it through a queue and draw nothing)."""
+    from mammoth.navigation.video import progress_bar
+
     out = Path(out_dir)
     by_world: dict[int, dict[str, Any]] = {}
     todo = []
@@ -266,19 +370,33 @@ def evaluate_condition(
     if workers > 1 and len(todo) > 1 and "inference" in nav_cfg:
         # the cores go to the worker processes: one torch thread and no encoder threads inside each
         nav_cfg = {**nav_cfg, "inference": {**nav_cfg["inference"], "threads": 1, "encoder_threads": 1}}
-    jobs = [(policy, nav_cfg, condition, w, out / f"world{w:03d}", drive_kw) for w in todo]
-    if workers > 1 and len(jobs) > 1:
-        # one process per world at a time (spawned: no forked MuJoCo/OpenMP state), one torch thread each
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+    per_world = _world_seconds(condition, drive_kw)
+    name = (meta or {}).get("experiment")
+    bar = progress_bar(per_world * len(todo), enabled=progress, desc=f"{name} | {condition.key}" if name else
+                       condition.key, bar_format=_BAR_FORMAT)
+    shown = dict.fromkeys(todo, 0.0)  # simulated seconds shown per world
 
-        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
-                                 initializer=torch.set_num_threads, initargs=(1,)) as pool:
-            for w, rec in zip(todo, pool.map(_drive_world, jobs)):
-                by_world[w] = rec
-    else:
-        for w, job in zip(todo, jobs):
-            by_world[w] = _drive_world(job)
+    def advance(w: int, seconds: float) -> None:
+        seconds = min(seconds, per_world - shown[w])
+        if seconds > 0:
+            shown[w] += seconds
+            bar.update(seconds)
+
+    def finished(w: int, rec: dict[str, Any]) -> None:
+        by_world[w] = rec
+        advance(w, per_world)
+        bar.set_postfix_str(f"worlds {len(by_world)}/{len(worlds)}", refresh=True)
+
+    try:
+        bar.set_postfix_str(f"worlds {len(by_world)}/{len(worlds)}", refresh=False)
+        if workers > 1 and len(todo) > 1:
+            _drive_in_workers(policy, nav_cfg, condition, out, todo, drive_kw, workers, bar, advance, finished)
+        else:
+            for w in todo:
+                kw = drive_kw if bar.disable else {**drive_kw, "on_progress": lambda s, w=w: advance(w, s)}
+                finished(w, _drive_world((policy, nav_cfg, condition, w, out / f"world{w:03d}", kw, None)))
+    finally:
+        bar.close()
     records = [by_world[w] for w in worlds]
     summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
                "worlds": list(worlds), "minutes_per_world": float(drive_kw.get("minutes", float("nan"))),
@@ -288,9 +406,40 @@ def evaluate_condition(
     return summary
 
 
+def _drive_in_workers(policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out: Path, todo: list[int],
+                      drive_kw: Mapping[str, Any], workers: int, bar: Any,
+                      advance: Callable[[int, float], None], finished: Callable[[int, dict[str, Any]], None]) -> None:
+    """The worlds ``todo`` in ``workers`` spawned processes (no forked MuJoCo/OpenMP state), one torch thread
+    each. Only when the bar is shown do the workers get a queue (a manager process) for their progress."""
+    import contextlib
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")
+    with contextlib.ExitStack() as stack:
+        queue = None if bar.disable else stack.enter_context(ctx.Manager()).Queue()
+        pool = stack.enter_context(ProcessPoolExecutor(min(workers, len(todo)), mp_context=ctx,
+                                                       initializer=torch.set_num_threads, initargs=(1,)))
+        futures = {pool.submit(_drive_world, (policy, nav_cfg, condition, w, out / f"world{w:03d}", dict(drive_kw),
+                                              queue)): w for w in todo}
+        pending = set(futures)
+
+        def drain() -> None:
+            while queue is not None and not queue.empty():
+                advance(*queue.get())
+
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            drain()
+            for f in done:
+                finished(futures[f], f.result())  # re-raises a worker's error
+        drain()
+
+
 def log_summary_to_wandb(summary: Mapping[str, Any], out_dir: str | Path, offline: bool | None = None) -> None:
     """One W&B run per (experiment, condition): ``group`` = table, ``job_type`` = eval, tags per axis; the
-    scalar figures, the per-world rows as a ``wandb.Table`` and every run's ``map.png``/``strip.png`` as images.
+    scalar figures, the per-world rows as a ``wandb.Table``, every run's ``map.png``/``strip.png`` as images
+    and its ``run.mp4`` (where one was written) as a ``wandb.Video``.
     ``offline=None`` reads ``MAMMOTH_WANDB_OFFLINE`` (default offline)."""
     import wandb
 
@@ -306,4 +455,18 @@ def log_summary_to_wandb(summary: Mapping[str, Any], out_dir: str | Path, offlin
     log_table(run, "per_world", list(summary.get("per_world") or []))
     log_folder_media(run, out_dir, "**/map.png")
     log_folder_media(run, out_dir, "**/strip.png")
+    log_videos(run, out_dir)
     run.finish()
+
+
+def log_videos(run: Any, out_dir: str | Path, pattern: str = f"**/{VIDEO_NAME}") -> list[str]:
+    """Every run video under ``out_dir`` as a ``wandb.Video`` keyed by its relative path without suffix
+    (``world000/run``); returns the keys logged."""
+    import wandb
+
+    root = Path(out_dir)
+    videos = {p.relative_to(root).with_suffix("").as_posix(): wandb.Video(str(p), format="mp4")
+              for p in sorted(root.glob(pattern)) if p.is_file()}
+    if videos:
+        run.log(videos)
+    return sorted(videos)
