@@ -8,6 +8,10 @@ Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/las
 the command and wall time), ``<root>/results/<scale>/<table>/<experiment>/<condition>/`` (closed-loop results),
 ``<root>/results/<scale>/references/<expert|untrained|straight>/<condition>/`` (the reference drivers, shared
 by the tables of a scale) and ``<table>/<experiment>/not_run.json`` for a row that cannot run here.
+
+On a terminal a progress bar counts the table's cells (row x condition, references included) and, below it,
+the simulated seconds of the condition being driven; ``--no-progress``, ``--eval progress=false`` or
+``MAMMOTH_PROGRESS=0`` turn them off (they are off by themselves when stderr is not a terminal).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.navigation.video import progress_bar
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.module import load_eval_policy
 from mammoth.training.train import CONF_DIR
@@ -195,7 +200,8 @@ def _copy_finished_runs(results: Path, table: str, experiment: str, cond_key: st
 def _eval_kwargs(ev: dict) -> dict[str, Any]:
     return {"minutes": float(ev["minutes"]), "nav_max_seconds": float(ev["nav_max_seconds"]),
             "seed": int(ev.get("seed", 0)), "strip_frames": int(ev.get("strip_frames", 6)),
-            "sim_overrides": ev.get("sim_overrides") or {}, "workers": int(ev.get("workers", 1))}
+            "sim_overrides": ev.get("sim_overrides") or {}, "workers": int(ev.get("workers", 1)),
+            "progress": ev.get("progress")}
 
 
 def _worlds(ev: dict) -> list[int]:
@@ -203,9 +209,11 @@ def _worlds(ev: dict) -> list[int]:
 
 
 def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict, nav_cfg: dict,
-                   train_overrides: list[str] | None = None, names: tuple[str, ...] | None = None) -> None:
+                   train_overrides: list[str] | None = None, names: tuple[str, ...] | None = None,
+                   bar: Any = None) -> None:
     """Drive the reference drivers (expert, untrained, straight-ahead) under ``conditions`` on the same worlds,
-    seeds and lengths as the rows; results under ``results/<scale>/references/<name>/<condition>/``."""
+    seeds and lengths as the rows; results under ``results/<scale>/references/<name>/<condition>/``.
+    ``bar`` (a table's progress bar) advances by one per condition."""
     from mammoth.evaluation.references import REFERENCES, reference_driver
     from mammoth.sim.config import load_config
 
@@ -215,7 +223,9 @@ def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict
     for name in names:
         driver = reference_driver(name, model_cfg, nav_cfg, sim_cfg, seed=int(ev.get("seed", 0)))
         for cond in conditions:
+            _advance(bar, 0, f"{name} | {cond.key}")
             if cond.task == "nav" and name == "untrained" and driver.policy.goal_encoder is None:
+                _advance(bar)
                 continue
             out = root / "results" / scale / REFERENCE_DIR / name / cond.key
             summary = evaluate_condition(driver, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
@@ -223,6 +233,16 @@ def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict
                                                "reference": True})
             log.info("reference %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min", name, cond.key, summary["CR"],
                      *summary["CR_ci"], summary["UB"], summary["distance_per_minute"])
+            _advance(bar)
+
+
+def _advance(bar: Any, cells: int = 1, doing: str | None = None) -> None:
+    """Count ``cells`` finished table cells on ``bar`` (if any) and say what comes next."""
+    if bar is None:
+        return
+    if doing is not None:
+        bar.set_postfix_str(doing, refresh=False)
+    bar.update(cells)
 
 
 def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list[str] | None = None,
@@ -236,18 +256,30 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
     ev = {**SCALES[scale]["eval"], **(eval_overrides or {})}
     nav_cfg = OmegaConf.to_container(load_navigation_config(), resolve=True)
     results = root / "results" / scale
+    from mammoth.evaluation.references import REFERENCES
+
+    references = ev.get("references", True)
+    bar = progress_bar(len(spec.experiments) * len(spec.conditions)
+                       + (len(REFERENCES) * len(reference_conditions(spec)) if references else 0),
+                       enabled=ev.get("progress"), desc=f"{name} ({scale})", unit="cell")
     for exp in spec.experiments:
+        _advance(bar, 0, f"training {exp}")
+        bar.clear()  # train.py draws its own bars meanwhile
         ckpt = ensure_trained(root, scale, exp, name, list(train_overrides or []))
+        bar.refresh()
         marker = results / name / exp.replace("/", "_") / "not_run.json"
         if ckpt is None:  # the report shows the row as "not run" with this reason
             atomic_write_text(marker, json.dumps({"experiment": exp, "reason": not_run_reason(root, exp)
                                                   or "training was skipped"}, indent=1))
+            _advance(bar, len(spec.conditions))
             continue
         marker.unlink(missing_ok=True)
         policy = load_eval_policy(ckpt)
         exp_name = OmegaConf.load(run_dir(root, scale, exp) / "config.yaml").experiment_name
         for _, cond in spec.conditions:
+            _advance(bar, 0, f"{exp_name} | {cond.key}")
             if cond.task == "nav" and policy.goal_encoder is None:
+                _advance(bar)
                 continue
             out = results / name / exp_name / cond.key
             _copy_finished_runs(results, name, exp_name, cond.key, out, str(ckpt), float(ev["minutes"]))
@@ -259,8 +291,10 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
             log.info("%s | %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min%s", name, exp_name, cond.key,
                      summary["CR"], *summary["CR_ci"], summary["UB"], summary["distance_per_minute"],
                      f" SR {summary['SR']:.0%}" if "SR" in summary else "")
-    if ev.get("references", True):
-        run_references(root, scale, reference_conditions(spec), ev, nav_cfg, list(train_overrides or []))
+            _advance(bar)
+    if references:
+        run_references(root, scale, reference_conditions(spec), ev, nav_cfg, list(train_overrides or []), bar=bar)
+    bar.close()
     return write_report(results, root / "runs" / scale, root / "report" / scale, scale=scale)
 
 
@@ -281,13 +315,19 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("tables", nargs="+", choices=[*table_specs(), "all"])
     add_run_arguments(p, "smoke")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars (also MAMMOTH_PROGRESS=0)")
     a = p.parse_args(argv)
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     names = list(table_specs()) if "all" in a.tables else a.tables
     ev = eval_overrides(a.eval)
+    if a.no_progress:
+        ev["progress"] = False
     root = a.root.resolve()
-    for name in names:
-        report = run_table(name, root, a.scale, a.train_override, ev)
+    with logging_redirect_tqdm():  # log lines go above the bars instead of through them
+        for name in names:
+            report = run_table(name, root, a.scale, a.train_override, ev)
     print(f"report: {report}")
 
 
