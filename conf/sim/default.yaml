@@ -55,6 +55,9 @@ world:
 splits:
   train: {seed_start: 0, seed_end: 99999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
   test: {seed_start: 1000000, seed_end: 1099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
+  # worlds of the GNM-format stand-in corpus (mammoth.sim.gnm_export), which pretrains the NoMaD/FlowNav rows:
+  # neither the robot data (train) nor the evaluation (test) drives them
+  gnm: {seed_start: 2000000, seed_end: 2099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
 
 materials:   # rgb (0..1), temperature in kelvin (thermal), lidar reflectivity (0..1)
   grass: {rgb: [0.30, 0.42, 0.18], temperature: 291.0, reflectivity: 0.35}
