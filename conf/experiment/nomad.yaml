@@ -4,7 +4,12 @@
 # a sinusoidal position encoding and no readout token; 1-D U-Net with kernel 3 and a bias-only FiLM
 # (cond_predict_scale=False); DDPM over (x, y), T = 10; no modality dropout, goal masked with p = 0.5.
 # init_from= also takes the authors' own checkpoint format (their NoMaD state dict, e.g. the released nomad.pth).
+# Data: GNM-format data only, as the released model was trained on the GNM datasets. Here that is the project's
+# stand-in corpus (data=gnm_standin: simulator driving in worlds the robot data and the evaluation never use, RGB
+# only, cost unknown); `data=gnm` trains on real GNM datasets imported with `mammoth-data import-gnm` instead.
+# This run stands in for the released weights that nomad_ft fine-tunes.
 defaults:
+  - override /data: gnm_standin   # GNM-format data only (the -FT row fine-tunes on the robot data)
   - override /fusion: nomad
   - override /encoder/rgb: nomad_efficientnet
   - override /encoder/goal: nomad_vint

@@ -58,7 +58,8 @@ def _ray_depth(sim: Simulator, step: int = 4) -> tuple[np.ndarray, np.ndarray, n
 
 @pytest.fixture(scope="module")
 def flownav_run(tmp_path_factory):
-    """The embedded dataset built through the FlowNav config's data node (tiny), with every depth frame
+    """The embedded dataset built through the FlowNav-FT config's data node (the robot data; the flownav row
+    itself trains on the GNM-format stand-in, tests/sim/test_gnm_standin.py) (tiny), with every depth frame
     the simulator produced captured during recording and checked against a separate depth render."""
     tmp = tmp_path_factory.mktemp("depth")
     captured: list[np.ndarray] = []
@@ -80,7 +81,7 @@ def flownav_run(tmp_path_factory):
     mp.setattr(Simulator, "read", spy)
     try:
         with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-            cfg = compose("config", overrides=["experiment=flownav", f"paths.output_dir={tmp / 'out'}",
+            cfg = compose("config", overrides=["experiment=flownav_ft", f"paths.output_dir={tmp / 'out'}",
                                                f"paths.cache_dir={tmp / 'cache'}"])
         OmegaConf.set_struct(cfg, False)
         node = cfg.data
