@@ -168,6 +168,43 @@ def table_rows(name: str, summaries: dict, not_run: dict | None = None) -> tuple
     return header, rows, plot
 
 
+def standin_lines(runs_root: Path) -> list[str]:
+    """One sentence per NoMaD / FlowNav row of Table I saying what stands in here for the authors' released,
+    GNM-trained weights (from each run's ``config.yaml`` when it was trained)."""
+    import yaml
+
+    from mammoth.evaluation.tables import FT_BASE
+
+    names = {"nomad": "NoMaD", "flownav": "FlowNav"}
+    out = ["**What stands in for the released weights** (the paper's NoMaD and FlowNav rows are the authors' "
+           "GNM-trained models, the -FT rows those fine-tuned on the robot's data; nothing is downloaded here):", ""]
+    for exp in ("nomad", "nomad_ft", "flownav", "flownav_ft"):
+        f = Path(runs_root) / exp / "config.yaml"
+        cfg = yaml.safe_load(f.read_text()) if f.is_file() else {}
+        data = cfg.get("data") or {}
+        prep = data.get("prepare") or {}
+        base = FT_BASE.get(exp, exp)
+        if exp in FT_BASE:
+            init = cfg.get("init_from")
+            own = init and Path(runs_root).resolve() / base in Path(init).resolve().parents
+            start = (f"the {base} row's checkpoint" if own or not init else f"`{Path(init).name}`") + " (`init_from`)"
+            size = f", {prep['minutes']:g} min over {prep['worlds']} training worlds" if "minutes" in prep else ""
+            out.append(f"* **{exp}** (the released {names[base]} fine-tuned on the robot data): starts from {start} "
+                       f"and fine-tunes on the simulator's robot data (the embedded dataset{size}).")
+        elif str(prep.get("_target_", "")).endswith("ensure_gnm_standin") or not cfg:
+            size = f"{prep['minutes']:g} min of simulated expert driving over {prep['worlds']} worlds" \
+                if "minutes" in prep else "simulated expert driving in worlds"
+            prior = " plus the simulator's depth camera as FlowNav's prior" if exp == "flownav" else ""
+            out.append(f"* **{exp}** (stands in for the released {names[exp]} weights): trained from scratch on "
+                       f"GNM-format data only, the project's stand-in corpus ({size} of the `gnm` split, which neither "
+                       f"the robot data nor the evaluation use; RGB{prior}, cost unknown; `mammoth.sim.gnm_export`).")
+        else:
+            paths = ", ".join(f"`{d.get('path')}`" for d in data.get("datasets") or []) or "its configured data"
+            out.append(f"* **{exp}** (stands in for the released {names[exp]} weights): trained from scratch on "
+                       f"{paths}.")
+    return [*out, ""]
+
+
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
@@ -326,6 +363,8 @@ def write_report(results_root: Path, runs_root: Path, out_dir: Path, scale: str 
         if not rows:
             continue
         parts += [f"## {TITLES[name]}", "", markdown_table(header, rows), ""]
+        if name == "table1":
+            parts += standin_lines(Path(runs_root))
         if plot:
             png = plot_bars(plot, TITLES[name], out_dir / f"{name}_bars.png")
             parts += [f"![{name} bars]({png.name})", ""]
