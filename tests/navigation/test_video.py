@@ -59,6 +59,26 @@ def test_mp4_writer_leaves_no_half_written_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.mp4"]
 
 
+def test_an_ffmpeg_failure_reaches_the_caller_and_leaves_nothing(tmp_path, monkeypatch):
+    import imageio_ffmpeg
+
+    def broken(path, size, **kw):  # ffmpeg that dies at the third frame, as on a full disk
+        open(path, "wb").close()
+        yield
+        for _ in range(2):
+            yield
+        raise OSError("ffmpeg: No space left on device")
+
+    monkeypatch.setattr(imageio_ffmpeg, "write_frames", broken)
+    w = Mp4Writer(tmp_path / "clip.mp4", fps=5, buffer=1)
+    with pytest.raises(RuntimeError, match="No space left"):
+        for f in _frames(20):  # the writer thread fails; a later write (or close) says so, nothing blocks
+            w.write(f)
+        w.close()
+    w.abort()
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_progress_bar_is_off_when_asked_or_not_a_terminal(monkeypatch):
     monkeypatch.delenv("MAMMOTH_PROGRESS", raising=False)
     buf = io.StringIO()  # not a terminal

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
+import threading
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -59,10 +61,14 @@ class Mp4Writer:
     A context manager: the file appears at ``path`` when the block ends normally (and at least one frame
     was written); on an exception, or with no frames, nothing is left behind. ``width`` resizes frames
     to that width (height in proportion) before encoding. ``quality`` is imageio-ffmpeg's 0-10 scale
-    (5 = CRF 25)."""
+    (5 = CRF 25).
+
+    Frames are handed to ffmpeg by a background thread through a short queue (``buffer`` frames): a pipe
+    write blocks until ffmpeg has read the frame, and on a busy machine that wait, not the encoding, was
+    most of the cost (9.5 s of wall time for 122 frames at 0.4 CPU-s of ffmpeg, measured under load)."""
 
     def __init__(self, path: str | os.PathLike, fps: float, *, width: int | None = None, quality: float = 5.0,
-                 preset: str = "veryfast") -> None:
+                 preset: str = "veryfast", buffer: int = 16) -> None:
         if fps <= 0:
             raise ValueError(f"video fps must be > 0, got {fps}")
         self.path = Path(path)
@@ -72,22 +78,54 @@ class Mp4Writer:
         # ".partial.mp4" keeps the extension, which is how ffmpeg picks the container
         self.tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.partial.mp4")
         self.frames = 0
-        self._gen: Any = None
+        self._buffer = max(1, int(buffer))
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._discard = False
         self._size: tuple[int, int] | None = None
 
     def _start(self, size: tuple[int, int]) -> None:
-        import imageio_ffmpeg
-
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._size = size
-        self._gen = imageio_ffmpeg.write_frames(
-            str(self.tmp), size, fps=self.fps, codec="libx264", pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
-            quality=self.quality, macro_block_size=1, ffmpeg_log_level="error",
-            output_params=["-preset", self.preset, "-threads", "1", "-movflags", "+faststart"])
-        self._gen.send(None)
+        self._queue = queue.Queue(self._buffer)
+        self._thread = threading.Thread(target=self._pump, args=(size, self._queue), name="mp4-writer", daemon=True)
+        self._thread.start()
+
+    def _pump(self, size: tuple[int, int], frames: queue.Queue) -> None:
+        """The writer thread: start ffmpeg, feed it every queued frame until ``None``, finish the file. After
+        an error (kept for the caller) or an abort it only drains the queue, so the caller never blocks."""
+        import imageio_ffmpeg
+
+        gen = None
+        try:
+            gen = imageio_ffmpeg.write_frames(
+                str(self.tmp), size, fps=self.fps, codec="libx264", pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
+                quality=self.quality, macro_block_size=1, ffmpeg_log_level="error",
+                output_params=["-preset", self.preset, "-threads", "1", "-movflags", "+faststart"])
+            gen.send(None)
+            while (frame := frames.get()) is not None:
+                if not self._discard:
+                    gen.send(frame)
+            gen, g = None, gen
+            g.close()  # waits for ffmpeg to write the trailer
+        except BaseException as err:  # noqa: BLE001 - handed to the caller's thread by write() / close()
+            self._error = err
+            if gen is not None:
+                try:
+                    gen.close()
+                except BaseException:  # noqa: BLE001, S110 - the first error is the one reported
+                    pass
+            while frames.get() is not None:
+                pass
+
+    def _raise_pending(self) -> None:
+        if self._error is not None:
+            raise RuntimeError(f"{self.path}: ffmpeg failed: {self._error}") from self._error
 
     def write(self, frame: np.ndarray) -> None:
-        """Append one RGB frame."""
+        """Append one RGB frame (copied: the caller may reuse its array)."""
+        self._raise_pending()
         frame = np.asarray(frame)
         if frame.ndim == 2:
             frame = np.repeat(frame[..., None], 3, -1)
@@ -101,34 +139,40 @@ class Mp4Writer:
             frame = cv2.resize(frame, (int(self.width), int(h)), interpolation=interp)
         frame = _even(frame)
         size = (frame.shape[1], frame.shape[0])
-        if self._gen is None:
+        if self._queue is None:
             self._start(size)
         elif size != self._size:
             raise ValueError(f"{self.path}: frame size {size} differs from the first frame's {self._size}")
-        self._gen.send(np.ascontiguousarray(frame))
+        assert self._queue is not None
+        self._queue.put(np.array(frame, dtype=np.uint8, order="C", copy=True))
         self.frames += 1
+
+    def _finish(self) -> bool:
+        """Stop the writer thread after the frames queued so far; False when none was started."""
+        q, thread = self._queue, self._thread
+        if q is None or thread is None:
+            return False
+        self._queue = self._thread = None
+        q.put(None)
+        thread.join()
+        return True
 
     def close(self) -> Path | None:
         """Finish the file and move it into place; returns its path (None when no frame was written)."""
-        if self._gen is None:
+        if not self._finish():
             return None
-        gen, self._gen = self._gen, None
-        try:
-            gen.close()  # waits for ffmpeg to write the trailer
-        except BaseException:
+        if self._error is not None:
             self.tmp.unlink(missing_ok=True)
-            raise
+            self._raise_pending()
         os.replace(self.tmp, self.path)
         return self.path
 
     def abort(self) -> None:
-        """Stop ffmpeg and remove the partial file."""
-        gen, self._gen = self._gen, None
-        if gen is not None:
-            try:
-                gen.close()
-            except Exception as err:  # noqa: BLE001 - the run already failed; do not mask its error
-                log.warning("%s: ffmpeg did not stop cleanly: %s", self.tmp, err)
+        """Drop the frames not yet encoded, stop ffmpeg and remove the partial file."""
+        self._discard = True
+        self._finish()
+        if self._error is not None:
+            log.warning("%s: ffmpeg did not stop cleanly: %s", self.tmp, self._error)
         self.tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> Mp4Writer:  # noqa: PYI034 - Self needs Python 3.11
