@@ -38,9 +38,13 @@ topomap:
 
 # Inference levers (see benchmarks/bench_policy.py for their measured effect).
 inference:
-  backend: eager               # eager | traced (frozen TorchScript components, mammoth.navigation.export)
-  threads: null                # torch intra-op threads; null keeps torch's default
-  encoder_threads: 2           # encode a step's new frames + goal concurrently on this many threads (0/1: in turn)
+  backend: eager               # eager | traced (frozen TorchScript components, mammoth.navigation.export) |
+                               # onnx (ONNX Runtime, CPU, fp32) | export (torch.export programs): both in
+                               # mammoth.navigation.onnx_backend, built from the policy when the Navigator starts
+                               # (an export of tens of seconds; mammoth-export writes a folder to load instead)
+  threads: null                # torch (and ONNX Runtime) intra-op threads; null keeps torch's default
+  encoder_threads: 2           # encode a step's new frames + goal concurrently on this many threads (0/1: in turn);
+                               # onnx: the encoder sessions then run single-threaded
   channels_last: true          # traced backend: convolutional encoders in channels-last (oneDNN's layout)
   dense_head: true             # eager backend: sample with the head's exact dense-map form (DenseSampler, ~3x faster
                                # at horizon 8); the traced backend always does. false = the training-time U-Net

@@ -58,6 +58,8 @@ class StaticMoE(nn.Module):
             router_ids = torch.zeros_like(router_ids)
         topk_idx, gates, _, _ = moe.route(x, router_ids)
         if not self.bf16:
+            if torch.compiler.is_compiling():  # torch.export: the pair count is a run-time size there too
+                return moe._experts_gathered(x, topk_idx, gates)
             return moe._experts_sparse(x, topk_idx, gates)
         weights = (self.w1_bf16, self.b1_bf16, self.w2_bf16, self.b2_bf16)
         return moe._experts_gathered(x, topk_idx, gates, weights=weights)
@@ -222,15 +224,20 @@ def trace_policy(policy: MammothPolicy, num_samples: int = 8, image_size: int = 
         # shape (a freeze pass rewrites its addmm chains); traced alone it runs ~3.5x faster than the frozen U-Net
         mods["sample"] = _trace(_Sampler(policy, num_samples), (torch.randn(1, d), noise), freeze=False)
         mods["distance"] = _trace(_Distance(policy), (torch.randn(2, d),))
-    manifest = {
-        "format": "mammoth-torchscript-v1", "modalities": list(policy.modalities), "context": k, "embed_dim": d,
+    manifest = {"format": "mammoth-torchscript-v1", **policy_manifest(policy, num_samples, s),
+                "channels_last": cl, "mixed_bf16": mixed_bf16}
+    return mods, manifest
+
+
+def policy_manifest(policy: MammothPolicy, num_samples: int, image_size: int) -> dict:
+    """What a :class:`ComponentBackend` needs to know about the exported policy (every export format)."""
+    return {
+        "modalities": list(policy.modalities), "context": policy.context, "embed_dim": policy.embed_dim,
         "horizon": policy.horizon, "action_dim": policy.codec.dim, "noise_steps": policy.head.noise_shape_steps,
-        "num_samples": num_samples, "image_size": s, "has_goal_encoder": policy.goal_encoder is not None,
-        "heuristic": policy.codec.heuristic, "ranking": policy.ranking,
-        "channels_last": cl, "mixed_bf16": mixed_bf16, "lidar_range": _lidar_range(policy),
+        "num_samples": num_samples, "image_size": image_size, "has_goal_encoder": policy.goal_encoder is not None,
+        "heuristic": policy.codec.heuristic, "ranking": policy.ranking, "lidar_range": _lidar_range(policy),
         "empty_lidar_token": _empty_lidar_token(policy),
     }
-    return mods, manifest
 
 
 def _empty_lidar_token(policy: MammothPolicy) -> list | None:
@@ -259,8 +266,11 @@ def export_policy(policy: MammothPolicy, out_dir: str | Path, num_samples: int =
     return out
 
 
-class TracedBackend:
-    """A :class:`~mammoth.navigation.navigator.PolicyBackend` over the frozen TorchScript components."""
+class ComponentBackend:
+    """A :class:`~mammoth.navigation.navigator.PolicyBackend` over exported components: ``modules`` maps each
+    component name (``enc_<modality>``, ``goal``, ``fuse``, ``sample``, ``distance``) to a callable on torch
+    tensors with the signature of the module it was exported from. The TorchScript, ``torch.export`` and ONNX
+    Runtime backends differ only in what those callables are."""
 
     def __init__(self, modules: dict[str, Any], manifest: dict) -> None:
         self.m, self.manifest = modules, manifest
@@ -271,19 +281,6 @@ class TracedBackend:
         self.lidar_range = manifest.get("lidar_range")
         empty = manifest.get("empty_lidar_token")
         self.empty_lidar_token = torch.tensor(empty, dtype=torch.float32) if empty is not None else None
-
-    @classmethod
-    def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
-                    channels_last: bool = True, mixed_bf16: bool = False) -> TracedBackend:
-        mods, manifest = trace_policy(policy, num_samples, image_size, channels_last, mixed_bf16)
-        return cls(mods, manifest)
-
-    @classmethod
-    def load(cls, folder: str | Path) -> TracedBackend:
-        folder = Path(folder)
-        manifest = json.loads((folder / "manifest.json").read_text())
-        mods = {p.stem: torch.jit.load(str(p), map_location="cpu") for p in folder.glob("*.pt")}
-        return cls(mods, manifest)
 
     def _points_in_range(self, points: torch.Tensor) -> int:
         (x0, x1), (y0, y1), (z0, z1) = self.lidar_range
@@ -316,3 +313,70 @@ class TracedBackend:
 
     def distance(self, context) -> torch.Tensor:
         return self.m["distance"](context)
+
+
+class TracedBackend(ComponentBackend):
+    """The frozen TorchScript components (``inference.backend=traced``)."""
+
+    @classmethod
+    def from_policy(cls, policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
+                    channels_last: bool = True, mixed_bf16: bool = False) -> TracedBackend:
+        mods, manifest = trace_policy(policy, num_samples, image_size, channels_last, mixed_bf16)
+        return cls(mods, manifest)
+
+    @classmethod
+    def load(cls, folder: str | Path) -> ComponentBackend:
+        """Load an export folder. A folder written by the ONNX or ``torch.export`` export
+        (:mod:`mammoth.navigation.onnx_backend`) loads its own backend, so that every caller that takes an
+        export folder (``mammoth-replay``, ``mammoth-ros2``) runs any of the three formats."""
+        folder = Path(folder)
+        manifest = json.loads((folder / "manifest.json").read_text())
+        if manifest.get("format", "mammoth-torchscript-v1") != "mammoth-torchscript-v1":
+            from mammoth.navigation.onnx_backend import load_backend
+
+            return load_backend(folder)
+        mods = {p.stem: torch.jit.load(str(p), map_location="cpu") for p in folder.glob("*.pt")}
+        return cls(mods, manifest)
+
+
+# ------------------------------------------------------------------------------------------ command line
+FORMATS = ("torchscript", "onnx", "export")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``mammoth-export CKPT OUT [--format torchscript|onnx|export]``: write an export folder that
+    ``TracedBackend.load`` / ``mammoth-replay`` / ``mammoth-ros2`` (and ``onnx_backend.load_backend``) run."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="mammoth-export", description=(main.__doc__ or "").split("\n")[0])
+    ap.add_argument("checkpoint", help="mammoth checkpoint (.ckpt); its EMA policy is exported")
+    ap.add_argument("out", help="output folder (component files + manifest.json)")
+    ap.add_argument("--format", choices=FORMATS, default="torchscript",
+                    help="torchscript (frozen traced components), onnx (ONNX Runtime: inference.backend=onnx) or "
+                         "export (torch.export programs, .pt2)")
+    ap.add_argument("--num-samples", type=int, default=8, help="candidate trajectories per step (fixed in the export)")
+    ap.add_argument("--image-size", type=int, default=96)
+    ap.add_argument("--mixed-bf16", action="store_true", help="torchscript only: LiDAR backbone + MoE experts in bf16")
+    ap.add_argument("--no-channels-last", action="store_true", help="torchscript only: keep NCHW encoders")
+    args = ap.parse_args(argv)
+    if args.mixed_bf16 and args.format != "torchscript":
+        ap.error("--mixed-bf16 is a TorchScript option (the onnx and export formats are exact fp32)")
+    from mammoth.training.module import load_eval_policy
+
+    policy = load_eval_policy(args.checkpoint)
+    if args.format == "torchscript":
+        out = export_policy(policy, args.out, args.num_samples, args.image_size, not args.no_channels_last,
+                            args.mixed_bf16)
+    else:
+        from mammoth.navigation.onnx_backend import export_onnx, export_program
+
+        fn = export_onnx if args.format == "onnx" else export_program
+        out = fn(policy, args.out, args.num_samples, args.image_size)
+    print(json.dumps({"format": args.format, "out": str(out), "files": sorted(p.name for p in Path(out).iterdir())}))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.exit(main())

@@ -96,7 +96,8 @@ class NavigatorOutput:
 
 # ------------------------------------------------------------------------------------------ backends
 class PolicyBackend(Protocol):
-    """What the Navigator needs from a policy; implemented eagerly here and by the traced export."""
+    """What the Navigator needs from a policy; implemented eagerly here and by the exports (TorchScript,
+    ``torch.export``, ONNX Runtime: :mod:`mammoth.navigation.export`, :mod:`mammoth.navigation.onnx_backend`)."""
 
     modalities: list[str]
     context: int
@@ -200,15 +201,27 @@ class Navigator:
         if inf.get("threads"):
             torch.set_num_threads(int(inf["threads"]))
         if isinstance(policy, MammothPolicy):
-            if inf.get("backend", "eager") == "traced":
+            backend = inf.get("backend", "eager")
+            if backend not in ("eager", "traced", "onnx", "export"):
+                raise ValueError(f"inference.backend={backend!r}: expected eager, traced, onnx or export")
+            if inf.get("mixed_bf16") and backend != "traced":
+                raise ValueError(f"inference.mixed_bf16 needs inference.backend=traced (the {backend} backend is "
+                                 "exact fp32)")
+            if backend == "traced":
                 from mammoth.navigation.export import TracedBackend
 
                 self.backend: Any = TracedBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]),
                                                               bool(inf.get("channels_last", True)),
                                                               bool(inf.get("mixed_bf16", False)))
+            elif backend == "onnx":  # ONNX Runtime sessions of the exported components (onnx_backend.py)
+                from mammoth.navigation.onnx_backend import OnnxBackend
+
+                self.backend = OnnxBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]), inf)
+            elif backend == "export":  # the torch.export programs
+                from mammoth.navigation.onnx_backend import ExportedProgramBackend
+
+                self.backend = ExportedProgramBackend.from_policy(policy, int(cfg["num_samples"]), int(cfg["image_size"]))
             else:
-                if inf.get("mixed_bf16"):
-                    raise ValueError("inference.mixed_bf16 needs inference.backend=traced (the eager backend is exact fp32)")
                 self.backend = EagerBackend(policy, dense_head=bool(inf.get("dense_head", False)))
             self.policy: MammothPolicy | None = policy
         else:
