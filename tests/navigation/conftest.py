@@ -19,6 +19,22 @@ def small_policy(extra: list[str] | None = None, seed: int = 0):
 
 
 @pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    """A self-describing checkpoint in the format MammothModule.load_from_checkpoint reads."""
+    import lightning
+
+    from mammoth.training.module import MammothModule
+
+    torch.manual_seed(0)
+    cfg = compose_config(small_model_overrides())
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
+    path = tmp_path_factory.mktemp("ckpt") / "small.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
+                "pytorch-lightning_version": lightning.__version__}, path)
+    return path
+
+
+@pytest.fixture(scope="session")
 def policy():
     return small_policy()[0]
 

@@ -18,22 +18,6 @@ from mammoth.training.module import load_eval_policy
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """A self-describing checkpoint in the format MammothModule.load_from_checkpoint reads."""
-    import lightning
-
-    from mammoth.training.module import MammothModule
-
-    torch.manual_seed(0)
-    cfg = compose_config(small_model_overrides())
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
-    path = tmp_path_factory.mktemp("ckpt") / "small.ckpt"
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
-    return path
-
-
-@pytest.fixture(scope="module")
 def bag(tmp_path_factory):
     """3 s of a sim-like drive: RGB 10 Hz (160x120), mono16 thermal, 2000-point LiDAR, odometry 20 Hz."""
     topics = load_source("sim").topics

@@ -6,9 +6,7 @@ import io
 
 import numpy as np
 import pytest
-import torch
 
-from framework.helpers import compose_config, small_model_overrides
 from mammoth.data.bags.writer import BagWriter
 from mammoth.data.sources import load_source
 from mammoth.navigation import replay as replay_mod
@@ -92,21 +90,6 @@ def test_progress_bar_is_off_when_asked_or_not_a_terminal(monkeypatch):
     monkeypatch.setenv("MAMMOTH_PROGRESS", "0")
     assert progress_enabled(None) is False and progress_bar(10).disable
     assert progress_enabled(True) is True  # an explicit request wins
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    import lightning
-
-    from mammoth.training.module import MammothModule
-
-    torch.manual_seed(0)
-    cfg = compose_config(small_model_overrides())
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
-    path = tmp_path_factory.mktemp("ckpt") / "small.ckpt"
-    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
-                "pytorch-lightning_version": lightning.__version__}, path)
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -7,6 +7,8 @@ import json
 import logging
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -94,7 +96,6 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
             ``overrides`` (sim config overrides), ``workers`` (parallel recording processes; default
             min(worlds, cpus)), ``progress``.
     """
-    import fcntl
 
     from mammoth.sim.recorder import cpu_count, record_dataset
 
@@ -105,10 +106,8 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
     final = Path(cache_dir).resolve() / f"sim-{_key(s)}"  # absolute: DONE must not depend on the cwd
     if (final / "DONE").exists():
         return _published(final)
-    final.mkdir(parents=True, exist_ok=True)
-    with open(final / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits here, then finds DONE
-        if (final / "DONE").exists():
+    with generation_lock(final) as finished_meanwhile:
+        if finished_meanwhile:
             return _published(final)
         t0 = time.time()
         ov = {"sensors.lidar.points_per_scan": s["lidar_points"], "sensors.rgb.width": s["rgb"][0],
@@ -136,6 +135,18 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
                  "generated in %.1f min", final, meta["driving_seconds"], worlds, meta["frames"], meta["anchors"],
                  size / 1e6, meta["total_seconds_this_call"] / 60)
     return _published(final)
+
+
+@contextmanager
+def generation_lock(final: Path) -> Iterator[bool]:
+    """Hold ``final``'s lock file for the generation; yields True when another process finished it while
+    this one waited (its ``DONE`` exists), so a second process never generates the same set twice."""
+    import fcntl
+
+    final.mkdir(parents=True, exist_ok=True)
+    with open(final / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield (final / "DONE").exists()
 
 
 def _published(final: Path) -> list[str]:

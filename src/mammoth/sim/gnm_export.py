@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from mammoth.sim.config import load_config
-from mammoth.sim.embedded import EMBEDDED_VERSION, _atomic_write, _key, _published
+from mammoth.sim.embedded import EMBEDDED_VERSION, _atomic_write, _key, _published, generation_lock
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +135,6 @@ def ensure_gnm_standin(cache_dir: str | Path, minutes: float, worlds: int, seed:
             ``lidar_points``, ``thermal_width`` and ``thermal_height`` (which a scale sets for both) are
             accepted and do not apply.
     """
-    import fcntl
 
     from mammoth.data.gnm_import import import_gnm
     from mammoth.data.sources import load_source
@@ -150,10 +149,8 @@ def ensure_gnm_standin(cache_dir: str | Path, minutes: float, worlds: int, seed:
     if ignored:
         log.info("GNM stand-in: %s are robot-data settings and do not apply (camera and odometry of ordinary "
                  "driving, no recovery bursts)", ignored)
-    final.mkdir(parents=True, exist_ok=True)
-    with open(final / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # a second process waits here, then finds DONE
-        if (final / "DONE").exists():
+    with generation_lock(final) as finished_meanwhile:
+        if finished_meanwhile:
             return _published(final)
         t0 = time.time()
         source = SOURCES[s["depth"]]
