@@ -42,9 +42,12 @@ inference:
                                # onnx (ONNX Runtime, CPU, fp32) | export (torch.export programs): both in
                                # mammoth.navigation.onnx_backend, built from the policy when the Navigator starts
                                # (an export of tens of seconds; mammoth-export writes a folder to load instead)
-  threads: null                # torch (and ONNX Runtime) intra-op threads; null keeps torch's default
+  threads: null                # torch intra-op threads; null keeps torch's default
   encoder_threads: 2           # encode a step's new frames + goal concurrently on this many threads (0/1: in turn);
                                # onnx: the encoder sessions then run single-threaded
+  onnx_threads: 1              # onnx backend: intra-op threads of the fuse/sample/distance sessions (encoder sessions:
+                               # 1 under encoder threads). 2 was slower here (74-85 vs 65-72 ms a step on 2 cores):
+                               # ONNX Runtime's pool threads spin after a run and take the cores from the encoders
   channels_last: true          # traced backend: convolutional encoders in channels-last (oneDNN's layout)
   dense_head: true             # eager backend: sample with the head's exact dense-map form (DenseSampler, ~3x faster
                                # at horizon 8); the traced backend always does. false = the training-time U-Net

@@ -115,7 +115,8 @@ def test_onnx_dynamic_sizes_and_empty_scan(tiny, onnx_folder):
 
 def test_navigator_selects_the_onnx_backend(tiny, onnx_folder, nav_cfg, monkeypatch):
     """``inference.backend=onnx`` builds an OnnxBackend from the policy (the export itself is the fixture's,
-    handed over instead of exporting a second time), encoder sessions single-threaded under encoder threads."""
+    handed over instead of exporting a second time): ``onnx_threads`` for fuse/sample/distance, encoder
+    sessions single-threaded under encoder threads."""
     models = {p.stem: p.read_bytes() for p in onnx_folder.glob("*.onnx")}
     manifest = json.loads((onnx_folder / "manifest.json").read_text())
     calls = []
@@ -125,7 +126,7 @@ def test_navigator_selects_the_onnx_backend(tiny, onnx_folder, nav_cfg, monkeypa
         return models, manifest
 
     monkeypatch.setattr(ob, "onnx_models", fake_models)
-    cfg = {**dict(nav_cfg), "inference": {**dict(nav_cfg.inference), "backend": "onnx", "threads": 2,
+    cfg = {**dict(nav_cfg), "inference": {**dict(nav_cfg.inference), "backend": "onnx", "onnx_threads": 2,
                                           "encoder_threads": 2}}
     nav = Navigator(tiny, cfg)
     assert isinstance(nav.backend, ob.OnnxBackend) and calls == [(tiny, 8, 96)]
@@ -158,3 +159,25 @@ def test_export_cli_writes_a_folder_every_loader_runs(tiny, onnx_folder, tmp_pat
     assert isinstance(TracedBackend.load(tmp_path / "out"), ob.OnnxBackend)
     with pytest.raises(SystemExit):
         export.main(["model.ckpt", str(tmp_path / "x"), "--format", "onnx", "--mixed-bf16"])
+
+
+@pytest.mark.parametrize("extra", [[], ["experiment=nomad"], ["experiment=flownav"]],
+                         ids=["ddpm_film_scale", "nomad_film_bias_only", "flow_matching"])
+def test_flat_sampler_equals_the_dense_sampler(extra):
+    """The ONNX layout of the sampling loop (flat FiLM and GroupNorm, Mish without Softplus) computes the
+    DenseSampler's function for every head the policies use."""
+    from mammoth.models.heads.dense_sampler import DenseSampler
+
+    policy = small_policy(extra)[0]
+    dense = DenseSampler(policy.head, policy.horizon)
+    g = torch.Generator().manual_seed(0)
+    ctx = torch.randn(2, policy.embed_dim, generator=g)
+    noise = torch.randn(policy.head.noise_shape_steps, 2 * 8, policy.horizon, policy.codec.dim, generator=g)
+    with torch.no_grad():
+        assert (ob.FlatSampler(dense)(ctx, noise) - dense(ctx, noise)).abs().max() <= 1e-5
+
+
+def test_mish_without_softplus_is_mish():
+    x = torch.cat([torch.linspace(-100.0, 100.0, 200_001), torch.tensor([-1e30, -88.0, 19.999, 20.0, 20.001, 1e30])])
+    assert (ob.mish(x) - torch.nn.functional.mish(x)).abs().max() <= 2e-6
+    assert torch.isfinite(ob.mish(x)).all()

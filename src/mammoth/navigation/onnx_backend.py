@@ -19,10 +19,12 @@ Differences from the traced components, each exact in fp32 up to rounding:
 * LiDAR: the encoder crops the scan by boolean indexing and branches on an empty crop, which a graph
   cannot carry. :class:`StaticLidar` keeps every point and sends the out-of-range ones to an extra dump cell
   that is dropped before the backbone (static shapes, no branch; a scan with no point in range gives the
-  empty canvas by itself), with ``index_add`` for ``bincount`` (no ONNX op) and the folded pillar net.
-* ``sample``: the diffusion loop (10 steps for the DDPM head) is unrolled into the graph, as in the trace:
-  one runtime call per step instead of ten, with the head's own update rule; it is what makes the ONNX
-  export take tens of seconds.
+  empty canvas by itself), with ``index_add`` for ``bincount`` (no ONNX op), the folded pillar net, and the
+  pillar max as ``index_reduce`` (one ``ScatterND(reduction=max)`` over rows in ONNX).
+* ``sample``: the diffusion loop (10 steps for the DDPM head) is unrolled into the graph, as in the trace
+  (one runtime call per step, the head's own update rule; it is what makes the ONNX export take tens of
+  seconds), over the DenseSampler's maps in :class:`FlatSampler`'s layout: FiLM and GroupNorm as same-shape
+  element-wise ops on the flat signal and Mish without ``Softplus``, which ONNX Runtime runs 1.6x faster.
 * Convolutional encoders are exported in the default (NCHW) layout: ONNX Runtime picks its own.
 
 Tested: ONNX and ``torch.export`` round trips give ``policy.predict``'s trajectories for the same noise
@@ -33,7 +35,6 @@ Tested: ONNX and ``torch.export`` round trips give ``policy.predict``'s trajecto
 from __future__ import annotations
 
 import json
-import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
 from mammoth.navigation.config import as_plain
 from mammoth.navigation.export import (
@@ -94,8 +96,10 @@ class StaticLidar(nn.Module):
         t = bn.bias - bn.running_mean * s
         a = torch.stack([w[:, 0] + w[:, 4] + w[:, 7], w[:, 1] + w[:, 5] + w[:, 8], w[:, 2] + w[:, 6], w[:, 3]], 1)
         u = pts @ (a * s.unsqueeze(1)).t()
+        # the max per pillar over rows: index_reduce, exported as one ScatterND(reduction=max) (_index_reduce_max);
+        # scatter_reduce over the expanded [P, C] index became a ScatterElements 13x slower in ONNX Runtime
         top = u.new_full((ncell + 1, e.pillar_channels), float("-inf"))
-        top = top.scatter_reduce(0, cell.unsqueeze(1).expand_as(u), u, reduce="amax", include_self=True)[:ncell]
+        top = top.index_reduce(0, cell, u, "amax", include_self=True)[:ncell]
         cells = torch.arange(ncell, device=points.device)
         centre_x = ((cells % e.nx).to(pts.dtype) + 0.5) * e.vx + e.x_range[0]
         centre_y = ((cells // e.nx).to(pts.dtype) + 0.5) * e.vy + e.y_range[0]
@@ -104,6 +108,105 @@ class StaticLidar(nn.Module):
         canvas = torch.relu(torch.addmm(top, per_cell, w_pillar))
         bev = canvas.view(1, e.ny, e.nx, -1).permute(0, 3, 1, 2)
         return e.pool(e.backbone(bev))
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """``x * tanh(softplus(x))`` as ``x * w / (w + 2)`` with ``w = e^x (e^x + 2)`` (the same function: tanh of
+    ``log(1 + n)`` is ``((1 + n)^2 - 1) / ((1 + n)^2 + 1)``), ``x`` clamped at 20 inside the exponential, where
+    the ratio is 1 in fp32. Within 1e-6 of ``F.mish`` over [-100, 100]; in ONNX Runtime five vectorised
+    element-wise kernels instead of ``Softplus`` (scalar, ~12 ns an element: ~10 ms of a sampling run)."""
+    n = torch.exp(torch.clamp(x, max=20.0))
+    w = n * (n + 2.0)
+    return x * (w / (w + 2.0))
+
+
+class _FlatNorm(nn.Module):
+    """``DenseSampler``'s GroupNorm + Mish on the flat ``[N, C*T]`` signal with ONNX Runtime-friendly shapes:
+    statistics over ``[N, G, C/G*T]`` views (the exported ``group_norm`` multiplied ``[N, C, T]`` by a ``[C, 1]``
+    unit weight: broadcasts over a 2-long inner dimension, ~30 us each) and the affine on ``[C*T]`` rows."""
+
+    def __init__(self, gnm: nn.Module) -> None:
+        super().__init__()
+        gn, t = gnm.gn, gnm.length
+        self.groups, self.eps = gn.num_groups, gn.eps
+        self.register_buffer("weight", gn.weight.detach().repeat_interleave(t).clone())
+        self.register_buffer("bias", gn.bias.detach().repeat_interleave(t).clone())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = x.view(x.shape[0], self.groups, -1)
+        d = h - h.mean(-1, keepdim=True)
+        h = (d * torch.rsqrt((d * d).mean(-1, keepdim=True) + self.eps)).flatten(1)
+        return mish(torch.addcmul(self.bias, h, self.weight))
+
+
+class FlatSampler(nn.Module):
+    """:class:`~mammoth.models.heads.dense_sampler.DenseSampler`'s sampling loop laid out for ONNX Runtime: the
+    same dense maps, step table and head update, with every FiLM scale and bias expanded to the flat
+    ``[N, C*T]`` layout once per run (one gather of the context part; the step part is a constant table), so
+    that FiLM and the GroupNorm affine are same-shape element-wise ops (:class:`_FlatNorm`), and :func:`mish`.
+    Measured at the paper's head, one thread: 39 ms -> 24 ms a run in ONNX Runtime (traced DenseSampler: 24)."""
+
+    def __init__(self, dense: DenseSampler) -> None:
+        super().__init__()
+        self.dense = dense
+        self.blocks = [*dense.down, *dense.mid, *dense.up]
+        self.norms = nn.ModuleList([nn.ModuleList([_FlatNorm(b.norm1), _FlatNorm(b.norm2)]) for b in self.blocks])
+        self.final_norm = _FlatNorm(dense.final_norm)
+        cols, start, off = [], 0, 0
+        self.spans: list[tuple[int, int]] = []  # per block: offset of its [scale | bias] in the flat FiLM, C*T
+        for b in self.blocks:
+            c, t = b.c_out, b.length
+            cols += [torch.arange(start, start + c).repeat_interleave(t),
+                     torch.arange(start + c, start + 2 * c).repeat_interleave(t)]
+            self.spans.append((off, c * t))
+            start, off = start + 2 * c, off + 2 * c * t
+        index = torch.cat(cols)
+        self.register_buffer("film_index", index)
+        self.register_buffer("film_step_flat", dense.film_step[:, index].contiguous())
+
+    def _block(self, i: int, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        b, (norm1, norm2), (o, w) = self.blocks[i], self.norms[i], self.spans[i]
+        h = norm1(b.conv1(x))
+        h = torch.addcmul(film[:, o + w:o + 2 * w], h, film[:, o:o + w])
+        h = norm2(b.conv2(h))
+        return h + (x if b.skip is None else b.skip(x))
+
+    def _net(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        d = self.dense
+        i, skips, h = 0, [], x
+        for down in d.downsample:
+            for _ in range(2):
+                h, i = self._block(i, h, film), i + 1
+            skips.append(h)
+            h = down(h)
+        for _ in d.mid:
+            h, i = self._block(i, h, film), i + 1
+        for up in d.upsample:
+            h = torch.cat([h, skips.pop()], dim=1)
+            for _ in range(2):
+                h, i = self._block(i, h, film), i + 1
+            h = up(h)
+        return d.final_conv2(self.final_norm(d.final_conv1(h)))
+
+    def forward(self, context: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """As :meth:`DenseSampler.forward`: ``context [B, G]``, ``noise [steps, B*S, T, C]`` -> ``[B, S, T, C]``."""
+        d = self.dense
+        b, n = context.shape[0], noise.shape[1]
+        samples = n // b
+        ctx = (mish(context) @ d.film_context_weight).repeat_interleave(samples, dim=0).index_select(1, self.film_index)
+        z = noise.transpose(-1, -2).reshape(noise.shape[0], n, -1)
+        x = z[0]
+        for i in range(d.steps):
+            x = d.head.update(self._net(x, self.film_step_flat[i] + ctx), i, x, z)
+        x = d.head.finish(x)
+        return x.view(b, samples, d.action_dim, d.horizon).transpose(-1, -2)
+
+
+def _onnx_sampler(policy: MammothPolicy, num_samples: int) -> _Sampler:
+    """The ``sample`` component of the traced export with its DenseSampler in the :class:`FlatSampler` layout."""
+    sampler = _Sampler(policy, num_samples)
+    sampler.sampler = FlatSampler(sampler.sampler)
+    return sampler
 
 
 # ------------------------------------------------------------------------------------------ capture
@@ -134,7 +237,7 @@ def _components(policy: MammothPolicy, num_samples: int, image_size: int) -> dic
     out["fuse"] = (StaticFusion(policy), ex, ({0: batch}, {0: batch}, {0: batch}, {0: batch}),
                    ["frame_tokens", "keep", "goal_token", "goal_keep"], ["context"])
     noise = torch.randn(policy.head.noise_shape_steps, num_samples, policy.horizon, policy.codec.dim, generator=g)
-    out["sample"] = (_Sampler(policy, num_samples), (torch.randn(1, d, generator=g), noise), None,
+    out["sample"] = (_onnx_sampler(policy, num_samples), (torch.randn(1, d, generator=g), noise), None,
                      ["context", "noise"], ["trajectories", "costs", "chosen_index"])
     out["distance"] = (_Distance(policy), (torch.randn(2, d, generator=g),), ({0: batch},), ["context"], ["distance"])
     return out
@@ -147,12 +250,22 @@ def export_programs(policy: MammothPolicy, num_samples: int = 8, image_size: int
     comps = _components(policy, num_samples, image_size)
     programs = {}
     with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore")  # index_reduce "is in beta"; the round-trip tests are the check
         for name, (mod, args, dyn, _, _) in comps.items():
             programs[name] = torch.export.export(mod.eval(), args, dynamic_shapes=dyn)
     manifest = {"format": PROGRAM_FORMAT, **policy_manifest(policy, num_samples, image_size),
                 "inputs": {name: c[3] for name, c in comps.items()}, "torch": torch.__version__}
     return programs, manifest, comps
+
+
+def _index_reduce_max(self, dim: int, index, source, reduce: str, include_self: bool = True):
+    """ONNX translation of ``aten.index_reduce`` (which torch.onnx lacks) in the form :class:`StaticLidar` uses:
+    rows of ``source`` reduced into rows ``index`` of ``self`` by max, ``self`` included."""
+    from onnxscript import opset18 as op
+
+    if dim != 0 or reduce != "amax" or not include_self:
+        raise NotImplementedError(f"index_reduce(dim={dim}, reduce={reduce!r}, include_self={include_self})")
+    return op.ScatterND(self, op.Unsqueeze(index, op.Constant(value_ints=[1])), source, reduction="max")
 
 
 def onnx_models(policy: MammothPolicy, num_samples: int = 8, image_size: int = 96,
@@ -169,7 +282,7 @@ def onnx_models(policy: MammothPolicy, num_samples: int = 8, image_size: int = 9
             _, args, _, inputs, outputs = comps[name]
             prog = _quiet(lambda ep=ep, args=args, inputs=inputs, outputs=outputs: torch.onnx.export(
                 ep, args, dynamo=True, input_names=inputs, output_names=outputs, opset_version=OPSET, optimize=True,
-                verbose=False))
+                verbose=False, custom_translation_table={torch.ops.aten.index_reduce.default: _index_reduce_max}))
             models[name] = prog.model_proto.SerializeToString()
     manifest = {**manifest, "format": ONNX_FORMAT, "opset": OPSET}
     return models, manifest
@@ -238,14 +351,15 @@ class OrtComponent:
 
 
 def session_threads(inference: Any = None) -> tuple[int, int]:
-    """(intra-op threads for fuse/sample/distance, for the encoders) from the navigation ``inference`` config
-    (``None``: the default config's). Under encoder threads each encoder session gets one thread."""
+    """(intra-op threads of the fuse/sample/distance sessions, of the encoder sessions) from the navigation
+    ``inference`` config (``None``: the default config's): ``onnx_threads``, and one thread per encoder
+    session under encoder threads (they already run side by side)."""
     if inference is None:
         from mammoth.navigation.config import load_navigation_config
 
         inference = load_navigation_config().inference
     inf = as_plain(inference)
-    threads = int(inf.get("threads") or torch.get_num_threads() or os.cpu_count() or 1)
+    threads = int(inf.get("onnx_threads") or 1)
     enc = 1 if int(inf.get("encoder_threads") or 0) > 1 else threads
     return threads, enc
 
