@@ -23,6 +23,9 @@
    the paper's schedule (20 epochs of 9 h of data at 4 Hz) and the CPU recipe (``--recipe-batch`` x
    ``--recipe-steps``, conf/scale/cpu.yaml). Batch 100 on 2 CPU cores takes about a minute per step, so the
    CPU default is batch 8; the GPU script runs batch 100.
+1b. Backends (issue 16): the cached MAMMOTH step on eager, traced (TorchScript), ONNX Runtime and
+   ``torch.export`` programs, exact fp32, interleaved in one run, with each one's build/export time and its
+   trajectory gap to eager for the same noise.
 Plus the floor: FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one cached policy step and one
 training step next to the measured time and this machine's measured fp32/bf16 matmul rate.
 
@@ -457,6 +460,68 @@ def bench_experts(repeats: int, results: dict) -> None:
     progress("experts done")
 
 
+# ------------------------------------------------------------------------------------------ 1b. backends
+def bench_backends(repeats: int, results: dict) -> None:
+    """Issue 16: the cached MAMMOTH step on every exact-fp32 backend, interleaved in one run: eager (dense
+    head, encoder threads: the config's defaults), traced (frozen TorchScript), ONNX Runtime (CPU execution
+    provider, fp32) and the ``torch.export`` programs (``ExportedProgram.module()``); the ONNX and export
+    backends come from one ``torch.export`` capture. Plus the time to build each backend from the policy and
+    each backend's agreement with eager on the same sensor data and noise. CPU only (the exports' path)."""
+    if DEVICE.type != "cpu":
+        return
+    from mammoth.navigation import onnx_backend as ob
+    from mammoth.navigation.export import TracedBackend
+
+    if not ob.available():
+        results["backends"] = {"skipped": "onnx, onnxscript or onnxruntime is not installed (pip install -e '.[onnx]')"}
+        progress("backends skipped: no onnx / onnxruntime")
+        return
+
+    mammoth, _ = make_policy([])
+    cfg = load_navigation_config("default")
+    inf = dict(cfg.inference)
+    build: dict[str, float] = {}
+    t = time.perf_counter()
+    traced = TracedBackend.from_policy(mammoth, int(cfg.num_samples), int(cfg.image_size))
+    build["traced_trace_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    captured = ob.export_programs(mammoth, int(cfg.num_samples), int(cfg.image_size))
+    build["torch_export_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    models, manifest = ob.onnx_models(mammoth, int(cfg.num_samples), int(cfg.image_size), programs=captured)
+    build["onnx_export_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    onnx = ob.OnnxBackend(models, manifest, *ob.session_threads(inf))
+    build["onnx_sessions_s"] = time.perf_counter() - t
+    exported = ob.ExportedProgramBackend(captured[0], captured[1])
+    progress("backends: built (" + ", ".join(f"{k} {v:.1f}" for k, v in build.items()) + ")")
+    backends = {"traced": traced, "onnx": onnx, "export": exported}
+    runners = {"eager": StepRunner(mammoth, []), **{k: StepRunner(mammoth, [], backend=b) for k, b in backends.items()}}
+    out: dict[str, Any] = {}
+    for name, run in runners.items():
+        gc.collect()
+        reset_peak_rss()
+        with torch.inference_mode():
+            for _ in range(2):
+                run()
+        out[name] = {"peak_rss_mb": peak_rss_mb()}
+    with torch.inference_mode():
+        times = interleave(runners, repeats, warmup=2)
+    for name, ts in times.items():
+        out[name].update(stats(ts))
+    progress("backends: timed")
+    for name, b in backends.items():  # same data (seed 7) and noise as the eager reference
+        out[name]["vs_eager"] = agreement(StepRunner(mammoth, [], seed=7),
+                                          StepRunner(mammoth, [], seed=7, backend=b), 3)
+    out["build"] = {k: round(v, 1) for k, v in build.items()}
+    out["onnx_model_mb"] = round(sum(len(v) for v in models.values()) / 2**20, 1)
+    exact = ("eager", "traced", "onnx", "export")
+    out["fastest"] = min(exact, key=lambda k: out[k]["median_ms"])
+    out["onnx_over_traced"] = round(out["onnx"]["median_ms"] / out["traced"]["median_ms"], 3)
+    results["backends"] = out
+    progress("backends done")
+
+
 # ------------------------------------------------------------------------------------------ 3. heuristic
 def bench_heuristic(repeats: int, results: dict) -> None:
     on, _ = make_policy(["heuristic=on"], seed=0)
@@ -648,6 +713,21 @@ def goals(results: dict) -> list[dict]:
                 mixed["vs_fp32_traced"]["max_abs_traj_diff_m"], "(report)", True)
         peak = p.get("mammoth_cached_traced", p["mammoth_cached"]).get("peak_rss_mb")
         add("MAMMOTH step, caches on (best backend), peak RSS MB", peak, "(report)", True)
+    bk = results.get("backends", {})
+    if bk.get("skipped"):
+        add("MAMMOTH step on ONNX Runtime beside traced", "skipped", bk["skipped"], False)
+    elif bk:
+        names = ("eager", "traced", "onnx", "export")
+        add("MAMMOTH step, caches on, exact fp32 side by side: eager / traced / ONNX Runtime / torch.export, "
+            "median ms", " / ".join(str(bk[k]["median_ms"]) for k in names), "(report)", True)
+        add("MAMMOTH step, caches on, ONNX Runtime (exact fp32), median ms", bk["onnx"]["median_ms"], "<= 60 ms",
+            bk["onnx"]["median_ms"] <= 60)
+        add("  ONNX Runtime / traced step time (same run)", bk["onnx_over_traced"], "(report)", True)
+        add("  ONNX Runtime vs eager, max trajectory difference (m), same noise",
+            bk["onnx"]["vs_eager"]["max_abs_traj_diff_m"], "<= 1e-4", bk["onnx"]["vs_eager"]["max_abs_traj_diff_m"] <= 1e-4)
+        add("  fastest exact fp32 backend in this run", bk["fastest"], "(report)", True)
+        add("  ONNX export of the policy (torch.export capture + ONNX conversion), s",
+            round(bk["build"]["torch_export_s"] + bk["build"]["onnx_export_s"], 1), "(report)", True)
     m = results.get("moe", {})
     if m:
         add("MoE sparse vs dense speed-up, forward", m["speedup_fwd"], ">= 3x", m["speedup_fwd"] >= 3)
@@ -717,7 +797,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recipe-steps", type=int, default=1500, help="CPU recipe optimizer steps (conf/scale/cpu.yaml)")
     ap.add_argument("--train-repeats", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
-    ap.add_argument("--only", default="step,moe,experts,heuristic,training,floor")
+    ap.add_argument("--only", default="step,backends,moe,experts,heuristic,training,floor")
     ap.add_argument("--quick", action="store_true", help="fewer repeats (smoke run)")
     ap.add_argument("--device", default="cpu", help="cpu or cuda (the GPU script)")
     args = ap.parse_args(argv)
@@ -738,6 +818,8 @@ def main(argv: list[str] | None = None) -> int:
         results["matmul_gflops"] = {"fp32": round(matmul_rate(torch.float32), 1), "bf16": round(matmul_rate(torch.bfloat16), 1)}
     if "step" in only:
         bench_policy_step(reps, results)
+    if "backends" in only:
+        bench_backends(reps, results)
     if "moe" in only:
         bench_moe(reps, results)
     if "experts" in only:

@@ -15,6 +15,10 @@ the trace sizes them at run time and computes only the chosen (token, expert) pa
 evaluated on tokens routed differently from its example input equals the eager fusion). ``fuse`` is traced from :class:`StaticFusion`, the fusion without the
 training-only routing statistics; everything else is traced from the policy's own modules.
 The round trip is tested: same context and noise -> same trajectories (1e-4 m) as ``policy.predict``.
+
+The same components as ``torch.export`` programs and ONNX models (ONNX Runtime backend): see
+:mod:`mammoth.navigation.onnx_backend`; :class:`ComponentBackend` is what all three backends share, and
+``mammoth-export`` (:func:`main`) writes any of the three formats from a checkpoint.
 """
 
 from __future__ import annotations
