@@ -143,7 +143,7 @@ def drive(
     t_wall = time.perf_counter()
     world_seed, world_biome = split_seed("test", world_index, None)
     biome = biome or world_biome
-    seconds = minutes * 60.0 if condition.task == "explore" else nav_max_seconds
+    seconds = _world_seconds(condition, {"minutes": minutes, "nav_max_seconds": nav_max_seconds})
     # A driver that ignores the sensors (expert, straight-ahead) gets no rendered observations: the same
     # physics and metrics, a fraction of the time. Its strip would show nothing, so none is drawn.
     faults = condition.faults() if driver.uses_sensors else {m: "missing" for m in ("rgb", "thermal", "lidar")}

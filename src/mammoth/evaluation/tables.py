@@ -201,7 +201,8 @@ def _eval_kwargs(ev: dict) -> dict[str, Any]:
     return {"minutes": float(ev["minutes"]), "nav_max_seconds": float(ev["nav_max_seconds"]),
             "seed": int(ev.get("seed", 0)), "strip_frames": int(ev.get("strip_frames", 6)),
             "sim_overrides": ev.get("sim_overrides") or {}, "workers": int(ev.get("workers", 1)),
-            "progress": ev.get("progress")}
+            "progress": ev.get("progress"),
+            **{k: ev[k] for k in ("video", "video_fps", "video_every", "video_width") if k in ev}}
 
 
 def _worlds(ev: dict) -> list[int]:

@@ -130,7 +130,8 @@ class MammothModule(L.LightningModule):
         goal_keep = p.effective_goal_keep(batch, ~goal_drop)
         fused = p.condition(batch, keep, goal_keep)
         x0, clipped = p.codec.encode_with_clip(batch["waypoints"], batch["cost"], self._action_scale(batch))
-        l_diff = p.head.loss(fused.context, x0, loss_weights(batch, p.codec.dim))
+        weights = loss_weights(batch, p.codec.dim)
+        l_diff = p.head.loss(fused.context, x0, weights)
         dist_pred = p.distance_head(fused.context).squeeze(-1)
         w = goal_keep.to(dist_pred.dtype)
         l_dist = (((dist_pred - batch["distance"]) ** 2) * w).sum() / w.sum().clamp_min(1.0)
@@ -141,7 +142,7 @@ class MammothModule(L.LightningModule):
         terms = {"dist": l_dist, "diff": l_diff, "moe": l_moe}
         if self.plan_head is not None:
             plan = self.plan_head(fused.context).view_as(x0)
-            terms["plan"] = masked_mse(plan, x0, loss_weights(batch, p.codec.dim))
+            terms["plan"] = masked_mse(plan, x0, weights)
             total = total + float(cfg["lambda_plan"]) * terms["plan"]
         return {"loss": total, **terms, "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
 
