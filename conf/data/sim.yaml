@@ -21,6 +21,8 @@ split_unit: block            # block: 10 s blocks of every bag (paper) | shard: 
 max_points: 48000            # LiDAR points per scan: the paper's 48,000; a recipe may lower it (the log says how many it drops)
 include_depth: false         # true adds the FlowNav depth key; every dataset must then store depth
 samples_per_epoch: null      # null = size of all training splits
+turn_weight: 0.0             # 0 = uniform draw (paper); > 0 draws turning samples more often (MammothDataModule)
+turn_scale_m: 1.0            # lateral offset of the last waypoint at which the turn weight saturates
 verify: true                 # sha256 checks on open (fast path when unchanged)
 pin_memory: false
 persistent_workers: false

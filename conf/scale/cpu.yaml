@@ -6,6 +6,12 @@
 #           night, recorded with DART recovery bursts (data.prepare.recovery=dart; `none` = the expert's own
 #           driving only); 6,000-ray LiDAR scans (paper: 48,000; the closed-loop env scans 6,000 rays too) and
 #           160x120 cameras (the env's) resized to the paper's 96x96.
+#   driver  the recording expert drives ahead through free space (data.prepare.expert_goals=ahead: a goal
+#           8 m along its heading, moved on half-way there) instead of to random far goals, whose detours
+#           no sensor can explain; turning samples are drawn up to 4x as often (data.turn_weight=3), so the
+#           anchors where the expert turns for an obstacle are not drowned by straight driving. Both apply
+#           to every row at this scale (the GNM stand-in's driver too); the paper's uniform draw is
+#           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
@@ -18,10 +24,13 @@ data:
   max_points: 6000
   split_unit: shard
   val_fraction: 0.15
+  turn_weight: 3.0
+  turn_scale_m: 0.5
   prepare:
     minutes: 40.0
     worlds: 24
     recovery: dart
+    expert_goals: ahead
     lidar_points: 6000
     rgb_width: 160
     rgb_height: 120

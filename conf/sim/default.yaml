@@ -130,6 +130,13 @@ expert:
   noise_cost: 0.6            # smooth random cost field for variety between runs
   noise_scale: 2.0
   goal_distance: [10.0, 26.0]
+  # How no-trail worlds pick goals when none are given: `random` = a random reachable point at
+  # goal_distance (detours the sensors cannot explain); `ahead` = a free point ahead_distance along the
+  # heading, re-chosen at every replan (drive through free space, turn for what is ahead: exploration data
+  # whose labels the sensors can explain; see Expert.ahead_goal)
+  goal_mode: random
+  ahead_distance: 8.0
+  ahead_turn_step_deg: 15.0
   goal_radius: 1.0
   replan_period: 2.0
   speed_jitter: 0.1          # relative speed noise

@@ -98,6 +98,54 @@ def test_weights_mix_datasets(tmp_path: Path, test_source) -> None:
     assert share_b == pytest.approx(0.75, abs=0.04)  # 3:1 by weight although B is much smaller
 
 
+def _straight_then_turning_bag(path: Path) -> Path:
+    """6 s straight along x at 1 m/s, then 6 s on a left arc at 0.5 rad/s (odometry and an RGB camera)."""
+    from mammoth.data.bags.writer import BagWriter
+
+    with BagWriter(path, "ros1") as bw:
+        for i in range(12 * 20 + 1):
+            t = i / 20
+            if t <= 6:
+                x, y, yaw = t, 0.0, 0.0
+            else:
+                yaw = 0.5 * (t - 6)
+                x, y = 6 + 2 * np.sin(yaw), 2 * (1 - np.cos(yaw))
+            ns = int((100 + t) * 1e9)
+            bw.write_odometry("/odom", ns, (x, y, 0), (0, 0, np.sin(yaw / 2), np.cos(yaw / 2)), (1, 0, 0),
+                              (0, 0, 0.5 if t > 6 else 0.0))
+            if i % 2 == 0:
+                bw.write_image("/camera/rgb/image_raw", ns, np.full((8, 8, 3), 50, np.uint8), "rgb8")
+    return path
+
+
+def test_turn_weighted_sampling_draws_turning_samples_more_often(tmp_path: Path, test_source) -> None:
+    ds_dir = preprocess_bags([_straight_then_turning_bag(tmp_path / "turn.bag")], test_source, tmp_path / "ds",
+                             workers=1, progress=False)
+    other = preprocess_bags([write_bag(tmp_path / "s.bag", spec=BagSpec(duration_s=8))], test_source,
+                            tmp_path / "S", workers=1, progress=False)
+    entries = [{"path": str(ds_dir), "weight": 1.0}, {"path": str(other), "weight": 1.0}]
+    plain = MammothDataModule(datasets=entries, batch_size=4, num_workers=0, val_fraction=0.0)
+    turned = MammothDataModule(datasets=entries, batch_size=4, num_workers=0, val_fraction=0.0, turn_weight=3.0,
+                               turn_scale_m=0.5)
+    plain.setup()
+    turned.setup()
+    ds = turned.train_set.datasets[0]
+    lateral = ds.label_lateral()
+    # the label's own last waypoint, as the batch carries it
+    np.testing.assert_allclose(lateral, [abs(float(ds[i]["waypoints"][-1, 1])) for i in range(len(ds))], atol=1e-6)
+    assert lateral.max() > 0.5 and (lateral < 0.01).sum() > 10  # straight and turning samples both present
+    w_plain, w_turn = plain._train_weights, turned._train_weights
+    n0 = len(ds)
+    # each dataset keeps its mixture weight; within the turning dataset the weights follow the formula
+    assert w_turn[:n0].sum().item() == pytest.approx(w_plain[:n0].sum().item())
+    assert w_turn[n0:].sum().item() == pytest.approx(w_plain[n0:].sum().item())
+    expect = 1 + 3.0 * np.minimum(lateral / 0.5, 1.0)
+    np.testing.assert_allclose(w_turn[:n0].numpy() / w_turn[:n0].numpy().min(), expect / expect.min(), rtol=1e-6)
+    assert torch.allclose(w_plain[:n0], w_plain[0].expand(n0))
+    with pytest.raises(ValueError, match="turn_weight"):
+        MammothDataModule(datasets=entries, turn_weight=-1.0)
+
+
 def test_split_is_fixed_by_seed_and_stored(tmp_path: Path, test_source) -> None:
     ds_dir = preprocess_bags([write_bag(tmp_path / f"{i}.bag", spec=BagSpec(duration_s=20)) for i in range(2)],
                              test_source, tmp_path / "ds", workers=1, progress=False)

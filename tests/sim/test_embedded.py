@@ -45,3 +45,10 @@ def test_recovery_option_is_part_of_the_cache_key():
     assert embedded_key(1.0, 2, 0, recovery="none") == embedded_key(1.0, 2, 0)
     with pytest.raises(ValueError, match="recovery"):
         embedded_key(1.0, 2, 0, recovery="dagger?")
+
+
+def test_expert_goals_option_is_part_of_the_cache_key():
+    assert embedded_key(1.0, 2, 0, expert_goals="ahead") != embedded_key(1.0, 2, 0)
+    assert embedded_key(1.0, 2, 0, expert_goals="random") == embedded_key(1.0, 2, 0)
+    with pytest.raises(ValueError, match="expert_goals"):
+        embedded_key(1.0, 2, 0, expert_goals="anywhere")

@@ -74,6 +74,9 @@ def test_a_scale_sizes_the_stand_in_like_the_robot_data(scale):
     assert gnm_standin_key(**kw) == gnm_standin_key(**plain)
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "rgb_width": 64})
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "depth": True})
+    # the driver's goal choice is shared with the robot data and keys the stand-in too
+    assert gnm["expert_goals"] == sim["expert_goals"] == "ahead"
+    assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "expert_goals": "random"})
     with pytest.raises(TypeError, match="unknown settings"):
         gnm_standin_key(**kw, lidar_point=6000)
 

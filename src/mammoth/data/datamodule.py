@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, DataLoader
 
@@ -70,6 +71,11 @@ class MammothDataModule(L.LightningDataModule):
         include_depth: add the optional ``depth`` and ``depth_available`` keys; every dataset must store
             depth (FlowNav's prior), else setup fails naming it.
         samples_per_epoch: training samples per epoch (default: the size of all training splits).
+        turn_weight: turn-weighted sampling (0 = off, the paper's uniform draw): a training sample whose last
+            label waypoint lies ``y`` metres to the side is drawn ``1 + turn_weight * min(|y| / turn_scale_m, 1)``
+            times as often (within its dataset, whose mixture weight is unchanged), so the few anchors where
+            the expert turns for an obstacle are not drowned by straight driving.
+        turn_scale_m: lateral offset at which the turn weight saturates.
         prepare: optional hook run in ``prepare_data()`` that returns dataset paths (added with weight
             1): a callable, or a Hydra node with ``_target_`` (instantiated then).
         verify: check dataset checksums when opening.
@@ -90,6 +96,8 @@ class MammothDataModule(L.LightningDataModule):
         max_points: int = DEFAULT_MAX_POINTS,
         include_depth: bool = False,
         samples_per_epoch: int | None = None,
+        turn_weight: float = 0.0,
+        turn_scale_m: float = 1.0,
         prepare: Any = None,
         verify: bool = True,
         pin_memory: bool = False,
@@ -110,6 +118,9 @@ class MammothDataModule(L.LightningDataModule):
         self.split_unit = split_unit
         self.max_points, self.include_depth = int(max_points), bool(include_depth)
         self.samples_per_epoch = samples_per_epoch
+        if turn_weight < 0 or turn_scale_m <= 0:
+            raise ValueError(f"data.turn_weight={turn_weight} must be >= 0 and data.turn_scale_m={turn_scale_m} > 0")
+        self.turn_weight, self.turn_scale_m = float(turn_weight), float(turn_scale_m)
         self.prepare = prepare
         self.verify = verify
         self.pin_memory, self.persistent_workers, self.drop_last = pin_memory, persistent_workers, drop_last
@@ -177,12 +188,23 @@ class MammothDataModule(L.LightningDataModule):
             trains.append(tr)
             vals.append(va)
             self._action.append({"name": stored.name, "path": str(path), **tr.action})
-            weights.append(torch.full((len(tr),), e["weight"] / len(tr), dtype=torch.double))
+            weights.append(self._sample_weights(tr, float(e["weight"])))
         if not trains:
             raise ValueError("MammothDataModule: none of the datasets has training samples")
         self.train_set = ConcatDataset(trains)
         self.val_set = ConcatDataset([v for v in vals if len(v)]) if any(len(v) for v in vals) else None
         self._train_weights = torch.cat(weights)
+
+    def _sample_weights(self, train: MammothDataset, dataset_weight: float) -> torch.Tensor:
+        """Sampling weights of one training split, summing to ``dataset_weight`` (uniform, or turn-weighted)."""
+        w = np.ones(len(train))
+        if self.turn_weight > 0:
+            lateral = train.label_lateral()
+            w = 1.0 + self.turn_weight * np.minimum(lateral / self.turn_scale_m, 1.0)
+            log.info("turn-weighted sampling: %.1f%% of samples turn >= %.2f m and get %.1f%% of the draws",
+                     100 * np.mean(lateral >= self.turn_scale_m), self.turn_scale_m,
+                     100 * w[lateral >= self.turn_scale_m].sum() / w.sum())
+        return torch.as_tensor(w / w.sum() * dataset_weight, dtype=torch.double)
 
     def _report(self, path: Path, train: MammothDataset) -> None:
         """Log what the training split holds: known-cost share, points dropped by the cap, label clipping."""

@@ -227,6 +227,17 @@ class MammothDataset(Dataset):
         return {"samples": len(self), "cost_valid_share": sum(int(k.sum()) for k in known) / total if total else 0.0,
                 "points": point_drop(offsets, self.max_points), "action": self.action}
 
+    def label_lateral(self) -> np.ndarray:
+        """Per sample, the lateral offset (m, robot frame) of its last label waypoint: how far the expert's
+        plan turns away from straight ahead (for turn-weighted sampling)."""
+        out = np.zeros(len(self), np.float32)
+        for si, shard in enumerate(self.stored.shards):
+            rows = np.nonzero(self.anchors[:, 0] == si)[0]
+            if len(rows):
+                wp = np.asarray(shard.array("waypoints"))
+                out[rows] = np.abs(wp[self.anchors[rows, 1], self.horizon - 1, 1])
+        return out
+
     def _has_other_run(self, run_key: int) -> bool:
         # runs are disjoint, so with two or more runs there is always another one
         return self._n_runs >= 2

@@ -39,12 +39,27 @@ RECOVERY = {
     "dart": {"recorder.perturbation.enabled": True},        # DART bursts of command noise, clean labels
 }
 
+#: how the recording expert picks goals in worlds without a trail (conf/sim/default.yaml expert.goal_mode)
+EXPERT_GOALS = {
+    "random": {},                                           # random far goals: detours the sensors cannot explain
+    "ahead": {"expert.goal_mode": "ahead"},                 # drive through free space, turn for what is ahead
+}
+
+
+def expert_goal_overrides(kw: dict[str, Any]) -> dict[str, Any]:
+    """Sim config overrides of the ``expert_goals`` data option (see :data:`EXPERT_GOALS`)."""
+    goals = str(kw.get("expert_goals", "random"))
+    if goals not in EXPERT_GOALS:
+        raise ValueError(f"data.prepare.expert_goals={goals!r}; allowed {list(EXPERT_GOALS)}")
+    return dict(EXPERT_GOALS[goals])
+
 
 def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dict[str, Any]:
     ec = load_config().embedded
     recovery = str(kw.get("recovery", "none"))
     if recovery not in RECOVERY:
         raise ValueError(f"data.prepare.recovery={recovery!r}; allowed {list(RECOVERY)}")
+    goal_overrides = expert_goal_overrides(kw)
     s = {
         "version": EMBEDDED_VERSION,
         "source": _source_fingerprint(),
@@ -57,7 +72,7 @@ def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dic
         "lidar_points": int(kw.get("lidar_points", ec.lidar_points)),
         "rgb": [int(kw.get("rgb_width", ec.rgb.width)), int(kw.get("rgb_height", ec.rgb.height))],
         "thermal": [int(kw.get("thermal_width", ec.thermal.width)), int(kw.get("thermal_height", ec.thermal.height))],
-        "overrides": dict(kw.get("overrides", {}) or {}),
+        "overrides": {**goal_overrides, **dict(kw.get("overrides", {}) or {})},
     }
     if recovery != "none":  # only then, so that plain datasets keep their cache key
         s["recovery"] = recovery
@@ -91,7 +106,8 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
         minutes: total minutes of driving (default ``embedded.minutes`` in conf/sim/default.yaml).
         worlds: number of worlds (default ``embedded.worlds``); one bag each.
         seed: dataset seed (selects other training worlds and noise).
-        **kw: ``recovery`` (``none`` | ``dart``: see :data:`RECOVERY`), ``fmt`` (ros1|mcap), ``night_share``,
+        **kw: ``recovery`` (``none`` | ``dart``: see :data:`RECOVERY`), ``expert_goals`` (``random`` |
+            ``ahead``: see :data:`EXPERT_GOALS`), ``fmt`` (ros1|mcap), ``night_share``,
             ``biomes``, ``lidar_points``, ``rgb_width``, ``rgb_height``, ``thermal_width``, ``thermal_height``,
             ``overrides`` (sim config overrides), ``workers`` (parallel recording processes; default
             min(worlds, cpus)), ``progress``.

@@ -141,12 +141,15 @@ class Expert:
         self.goals_reached = 0
 
     def next_goal(self) -> np.ndarray:
-        """Pick the next goal: the given list first, then the trail's far end (trail worlds) or a random
-        reachable free point at ``expert.goal_distance`` (no-trail worlds)."""
+        """Pick the next goal: the given list first, then the trail's far end (trail worlds), else by
+        ``expert.goal_mode``: a random reachable free point at ``expert.goal_distance`` (``random``) or a
+        free point straight ahead (``ahead``, see :meth:`ahead_goal`)."""
         if self.goals:
             return np.asarray(self.goals.pop(0), float)
         w, ec = self.world, self.cfg.expert
         here = self.sim.pose()[:2]
+        if self._drives_ahead():
+            return self.ahead_goal()
         if w.has_trail:
             ends = w.trail_path[[0, -1]]
             far = ends[np.argmax(np.hypot(*(ends - here).T))]
@@ -162,13 +165,37 @@ class Expert:
                 return g
         return w.start[:2].copy()
 
+    def _drives_ahead(self) -> bool:
+        return str(self.cfg.expert.get("goal_mode", "random")) == "ahead" and not self.world.has_trail
+
+    def ahead_goal(self) -> np.ndarray:
+        """A free point ``expert.ahead_distance`` along the current heading; where that is blocked or off
+        the map, the same distance along the smallest turn (steps of ``expert.ahead_turn_step_deg``, the side
+        tried first at random). Moved on half-way there, so the expert drives through free space and turns
+        only for what lies ahead: in exploration mode its labels then depend on what the sensors can see, not
+        on a goal they cannot (the ``random`` mode's far goals and detours)."""
+        ec = self.cfg.expert
+        x, y, yaw = self.sim.pose()
+        step = np.deg2rad(float(ec.ahead_turn_step_deg))
+        first = 1.0 if self.rng.random() < 0.5 else -1.0
+        turns = [0.0] + [sgn * k * step for k in range(1, int(np.pi / step) + 1) for sgn in (first, -first)]
+        d = float(ec.ahead_distance)
+        for t in turns:
+            g = np.array([x + d * np.cos(yaw + t), y + d * np.sin(yaw + t)])
+            if np.all(np.abs(g) <= self.world.L - 1.0) and not self.planner.blocked.ravel()[self.planner.cell(g)]:
+                return g
+        return self.world.start[:2].copy()
+
     def replan(self) -> None:
         self._t_plan = -np.inf
 
     def act(self) -> tuple[float, float]:
         ec = self.cfg.expert
         pose = self.sim.pose()
-        if self.goal is None or np.hypot(*(pose[:2] - self.goal)) < ec.goal_radius:
+        # ahead mode moves its goal on half-way there (a fixed goal per stretch keeps the detour around an
+        # obstacle on one side; re-aiming at every replan made the plan flip sides in front of a trunk)
+        reach = float(ec.ahead_distance) / 2 if self._drives_ahead() and not self.goals else ec.goal_radius
+        if self.goal is None or np.hypot(*(pose[:2] - self.goal)) < reach:
             if self.goal is not None:
                 self.goals_reached += 1
             self.goal = self.next_goal()

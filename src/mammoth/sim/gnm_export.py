@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 
 from mammoth.sim.config import load_config
-from mammoth.sim.embedded import EMBEDDED_VERSION, _atomic_write, _key, _published, generation_lock
+from mammoth.sim.embedded import (
+    EMBEDDED_VERSION,
+    _atomic_write,
+    _key,
+    _published,
+    expert_goal_overrides,
+    generation_lock,
+)
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +113,17 @@ def gnm_standin_key(minutes: float, worlds: int, seed: int = 0, **kw: Any) -> st
     """Cache key (hash of the generation settings) of a stand-in corpus; same arguments as
     :func:`ensure_gnm_standin` (without ``cache_dir``)."""
     kw = {k: v for k, v in kw.items() if k not in (*ROBOT_ONLY, "workers", "progress")}
-    return _key(_settings(minutes, worlds, seed, **_defaults(kw)))
+    return _key(_settings(minutes, worlds, seed, **_defaults(_driver_overrides(kw))))
+
+
+def _driver_overrides(kw: dict[str, Any]) -> dict[str, Any]:
+    """``expert_goals`` (how the driver picks goals) applies to the stand-in as to the robot data: both
+    imitate the same driver; it becomes sim config overrides."""
+    kw = dict(kw)
+    goals = expert_goal_overrides({"expert_goals": kw.pop("expert_goals", "random")})
+    if goals:
+        kw["overrides"] = {**goals, **dict(kw.get("overrides") or {})}
+    return kw
 
 
 def _defaults(kw: dict[str, Any]) -> dict[str, Any]:
@@ -131,7 +148,8 @@ def ensure_gnm_standin(cache_dir: str | Path, minutes: float, worlds: int, seed:
         **kw: ``depth`` (export the depth camera for FlowNav, default False), ``rate_hz`` (4, GNM's),
             ``image_size`` (96, the policy's), ``rgb_width`` / ``rgb_height`` (camera, default the embedded
             dataset's, ``embedded.rgb``), ``night_share`` (0: daytime, as the GNM datasets), ``biomes``
-            (default the split's), ``overrides`` (sim config overrides). The robot data's ``recovery``,
+            (default the split's), ``overrides`` (sim config overrides), ``expert_goals`` (the driver's goal
+            choice, as for the robot data). The robot data's ``recovery``,
             ``lidar_points``, ``thermal_width`` and ``thermal_height`` (which a scale sets for both) are
             accepted and do not apply.
     """
@@ -141,7 +159,7 @@ def ensure_gnm_standin(cache_dir: str | Path, minutes: float, worlds: int, seed:
     from mammoth.sim.recorder import cpu_count, record_dataset
 
     ignored = {k: kw.pop(k) for k in ROBOT_ONLY if k in kw}
-    opts = _defaults(kw)
+    opts = _defaults(_driver_overrides(kw))
     s = _settings(minutes, worlds, seed, **opts)
     final = Path(cache_dir).resolve() / f"gnm-{_key(s)}"  # absolute: DONE must not depend on the cwd
     if (final / "DONE").exists():

@@ -1,0 +1,62 @@
+"""The recording expert's ``ahead`` goal mode: goals straight ahead, turned only where ahead is blocked."""
+
+import numpy as np
+
+from mammoth.sim.expert import Expert
+from mammoth.sim.sim import Simulator
+from mammoth.sim.world import generate_world
+
+
+def _ahead_expert(fast_cfg):
+    cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead"})
+    world = generate_world(3, cfg=cfg)
+    assert not world.has_trail
+    sim = Simulator(world, cfg=cfg, sensors=["odom"])
+    return sim, Expert(sim, seed=0)
+
+
+def _bearing(sim, goal):
+    x, y, yaw = sim.pose()
+    return (np.arctan2(goal[1] - y, goal[0] - x) - yaw + np.pi) % (2 * np.pi) - np.pi, np.hypot(goal[0] - x, goal[1] - y)
+
+
+def test_ahead_goal_lies_along_the_heading_when_free(fast_cfg):
+    sim, expert = _ahead_expert(fast_cfg)
+    with sim:
+        expert.planner.blocked[:] = False
+        goal = expert.ahead_goal()
+        bearing, dist = _bearing(sim, goal)
+        assert abs(bearing) < 1e-6
+        assert abs(dist - float(sim.cfg.expert.ahead_distance)) < 1e-9
+        assert expert.next_goal() is not None  # next_goal uses the same mode
+
+
+def test_ahead_goal_turns_by_the_smallest_free_angle(fast_cfg):
+    sim, expert = _ahead_expert(fast_cfg)
+    with sim:
+        planner = expert.planner
+        x, y, yaw = sim.pose()
+        d = float(sim.cfg.expert.ahead_distance)
+        step = np.deg2rad(float(sim.cfg.expert.ahead_turn_step_deg))
+        planner.blocked[:] = True
+        for turn in (3 * step, -5 * step):  # free only 45 deg left and 75 deg right: the smaller turn wins
+            g = np.array([x + d * np.cos(yaw + turn), y + d * np.sin(yaw + turn)])
+            planner.blocked.ravel()[planner.cell(g)] = False
+        bearing, _ = _bearing(sim, expert.ahead_goal())
+        assert abs(bearing - 3 * step) < 1e-6
+
+
+def test_ahead_expert_moves_its_goal_on_half_way(fast_cfg):
+    sim, expert = _ahead_expert(fast_cfg)
+    with sim:
+        expert.act()
+        first = expert.goal.copy()
+        half = float(sim.cfg.expert.ahead_distance) / 2
+        for _ in range(400):  # 40 s at 10 Hz
+            sim.set_command(*expert.act())
+            sim.advance(0.1)
+            if not np.allclose(expert.goal, first):
+                break
+        else:
+            raise AssertionError("the ahead goal never moved on")
+        assert half - 0.5 < np.hypot(*(sim.pose()[:2] - first)) < half  # not at goal_radius
