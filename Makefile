@@ -45,7 +45,7 @@ demo: install
 	$(PY) -m mammoth.evaluation.demo
 
 lint: install
-	$(PY) -m ruff check src tests
+	$(PY) -m ruff check src tests benchmarks
 
 clean:
 	rm -rf outputs multirun .pytest_cache

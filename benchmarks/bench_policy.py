@@ -68,10 +68,10 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
-from framework.helpers import compose_config
-from mammoth.models.builder import build_policy
-from mammoth.navigation.config import load_navigation_config
-from mammoth.navigation.navigator import Navigator
+from framework.helpers import compose_config  # noqa: E402  (tests/ goes on the path first)
+from mammoth.models.builder import build_policy  # noqa: E402
+from mammoth.navigation.config import load_navigation_config  # noqa: E402
+from mammoth.navigation.navigator import Navigator  # noqa: E402
 
 POINTS = 48_000
 DEVICE = torch.device("cpu")

@@ -31,7 +31,10 @@ def drive(sim: Simulator, seconds: float, sample: list[str], seed: int = 0) -> d
     """Expert driving for ``seconds`` reading ``sample`` sensors at their rates; returns timing + metrics."""
     ex = Expert(sim, seed=seed)
     counts: dict[str, int] = {}
-    cb = lambda m, t, d: counts.__setitem__(m, counts.get(m, 0) + 1)
+
+    def cb(m, t, d):
+        counts[m] = counts.get(m, 0) + 1
+
     tick = 1.0 / float(sim.cfg.recorder.control_rate)
     t0 = time.perf_counter()
     c0 = time.process_time()

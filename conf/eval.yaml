@@ -21,6 +21,11 @@ minutes: 2.0                 # autonomous minutes per exploration run (paper: 40
 nav_max_seconds: 120.0       # time limit of a navigation run
 seed: 0
 strip_frames: 6              # camera frames in each run's strip.png (0: none)
+video: true                  # run.mp4 per run (H.264): the RGB view with the drawn trajectories
+video_fps: 4.0               # playback rate of run.mp4
+video_every: 1               # one video frame every this many control steps
+video_width: 320             # video width in pixels (height follows the camera's aspect)
+progress: null               # progress bar of simulated seconds: null = only on a terminal, true, false
 sim_overrides: {}            # simulator config overrides (conf/sim/default.yaml keys)
 reuse: true                  # keep finished runs (run.json) instead of driving them again
 results_dir: ${paths.root_dir}/results/${scale_label}

@@ -124,6 +124,7 @@ def test_bundled_report_is_self_contained(tmp_path):
     _write(res, "table1", "mammoth", "explore-day-all", _summary(2, 3))
     (res / "table1" / "mammoth" / "explore-day-all" / "world000").mkdir()
     (res / "table1" / "mammoth" / "explore-day-all" / "world000" / "map.png").write_bytes(b"png")
+    (res / "table1" / "mammoth" / "explore-day-all" / "world000" / "run.mp4").write_bytes(b"mp4")
     _write(res, "references", "straight", "explore-day-all", _summary(20, 20))
     (runs / "mammoth" / "checkpoints").mkdir(parents=True)
     (runs / "mammoth" / "checkpoints" / "last.ckpt").write_bytes(b"weights")
@@ -133,6 +134,7 @@ def test_bundled_report_is_self_contained(tmp_path):
     assert (out / "cells" / "table1" / "mammoth" / "explore-day-all" / "summary.json").is_file()
     assert (out / "cells" / "references" / "straight" / "explore-day-all" / "summary.json").is_file()
     assert (out / "runs" / "mammoth" / "metrics.json").is_file()
+    assert (out / "cells" / "table1" / "mammoth" / "explore-day-all" / "world000" / "run.mp4").read_bytes() == b"mp4"
     assert not list(out.rglob("*.ckpt"))  # never checkpoints
     links = re.findall(r"\]\(([^)]+map\.png)\)", index.read_text())
     assert links and all((out / link).resolve().is_file() and ".." not in link for link in links)

@@ -69,7 +69,8 @@ def test_miniature_table2_end_to_end(tmp_path):
 
     ckpt = tmp_path / "runs/smoke/mammoth/checkpoints/last.ckpt"
     args = [f"checkpoint={ckpt}", "worlds=1", "minutes=0.05", "lighting=night", "missing=[thermal]", "strip_frames=2",
-            "switches=[{at_s: 1.0, modality: lidar, mode: missing}]", "table=cli", "+sim_overrides.env.lidar_points=1000"]
+            "switches=[{at_s: 1.0, modality: lidar, mode: missing}]", "table=cli", "+sim_overrides.env.lidar_points=1000",
+            "video=false", "progress=false"]
     proc = subprocess.run([sys.executable, "-m", "mammoth.evaluation.evaluate", *args], cwd=tmp_path,
                           env=dict(os.environ, MAMMOTH_ROOT=str(tmp_path)), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -77,3 +78,4 @@ def test_miniature_table2_end_to_end(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 1 and summary["experiment"] == "mammoth" and summary["steps"] > 0
     assert (out / "world000" / "map.png").is_file() and (out / "world000" / "strip.png").is_file()
+    assert not (out / "world000" / "run.mp4").exists()  # video=false reaches the run

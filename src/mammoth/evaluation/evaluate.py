@@ -53,6 +53,8 @@ def run(cfg: DictConfig) -> dict:
         policy, nav_cfg, condition, out, worlds=worlds, reuse=bool(cfg.reuse), minutes=float(cfg.minutes),
         nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, seed=int(cfg.seed),
         strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
+        video=bool(cfg.video), video_fps=float(cfg.video_fps), video_every=int(cfg.video_every),
+        video_width=int(cfg.video_width), progress=cfg.progress,
         meta={"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint), "scale": cfg.scale_label},
     )
     log.info("%s %s: CR %.2f/min, UB %.2f/min%s -> %s", experiment, condition.key, summary["CR"], summary["UB"],

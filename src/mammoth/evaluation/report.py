@@ -315,7 +315,7 @@ def header_lines(scale: str, summaries: dict, runs_root: Path) -> list[str]:
 
 def bundle_results(summaries: dict, runs_root: Path, out_dir: Path) -> None:
     """Make the report folder self-contained (to commit or share it): copy every cell's ``summary.json`` and its
-    first world's ``map.png``/``strip.png`` to ``cells/<table>/<experiment>/<condition>/``, and each training
+    first world's ``map.png``/``strip.png``/``run.mp4`` to ``cells/<table>/<experiment>/<condition>/``, and each training
     run's ``config.yaml``, ``metrics.json``, ``tables_train.json`` and ``expert_load.json`` to ``runs/<run>/``
     (never checkpoints). Cells' ``_dir`` then points into the bundle, so the index links stay inside it."""
     for (table, exp, cond), s in summaries.items():
@@ -324,7 +324,7 @@ def bundle_results(summaries: dict, runs_root: Path, out_dir: Path) -> None:
         dst.mkdir(parents=True, exist_ok=True)
         shutil.copy2(src / "summary.json", dst / "summary.json")
         for world in sorted(src.glob("world*"))[:1]:
-            for name in ("map.png", "strip.png"):
+            for name in ("map.png", "strip.png", "run.mp4"):
                 if (world / name).is_file():
                     (dst / world.name).mkdir(exist_ok=True)
                     shutil.copy2(world / name, dst / world.name / name)
