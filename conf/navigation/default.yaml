@@ -71,7 +71,9 @@ replay:
   modalities: null             # null = every modality the policy uses; else a subset, e.g. [rgb, lidar]
   rate_hz: 4.0                 # policy steps per second of bag time (the dataset rate)
   realtime: false              # true: pace steps to the wall clock; false: as fast as possible
-  output: replay.mp4           # .mp4 (OpenCV) or .png (image strip)
+  output: replay.mp4           # .mp4 (H.264 through imageio-ffmpeg) or .png (image strip)
+  fps: null                    # MP4 frames per second; null = rate_hz (real time)
+  progress: null               # bar of bag seconds: null = only on a terminal, true, false
   strip_columns: 4
   max_steps: null
   seed: 0
