@@ -170,3 +170,18 @@ def test_flownav_stand_in_carries_the_depth_camera(tmp_path):
     dm.setup()
     batch = next(iter(dm.train_dataloader()))
     assert batch["depth_available"].all() and float(batch["depth"].float().std()) > 0
+
+
+def test_a_scale_on_a_data_config_that_generates_nothing(tmp_path):
+    """`experiment=nomad data=gnm scale=cpu` (a user's own GNM import with the cpu recipe): the scale's
+    generation sizes land in gnm.yaml's empty prepare and must be ignored, not fail as a hook without _target_."""
+    from hydra.utils import instantiate
+
+    cfg = _compose(["experiment=nomad", "data=gnm", "scale=cpu", f"paths.data_dir={tmp_path}"])
+    assert "_target_" not in cfg.data.prepare and cfg.data.prepare.minutes == 40.0
+    dm = instantiate(cfg.data, _recursive_=False)
+    dm.prepare_data()
+    assert dm.all_entries() == [{"path": f"{tmp_path}/gnm", "weight": 1.0}]
+    dm.prepare = {"minutes": 1.0, "typo_target": "x"}  # anything else is still an error
+    with pytest.raises(ValueError, match="data.prepare must be callable"):
+        dm.prepare_data()

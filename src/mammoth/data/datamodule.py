@@ -53,6 +53,11 @@ def _as_entries(value: Any) -> list[dict[str, Any]]:
     return out
 
 
+#: ``data.prepare`` keys a recipe scale sets for generated (simulator) data
+GENERATION_SETTINGS = frozenset({"minutes", "worlds", "recovery", "expert_goals", "lidar_points", "rgb_width",
+                                 "rgb_height", "thermal_width", "thermal_height", "night_share", "biomes", "seed"})
+
+
 class MammothDataModule(L.LightningDataModule):
     """Batches from one or more preprocessed datasets, following :mod:`mammoth.data.batch`.
 
@@ -143,6 +148,12 @@ class MammothDataModule(L.LightningDataModule):
             result = instantiate(hook)
             if callable(result):  # a `_partial_: true` node
                 result = result()
+        elif isinstance(hook, Mapping) and set(hook) <= GENERATION_SETTINGS:
+            # a recipe scale (conf/scale/*.yaml) sizes the simulator data it generates; a data config with
+            # nothing to generate (data=gnm, data=bags: prepare null) keeps its own datasets
+            log.info("data.prepare: this data config generates nothing; the scale's generation settings %s do "
+                     "not apply", sorted(hook))
+            return []
         elif isinstance(hook, (str, Path, list, tuple)):
             result = hook  # already resolved to dataset paths (e.g. instantiated eagerly by Hydra)
         else:
