@@ -25,6 +25,7 @@ def test_recipe_config_is_the_recipe(scale):
     assert cfg.trainer.max_steps > 0 and cfg.trainer.max_time is not None
     assert cfg.model.fusion.type == "moe" and cfg.model.fusion.num_experts == 16  # the paper's architecture
     assert cfg.data.max_points == cfg.data.prepare.lidar_points  # scans are not cut further
+    assert cfg.data.prepare.expert_goals == "ahead" and cfg.data.turn_weight > 0  # labels the sensors can explain
 
 
 @pytest.mark.slow
@@ -42,5 +43,6 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
     meta = json.loads(data[0].read_text())
     assert meta["settings"]["recovery"] == "dart" and meta["anchors"] > 0
+    assert meta["settings"]["overrides"]["expert.goal_mode"] == "ahead"
     split = list((tmp_path / ".cache" / "mammoth").glob("sim-*/dataset/splits/*_shard.json"))
     assert split, "validation did not hold out whole worlds"
