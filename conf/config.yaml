@@ -29,6 +29,7 @@ deterministic: false
 ckpt_path: null              # resume a run: ckpt_path=.../checkpoints/last.ckpt
 init_from: null              # fine-tune from a checkpoint's (EMA) policy weights (the *_ft rows)
 finetune: false            # the *_ft rows set this; they then require init_from
+finetune_share: null       # step-budget scales (cpu, demo): *_ft rows train this share of trainer.max_steps
 validate_only: false
 preemption_signals: [SIGUSR2]  # handled like SIGTERM (save last.ckpt, exit 143): what submitit/SLURM send before the time limit
 

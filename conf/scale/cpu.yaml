@@ -40,6 +40,7 @@ loss:
   lambda_plan: 1.0
 optim:
   lr: 1.0e-3
+finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
 trainer:
   max_epochs: -1
   max_steps: 1100           # 0.32 it/s at batch 16 measured on an idle 2-core machine (2026-12-15): ~1150 in 60 min

@@ -84,6 +84,22 @@ def _finish_wandb(logger, preempted: bool) -> None:
     run.finish(exit_code=PREEMPTED_EXIT_CODE if preempted else 0)
 
 
+def apply_finetune_budget(cfg: DictConfig) -> None:
+    """Shorten a fine-tuning row (``finetune: true``) to ``finetune_share`` of a step-budget scale's
+    ``trainer.max_steps``. The paper's -FT rows fine-tune 5 epochs after 30 on GNM data (its ``max_epochs``
+    says so at paper scale); the cpu and demo scales give every row one step budget, which would give a
+    fine-tuning row as many steps as the from-scratch row it starts from."""
+    share = cfg.get("finetune_share")
+    if not cfg.get("finetune") or share is None or int(cfg.trainer.get("max_steps", -1) or -1) <= 0:
+        return
+    if not 0 < float(share) <= 1:
+        raise ConfigError(f"finetune_share={share} must be in (0, 1]")
+    steps = max(1, round(int(cfg.trainer.max_steps) * float(share)))
+    log.info("fine-tuning row: %d of the scale's %d steps (finetune_share=%s)", steps, cfg.trainer.max_steps, share)
+    with open_dict(cfg):
+        cfg.trainer.max_steps = steps
+
+
 def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
     """Set ``model.action.step_m`` from the training data's manifests (``model.action.from_data``).
 
@@ -130,6 +146,7 @@ def forward_preemption_signals(names) -> list[signal.Signals]:
 def run(cfg: DictConfig) -> dict:
     """Train (or validate) one configuration; returns the final metrics."""
     validate_config(cfg)
+    apply_finetune_budget(cfg)
     forward_preemption_signals(cfg.get("preemption_signals"))
     L.seed_everything(int(cfg.seed), workers=True)
     output_dir = Path(cfg.paths.output_dir)
