@@ -60,3 +60,17 @@ def test_ahead_expert_moves_its_goal_on_half_way(fast_cfg):
         else:
             raise AssertionError("the ahead goal never moved on")
         assert half - 0.5 < np.hypot(*(sim.pose()[:2] - first)) < half  # not at goal_radius
+
+
+def test_a_given_goal_is_driven_to_not_moved_on_half_way(fast_cfg):
+    cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead"})
+    sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+    with sim:
+        x, y, yaw = sim.pose()
+        given = np.array([x + 3.0 * np.cos(yaw), y + 3.0 * np.sin(yaw)])  # nearer than ahead_distance / 2
+        expert = Expert(sim, seed=0, goals=[given])
+        expert.act()
+        sim.set_command(*expert.act())
+        sim.advance(0.1)
+        expert.act()
+        np.testing.assert_allclose(expert.goal, given)  # a navigation goal counts only within goal_radius

@@ -139,16 +139,19 @@ class Expert:
         self._trail_dir = 1
         self._speed_f = 1.0
         self.goals_reached = 0
+        self._goal_ahead = False  # the current goal is an ahead_goal (moved on half-way, not reached)
 
     def next_goal(self) -> np.ndarray:
         """Pick the next goal: the given list first, then the trail's far end (trail worlds), else by
         ``expert.goal_mode``: a random reachable free point at ``expert.goal_distance`` (``random``) or a
         free point straight ahead (``ahead``, see :meth:`ahead_goal`)."""
+        self._goal_ahead = False
         if self.goals:
             return np.asarray(self.goals.pop(0), float)
         w, ec = self.world, self.cfg.expert
         here = self.sim.pose()[:2]
         if self._drives_ahead():
+            self._goal_ahead = True
             return self.ahead_goal()
         if w.has_trail:
             ends = w.trail_path[[0, -1]]
@@ -194,7 +197,7 @@ class Expert:
         pose = self.sim.pose()
         # ahead mode moves its goal on half-way there (a fixed goal per stretch keeps the detour around an
         # obstacle on one side; re-aiming at every replan made the plan flip sides in front of a trunk)
-        reach = float(ec.ahead_distance) / 2 if self._drives_ahead() and not self.goals else ec.goal_radius
+        reach = float(ec.ahead_distance) / 2 if self._goal_ahead else ec.goal_radius
         if self.goal is None or np.hypot(*(pose[:2] - self.goal)) < reach:
             if self.goal is not None:
                 self.goals_reached += 1
