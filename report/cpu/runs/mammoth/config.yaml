@@ -152,6 +152,7 @@ data:
     minutes: 40.0
     worlds: 24
     recovery: dart
+    expert_goals: ahead
     lidar_points: 6000
     rgb_width: 160
     rgb_height: 120
@@ -172,6 +173,8 @@ data:
   max_points: 6000
   include_depth: false
   samples_per_epoch: null
+  turn_weight: 3.0
+  turn_scale_m: 0.5
   verify: true
   pin_memory: false
   persistent_workers: false
