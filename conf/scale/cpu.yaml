@@ -43,7 +43,8 @@ optim:
 finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
 trainer:
   max_epochs: -1
-  max_steps: 1100           # 0.32 it/s at batch 16 measured on an idle 2-core machine (2026-12-15): ~1150 in 60 min
+  max_steps: 1100           # fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
+                            # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15, report/cpu: stopped at 853)
   max_time: "00:01:00:00"
   val_check_interval: 250
   check_val_every_n_epoch: null
