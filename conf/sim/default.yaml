@@ -132,7 +132,7 @@ expert:
   goal_distance: [10.0, 26.0]
   # How no-trail worlds pick goals when none are given: `random` = a random reachable point at
   # goal_distance (detours the sensors cannot explain); `ahead` = a free point ahead_distance along the
-  # heading, re-chosen at every replan (drive through free space, turn for what is ahead: exploration data
+  # heading, moved on half-way there (drive through free space, turn for what is ahead: exploration data
   # whose labels the sensors can explain; see Expert.ahead_goal)
   goal_mode: random
   ahead_distance: 8.0

@@ -58,3 +58,8 @@ def test_fine_tuning_rows_get_the_papers_share_of_a_step_budget():
     paper = compose_config(["experiment=nomad_ft", "scale=paper"])
     apply_finetune_budget(paper)  # epochs, not a step budget: the experiment's own 5 epochs stand
     assert paper.trainer.max_epochs == 5 and paper.trainer.max_steps == -1
+    from mammoth.models.builder import ConfigError
+    from mammoth.training.config_checks import validate_config
+
+    with pytest.raises(ConfigError, match="finetune_share"):
+        validate_config(compose_config(["experiment=nomad", "scale=cpu", "finetune_share=1.5"]))

@@ -28,7 +28,8 @@ def test_ahead_goal_lies_along_the_heading_when_free(fast_cfg):
         bearing, dist = _bearing(sim, goal)
         assert abs(bearing) < 1e-6
         assert abs(dist - float(sim.cfg.expert.ahead_distance)) < 1e-9
-        assert expert.next_goal() is not None  # next_goal uses the same mode
+        bearing, _ = _bearing(sim, expert.next_goal())  # next_goal picks by the same mode, not a random goal
+        assert abs(bearing) < 1e-6
 
 
 def test_ahead_goal_turns_by_the_smallest_free_angle(fast_cfg):

@@ -46,9 +46,9 @@ EXPERT_GOALS = {
 }
 
 
-def expert_goal_overrides(kw: dict[str, Any]) -> dict[str, Any]:
+def expert_goal_overrides(goals: str = "random") -> dict[str, Any]:
     """Sim config overrides of the ``expert_goals`` data option (see :data:`EXPERT_GOALS`)."""
-    goals = str(kw.get("expert_goals", "random"))
+    goals = str(goals)
     if goals not in EXPERT_GOALS:
         raise ValueError(f"data.prepare.expert_goals={goals!r}; allowed {list(EXPERT_GOALS)}")
     return dict(EXPERT_GOALS[goals])
@@ -59,7 +59,7 @@ def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dic
     recovery = str(kw.get("recovery", "none"))
     if recovery not in RECOVERY:
         raise ValueError(f"data.prepare.recovery={recovery!r}; allowed {list(RECOVERY)}")
-    goal_overrides = expert_goal_overrides(kw)
+    goal_overrides = expert_goal_overrides(kw.get("expert_goals", "random"))
     s = {
         "version": EMBEDDED_VERSION,
         "source": _source_fingerprint(),

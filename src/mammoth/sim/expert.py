@@ -169,7 +169,7 @@ class Expert:
         return w.start[:2].copy()
 
     def _drives_ahead(self) -> bool:
-        return str(self.cfg.expert.get("goal_mode", "random")) == "ahead" and not self.world.has_trail
+        return str(self.cfg.expert.goal_mode) == "ahead" and not self.world.has_trail
 
     def ahead_goal(self) -> np.ndarray:
         """A free point ``expert.ahead_distance`` along the current heading; where that is blocked or off

@@ -120,7 +120,7 @@ def _driver_overrides(kw: dict[str, Any]) -> dict[str, Any]:
     """``expert_goals`` (how the driver picks goals) applies to the stand-in as to the robot data: both
     imitate the same driver; it becomes sim config overrides."""
     kw = dict(kw)
-    goals = expert_goal_overrides({"expert_goals": kw.pop("expert_goals", "random")})
+    goals = expert_goal_overrides(kw.pop("expert_goals", "random"))
     if goals:
         kw["overrides"] = {**goals, **dict(kw.get("overrides") or {})}
     return kw

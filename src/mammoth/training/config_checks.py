@@ -47,6 +47,9 @@ def validate_config(cfg: DictConfig) -> None:
             raise ConfigError(f"{key}={value}: no such checkpoint file")
     if cfg.get("finetune") and not cfg.get("init_from") and not cfg.get("ckpt_path"):
         raise ConfigError(f"experiment {cfg.experiment_name} fine-tunes: set init_from=path/to/checkpoint.ckpt")
+    share = cfg.get("finetune_share")
+    if share is not None and not 0 < float(share) <= 1:
+        raise ConfigError(f"finetune_share={share} must be in (0, 1] (the *_ft rows' share of trainer.max_steps)")
     if cfg.get("ckpt_path") and cfg.get("init_from"):
         raise ConfigError("set either ckpt_path (resume a run) or init_from (fine-tune from weights), not both")
     if "depth" in model["modalities"] and not cfg.data.get("include_depth", False):

@@ -86,14 +86,12 @@ def _finish_wandb(logger, preempted: bool) -> None:
 
 def apply_finetune_budget(cfg: DictConfig) -> None:
     """Shorten a fine-tuning row (``finetune: true``) to ``finetune_share`` of a step-budget scale's
-    ``trainer.max_steps``. The paper's -FT rows fine-tune 5 epochs after 30 on GNM data (its ``max_epochs``
+    ``trainer.max_steps`` (range checked by :func:`validate_config`). The paper's -FT rows fine-tune 5 epochs after 30 on GNM data (its ``max_epochs``
     says so at paper scale); the cpu and demo scales give every row one step budget, which would give a
     fine-tuning row as many steps as the from-scratch row it starts from."""
     share = cfg.get("finetune_share")
     if not cfg.get("finetune") or share is None or int(cfg.trainer.get("max_steps", -1) or -1) <= 0:
         return
-    if not 0 < float(share) <= 1:
-        raise ConfigError(f"finetune_share={share} must be in (0, 1]")
     steps = max(1, round(int(cfg.trainer.max_steps) * float(share)))
     log.info("fine-tuning row: %d of the scale's %d steps (finetune_share=%s)", steps, cfg.trainer.max_steps, share)
     with open_dict(cfg):
