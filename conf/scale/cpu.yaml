@@ -3,12 +3,13 @@
 # training wall time, with the paper's architecture. Everything reduced to fit is a value here (the report
 # header repeats them):
 #   data    40 min of simulated expert driving over 24 training worlds (paper: 9 h of robot logs), a third at
-#           night, recorded with DART recovery bursts (data.prepare.recovery=dart; `none` = the expert's own
+#           night in every biome, recorded with DART recovery bursts (data.prepare.recovery=dart; `none` = the expert's own
 #           driving only); 6,000-ray LiDAR scans (paper: 48,000; the closed-loop env scans 6,000 rays too) and
 #           160x120 cameras (the env's) resized to the paper's 96x96.
 #   driver  the recording expert drives ahead through free space (data.prepare.expert_goals=ahead: a goal
 #           8 m along its heading, moved on half-way there) instead of to random far goals, whose detours
-#           no sensor can explain; turning samples are drawn up to 4x as often (data.turn_weight=3), so the
+#           no sensor can explain, planning without the random cost field and re-aiming after each DART
+#           burst (see sim/embedded.py EXPERT_GOALS); turning samples are drawn up to 4x as often (data.turn_weight=3), so the
 #           anchors where the expert turns for an obstacle are not drowned by straight driving. Both apply
 #           to every row at this scale (the GNM stand-in's driver too); the paper's uniform draw is
 #           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random.
@@ -43,7 +44,7 @@ optim:
 finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
 trainer:
   max_epochs: -1
-  max_steps: 1100           # fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
+  max_steps: 900            # fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
                             # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15, report/cpu: stopped at 853)
   max_time: "00:01:00:00"
   val_check_interval: 250

@@ -137,6 +137,7 @@ expert:
   goal_mode: random
   ahead_distance: 8.0
   ahead_turn_step_deg: 15.0
+  ahead_reaim: false         # ahead mode: re-aim the goal along the new heading when a DART burst ends (Expert.perturbed)
   goal_radius: 1.0
   replan_period: 2.0
   speed_jitter: 0.1          # relative speed noise

@@ -135,6 +135,27 @@ def test_pillars_empty_scan_and_empty_frames():
         assert not canvas[0].any() and canvas[1].count_nonzero() <= 8
 
 
+def test_spatial_pool_keeps_where_a_feature_lies_and_global_pool_cannot():
+    """The same backbone activation at two places of the BEV map (an obstacle left or right of the robot):
+    the global max/mean token is the same by construction, the spatial token is not."""
+    torch.manual_seed(0)
+    spatial = PointPillarsEncoder(embed_dim=16, pillar_channels=8, backbone_channels=(8, 16), pool="spatial").eval()
+    flat = PointPillarsEncoder(embed_dim=16, pillar_channels=8, backbone_channels=(8, 16), pool="global").eval()
+    fy, fx = spatial.backbone(torch.zeros(1, 8, spatial.ny, spatial.nx)).shape[2:]
+    assert spatial.proj.in_features == spatial.reduce.out_channels * fy * fx
+    left, right = torch.zeros(1, 16, fy, fx), torch.zeros(1, 16, fy, fx)
+    left[0, :, fy // 2 + 2, 1] = right[0, :, fy // 2 - 2, 1] = torch.rand(16)
+    with torch.no_grad():
+        assert torch.equal(flat.pool(left), flat.pool(right))
+        a, b = spatial.pool(left), spatial.pool(right)
+    assert (a - b).norm() > 0.1 * a.norm()
+
+
+def test_pointpillars_rejects_unknown_pool():
+    with pytest.raises(ValueError, match="encoder.lidar.pool"):
+        PointPillarsEncoder(pool="attention")
+
+
 # ------------------------------------------------------------------------------------------ MoE trace
 def test_traced_fusion_sizes_moe_capacity_at_run_time():
     from mammoth.navigation.export import StaticFusion

@@ -54,7 +54,8 @@ def test_fine_tuning_rows_get_the_papers_share_of_a_step_budget():
     base, ft = compose_config(["experiment=nomad", "scale=cpu"]), compose_config(["experiment=nomad_ft", "scale=cpu"])
     apply_finetune_budget(base)
     apply_finetune_budget(ft)
-    assert base.trainer.max_steps == 1100 and ft.trainer.max_steps == round(1100 / 6)  # 5 epochs after 30
+    budget = compose_config(["experiment=nomad", "scale=cpu"]).trainer.max_steps
+    assert base.trainer.max_steps == budget and ft.trainer.max_steps == round(budget / 6)  # 5 epochs after 30
     paper = compose_config(["experiment=nomad_ft", "scale=paper"])
     apply_finetune_budget(paper)  # epochs, not a step budget: the experiment's own 5 epochs stand
     assert paper.trainer.max_epochs == 5 and paper.trainer.max_steps == -1

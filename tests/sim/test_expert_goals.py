@@ -75,3 +75,28 @@ def test_a_given_goal_is_driven_to_not_moved_on_half_way(fast_cfg):
         sim.advance(0.1)
         expert.act()
         np.testing.assert_allclose(expert.goal, given)  # a navigation goal counts only within goal_radius
+
+
+def _turn(sim, yaw_offset):
+    """Rotate the robot in place by ``yaw_offset`` (what a DART burst's yaw-rate offset does)."""
+    x, y, yaw = sim.pose()
+    sim.reset(np.array([x, y, yaw + yaw_offset]), settle=0.0)
+
+
+def test_ahead_expert_re_aims_after_a_perturbation_only_when_asked(fast_cfg):
+    for reaim in (True, False):
+        cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead", "expert.ahead_reaim": reaim})
+        sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+        with sim:
+            expert = Expert(sim, seed=0)
+            expert.planner.blocked[:] = False
+            expert.act()
+            before = expert.goal.copy()
+            _turn(sim, np.deg2rad(60.0))
+            expert.perturbed()
+            bearing, _ = _bearing(sim, expert.goal)
+            if reaim:  # the new goal lies along the heading the burst left, not back towards the old one
+                assert abs(bearing) < 1e-6
+            else:
+                np.testing.assert_allclose(expert.goal, before)
+                assert abs(bearing + np.deg2rad(60.0)) < 0.05

@@ -185,3 +185,17 @@ def test_a_scale_on_a_data_config_that_generates_nothing(tmp_path):
     dm.prepare = {"minutes": 1.0, "typo_target": "x"}  # anything else is still an error
     with pytest.raises(ValueError, match="data.prepare must be callable"):
         dm.prepare_data()
+
+
+def test_night_worlds_cover_every_biome():
+    """With three biomes and a night every third world, a plain biome cycle put every night world in the
+    same biome (the cpu recipe's data had forests only by day); the shifted cycle spreads them."""
+    biomes = ["cluttered_forest", "leafy_no_trail", "clear_trail"]
+    jobs = plan_dataset(40.0, 24, 0, "train", night_share=0.34, biomes=biomes)
+    night = [j["biome"] for j in jobs if j["night"]]
+    day = [j["biome"] for j in jobs if not j["night"]]
+    assert len(night) == 8 and set(night) == set(biomes) and set(day) == set(biomes)
+    assert max(night.count(b) for b in biomes) - min(night.count(b) for b in biomes) <= 1
+    assert [j["biome"] for j in jobs].count(biomes[0]) == 8
+    small = plan_dataset(2.0, 3, 0, "train", night_share=0.34, biomes=biomes)  # the embedded default
+    assert [(j["biome"], j["night"]) for j in small] == [(b, i == 2) for i, b in enumerate(biomes)]

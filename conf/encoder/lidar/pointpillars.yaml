@@ -12,3 +12,10 @@ backbone_channels: [64, 128, 256]
 # backward of the per-pillar max; same function and gradients to float32 rounding, ~2x faster pillars) or
 # "decorated" (Lang et al.'s net as written, the reference the tests compare against).
 train_pillars: folded
+# "This produces a BEV feature map that is subsequently distilled into a vector representation" (the paper
+# does not say how). spatial: a 1x1 convolution to pool_channels, then the 14 x 10 map flattened into the
+# 256-d projection, so the token keeps where each obstacle lies; global: max and mean over the grid (this
+# project's choice before issue 12), translation-invariant, so left and right obstacles give nearly the same
+# token unless the pillar net encodes the side itself.
+pool: spatial
+pool_channels: 32

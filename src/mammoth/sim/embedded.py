@@ -18,8 +18,9 @@ log = logging.getLogger(__name__)
 
 #: bump when the simulator changes in a way that should invalidate cached datasets
 #: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth;
-#: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map)
-EMBEDDED_VERSION = 3
+#: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map;
+#: 4: night worlds cover every biome (plan_dataset), the ahead expert re-aims after a DART burst)
+EMBEDDED_VERSION = 4
 
 
 def _source_fingerprint() -> dict[str, Any]:
@@ -42,7 +43,9 @@ RECOVERY = {
 #: how the recording expert picks goals in worlds without a trail (conf/sim/default.yaml expert.goal_mode)
 EXPERT_GOALS = {
     "random": {},                                           # random far goals: detours the sensors cannot explain
-    "ahead": {"expert.goal_mode": "ahead"},                 # drive through free space, turn for what is ahead
+    # drive through free space, turn for what is ahead; without the random cost field, whose bends no
+    # sensor shows, and re-aimed after each DART burst (see Expert.perturbed)
+    "ahead": {"expert.goal_mode": "ahead", "expert.noise_cost": 0.0, "expert.ahead_reaim": True},
 }
 
 

@@ -192,6 +192,15 @@ class Expert:
     def replan(self) -> None:
         self._t_plan = -np.inf
 
+    def perturbed(self) -> None:
+        """The executed command was just perturbed (a DART burst ended). In ``ahead`` mode with
+        ``expert.ahead_reaim`` the goal is re-aimed along the heading the robot now has: the recovery then
+        steers around what lies ahead of the robot as it stands, instead of back to the heading it had before
+        the burst, which no sensor shows."""
+        if self._goal_ahead and bool(self.cfg.expert.get("ahead_reaim", False)):
+            self.goal = self.ahead_goal()
+            self._t_plan = -np.inf
+
     def act(self) -> tuple[float, float]:
         ec = self.cfg.expert
         pose = self.sim.pose()

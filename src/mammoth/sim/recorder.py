@@ -158,7 +158,10 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         for _ in range(round(total / tick)):
             v, w = expert.act()
             if noise is not None:
+                was_perturbed = noise.offset != (0.0, 0.0)
                 dv, dw = noise(sim.t - t0)
+                if was_perturbed and (dv, dw) == (0.0, 0.0):
+                    expert.perturbed()  # the burst ended: the next act() plans from the pose it left
                 perturbed_s += tick if (dv, dw) != (0.0, 0.0) else 0.0
                 ns = EPOCH_NS + round(sim.t * 1e9)
                 ty = bag.typestore.types
@@ -215,14 +218,16 @@ def _record_job(args: dict[str, Any], queue: Any = None) -> RecordResult:
 
 def plan_dataset(minutes: float, worlds: int, seed: int = 0, split: str = "train",
                  night_share: float = 0.0, biomes: list[str] | None = None) -> list[dict[str, Any]]:
-    """World list for a dataset: seeds from the split's range (offset by ``seed``), biomes cycled,
-    every ``1/night_share``-th world at night."""
+    """World list for a dataset: seeds from the split's range (offset by ``seed``), biomes cycled (shifted
+    by one per cycle, so that night worlds cover every biome), every ``1/night_share``-th world at night."""
     cfg = load_config()
     jobs = []
     for i in range(int(worlds)):
         wseed, biome = split_seed(split, int(seed) * 1000 + i, cfg)
         if biomes:
-            biome = biomes[i % len(biomes)]
+            # cycled, shifted by one after each full cycle: with a plain cycle and a night every
+            # len(biomes)-th world (night_share 1/3, three biomes) every night world was the same biome
+            biome = biomes[(i + i // len(biomes)) % len(biomes)]
         night = night_share > 0 and (i + 1) * night_share >= math.floor(i * night_share) + 1
         jobs.append({"seed": wseed, "biome": biome, "minutes": float(minutes) / int(worlds), "night": bool(night)})
     return jobs

@@ -2,7 +2,9 @@
 
 Points are grouped into vertical pillars on a bird's-eye-view grid, each point is decorated with its offsets
 from the pillar's mean and centre (Lang et al., 2019), a shared linear layer + max over the pillar gives a
-pillar feature, the pillars are scattered onto a BEV canvas and a small 2-D CNN pools it into one vector.
+pillar feature, the pillars are scattered onto a BEV canvas, a small 2-D CNN turns it into a feature map and
+that map is distilled into one vector (``pool``: flattened whole, so the token says *where* things are, or
+max and mean over the grid).
 Everything is vectorised with scatter operations over the canvas cells: there is no per-point or per-pillar
 Python loop and no cap on points per pillar. At inference the pillar net is folded algebraically
 (:meth:`PointPillarsEncoder._pillars_folded`), which is exact and leaves ~1/3 of the per-point work. In
@@ -21,6 +23,11 @@ from torch import nn
 
 #: Training-time pillar nets: "folded" (fast, exact up to float rounding) and "decorated" (Lang et al. as written).
 TRAIN_PILLAR_PATHS = ("folded", "decorated")
+
+#: How the backbone's feature map becomes the token: "spatial" (a 1x1 convolution to ``pool_channels``, then
+#: the whole map flattened into the projection: each BEV cell keeps its place) or "global" (max and mean over
+#: the grid: where an obstacle lies survives only through the pillar net's absolute coordinates).
+POOLS = ("spatial", "global")
 
 
 class _PillarMax(torch.autograd.Function):
@@ -71,11 +78,17 @@ class PointPillarsEncoder(nn.Module):
         pillar_channels: int = 64,
         backbone_channels: Sequence[int] = (64, 128, 256),
         train_pillars: str = "folded",
+        pool: str = "spatial",
+        pool_channels: int = 32,
     ) -> None:
         super().__init__()
         if train_pillars not in TRAIN_PILLAR_PATHS:
             raise ValueError(f"encoder.lidar.train_pillars={train_pillars!r}: expected one of {TRAIN_PILLAR_PATHS}")
-        self.train_pillars = train_pillars
+        if pool not in POOLS:
+            raise ValueError(f"encoder.lidar.pool={pool!r}: expected one of {POOLS}")
+        if pool == "spatial" and int(pool_channels) < 1:
+            raise ValueError(f"encoder.lidar.pool_channels={pool_channels} must be >= 1")
+        self.train_pillars, self.pool_mode = train_pillars, pool
         self.vx, self.vy = float(voxel_size[0]), float(voxel_size[1])
         self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
         self.nx = int(round((x_range[1] - x_range[0]) / self.vx))
@@ -85,7 +98,9 @@ class PointPillarsEncoder(nn.Module):
         self.pfn_norm = nn.BatchNorm1d(pillar_channels)
         layers: list[nn.Module] = []
         c_in = pillar_channels
+        fy, fx = self.ny, self.nx  # feature-map size: every stage halves it (3x3, stride 2, padding 1)
         for c_out in backbone_channels:
+            fy, fx = (fy + 1) // 2, (fx + 1) // 2
             layers += [
                 nn.Conv2d(c_in, c_out, 3, stride=2, padding=1, bias=False),
                 nn.BatchNorm2d(c_out),
@@ -96,7 +111,12 @@ class PointPillarsEncoder(nn.Module):
             ]
             c_in = c_out
         self.backbone = nn.Sequential(*layers)
-        self.proj = nn.Linear(2 * c_in, embed_dim)
+        if pool == "spatial":
+            self.reduce: nn.Module | None = nn.Conv2d(c_in, int(pool_channels), 1)
+            self.proj = nn.Linear(int(pool_channels) * fy * fx, embed_dim)
+        else:
+            self.reduce = None
+            self.proj = nn.Linear(2 * c_in, embed_dim)
 
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -240,5 +260,7 @@ class PointPillarsEncoder(nn.Module):
         return self.pool(self.backbone(self.bev(points, frame, num_frames)))
 
     def pool(self, features: torch.Tensor) -> torch.Tensor:
-        """Backbone features ``[F, C, h, w]`` -> tokens ``[F, embed_dim]`` (max and mean over the grid)."""
+        """Backbone features ``[F, C, h, w]`` -> tokens ``[F, embed_dim]`` (see :data:`POOLS`)."""
+        if self.reduce is not None:
+            return self.proj(self.reduce(features).flatten(1))
         return self.proj(torch.cat([features.amax(dim=(2, 3)), features.mean(dim=(2, 3))], dim=1))
