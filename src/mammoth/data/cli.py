@@ -174,6 +174,27 @@ def _import_gnm(args: argparse.Namespace) -> int:
     return 2 if manifest["errors"] else 0
 
 
+def _explain(args: argparse.Namespace) -> int:
+    from mammoth.data.explain import explain_dataset
+    from mammoth.data.storage import atomic_write_json
+
+    try:
+        res = explain_dataset(args.dataset, args.split_seed, args.val_fraction, args.split_unit)
+    except ValueError as err:
+        print(f"ERROR {err}", file=sys.stderr)
+        return 1
+    agree = "n/a (no held-out label turns)" if res["turn_agreement"] is None else f"{res['turn_agreement']:.3f}"
+    corr = "n/a" if res["correlation"] is None else f"{res['correlation']:.3f}"
+    print(f"{res['dataset']}: {res['train_samples']} training / {res['val_samples']} held-out samples "
+          f"({res['split_unit']} split); {res['turn_share']:.1%} of held-out labels end more than "
+          f"{res['settings']['turn_threshold_m']} m to the side")
+    print(f"LiDAR obstacle-histogram probe on the held-out split: turn agreement {agree} "
+          f"on {res['val_turning']} turning samples (0.5 = chance), correlation {corr}")
+    if args.json:
+        atomic_write_json(Path(args.json), res)
+    return 0
+
+
 def _verify(args: argparse.Namespace) -> int:
     ds = open_dataset(Path(args.dataset))
     print(f"{args.dataset}: OK ({ds.num_frames} frames, {len(ds.shards)} shards)")
@@ -218,6 +239,14 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", required=True, help="new .bag file (not overwritten)")
     pr.add_argument("--dry-run", action="store_true", dest="dry_run", help="only say how much can be recovered")
     pr.set_defaults(func=_recover)
+    pe = sub.add_parser("explain", help="how much of a dataset's turning its LiDAR scans explain (held-out probe)")
+    pe.add_argument("dataset")
+    pe.add_argument("--split-unit", default="shard", choices=["shard", "block"], dest="split_unit",
+                    help="held-out unit: whole bags (worlds) or 10 s blocks")
+    pe.add_argument("--val-fraction", type=float, default=0.15, dest="val_fraction")
+    pe.add_argument("--split-seed", type=int, default=0, dest="split_seed")
+    pe.add_argument("--json", help="also write the result to this JSON file")
+    pe.set_defaults(func=_explain)
     pv = sub.add_parser("verify", help="check a dataset folder's checksums")
     pv.add_argument("dataset")
     pv.set_defaults(func=_verify)
