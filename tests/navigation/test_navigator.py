@@ -10,7 +10,9 @@ from mammoth.navigation.navigator import Navigator
 
 from .conftest import feed, small_policy
 
-TOL = 1e-5
+# float32 rounding only: the cached runtime encodes each frame on its own, the reference all K frames in one
+# batch, and the LiDAR token's 4,480-wide spatial projection sums them in another order (1.06e-5 m seen)
+TOL = 5e-5
 
 
 def _run_and_compare(policy, nav_cfg, steps: int = 6, goal: bool = True, skip=()):
