@@ -5,6 +5,7 @@ deterministic: false
 ckpt_path: null
 init_from: null
 finetune: false
+finetune_share: 0.1667
 validate_only: false
 preemption_signals:
 - SIGUSR2
@@ -59,6 +60,8 @@ model:
       - 128
       - 256
       train_pillars: folded
+      pool: spatial
+      pool_channels: 32
     velocity:
       _target_: mammoth.models.encoders.velocity.FourierVelocityEncoder
       embed_dim: 256
@@ -193,7 +196,7 @@ trainer:
   num_sanity_val_steps: 0
   enable_progress_bar: true
   fast_dev_run: false
-  max_steps: 1100
+  max_steps: 900
   limit_train_batches: 1.0
   limit_val_batches: 25
   val_check_interval: 250
