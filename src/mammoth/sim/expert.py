@@ -199,7 +199,7 @@ class Expert:
         the burst, which no sensor shows."""
         if self._goal_ahead and bool(self.cfg.expert.get("ahead_reaim", False)):
             self.goal = self.ahead_goal()
-            self._t_plan = -np.inf
+            self.replan()
 
     def act(self) -> tuple[float, float]:
         ec = self.cfg.expert

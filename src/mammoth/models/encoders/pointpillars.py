@@ -88,7 +88,7 @@ class PointPillarsEncoder(nn.Module):
             raise ValueError(f"encoder.lidar.pool={pool!r}: expected one of {POOLS}")
         if pool == "spatial" and int(pool_channels) < 1:
             raise ValueError(f"encoder.lidar.pool_channels={pool_channels} must be >= 1")
-        self.train_pillars, self.pool_mode = train_pillars, pool
+        self.train_pillars = train_pillars
         self.vx, self.vy = float(voxel_size[0]), float(voxel_size[1])
         self.x_range, self.y_range, self.z_range = tuple(x_range), tuple(y_range), tuple(z_range)
         self.nx = int(round((x_range[1] - x_range[0]) / self.vx))
