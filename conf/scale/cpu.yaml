@@ -8,8 +8,9 @@
 #           160x120 cameras (the env's) resized to the paper's 96x96.
 #   driver  the recording expert drives ahead through free space (data.prepare.expert_goals=ahead: a goal
 #           8 m along its heading, moved on half-way there) instead of to random far goals, whose detours
-#           no sensor can explain, planning without the random cost field and re-aiming after each DART
-#           burst (see sim/embedded.py EXPERT_GOALS); turning samples are drawn up to 4x as often (data.turn_weight=3), so the
+#           no sensor can explain, planning without the random cost field, re-aiming after each DART
+#           burst, turning to the side whose ray runs free the longer and straightening its grid paths
+#           (see sim/embedded.py EXPERT_GOALS); turning samples are drawn up to 4x as often (data.turn_weight=3), so the
 #           anchors where the expert turns for an obstacle are not drowned by straight driving. Both apply
 #           to every row at this scale (the GNM stand-in's driver too); the paper's uniform draw is
 #           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random.

@@ -137,11 +137,13 @@ expert:
   goal_mode: random
   ahead_distance: 8.0
   ahead_turn_step_deg: 15.0
+  ahead_side: random         # ahead mode, goal blocked: turn to a random side, or `clearance` = the side whose ray runs free the longer
   ahead_reaim: false         # ahead mode: re-aim the goal along the new heading when a DART burst ends (Expert.perturbed)
   goal_radius: 1.0
   replan_period: 2.0
   speed_jitter: 0.1          # relative speed noise
   waypoint_spacing: 0.4
+  shortcut: false            # straighten grid paths where a straight segment costs no more (Planner.shortcut)
 
 metrics:
   rate: 20.0                 # terrain / intervention checks per second

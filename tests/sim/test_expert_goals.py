@@ -100,3 +100,62 @@ def test_ahead_expert_re_aims_after_a_perturbation_only_when_asked(fast_cfg):
             else:
                 np.testing.assert_allclose(expert.goal, before)
                 assert abs(bearing + np.deg2rad(60.0)) < 0.05
+
+
+def test_clearance_side_turns_towards_the_longer_free_ray(fast_cfg):
+    for free_side in (1.0, -1.0):
+        cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead", "expert.ahead_side": "clearance"})
+        sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+        with sim:
+            expert = Expert(sim, seed=0)
+            planner = expert.planner
+            x, y, yaw = sim.pose()
+            d = float(cfg.expert.ahead_distance)
+            step = np.deg2rad(float(cfg.expert.ahead_turn_step_deg))
+            planner.blocked[:] = False
+            ahead = np.array([x + d * np.cos(yaw), y + d * np.sin(yaw)])
+            planner.blocked.ravel()[planner.cell(ahead)] = True   # the goal straight ahead is blocked
+            for s in np.arange(2.0, d + 0.01, planner.res):         # and the other side's ray ends at 2 m
+                h = yaw - free_side * step
+                planner.blocked.ravel()[planner.cell(np.array([x + s * np.cos(h), y + s * np.sin(h)]))] = True
+            for _ in range(5):  # not a coin flip: the same side every time
+                bearing, _ = _bearing(sim, expert.ahead_goal())
+                assert abs(bearing - free_side * step) < 1e-6
+
+
+def test_unknown_ahead_side_is_refused(fast_cfg):
+    import pytest
+
+    cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead", "expert.ahead_side": "lucky"})
+    sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+    with sim, pytest.raises(ValueError, match="ahead_side"):
+        Expert(sim, seed=0).ahead_goal()
+
+
+def test_shortcut_straightens_grid_paths_in_the_open_but_not_through_obstacles(fast_cfg):
+    cfg = fast_cfg("leafy_no_trail", **{"expert.shortcut": True})
+    sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+    with sim:
+        planner = Expert(sim, seed=0).planner
+        # open ground at a bearing no 8-connected grid path follows: the shortcut is one straight segment
+        planner.cost[:] = 1.0
+        planner.graph = planner._graph()
+        planner._goal_cache.clear()
+        start, goal = np.array([0.0, 0.0]), np.array([6.0, 2.4])
+        path = planner.plan(start, goal)
+        line = np.cross(goal - start, path - start) / np.linalg.norm(goal - start)
+        assert np.abs(line).max() < 0.25          # within a grid cell of the straight line
+        # a wall across the straight line: the shortcut may not cut through it
+        wall = (np.abs(np.arange(planner.n) * planner.res - planner.world.L - 3.0) < 0.3)
+        rows = np.abs(np.arange(planner.n) * planner.res - planner.world.L - 1.0) < 2.0
+        planner.cost[np.ix_(rows, wall)] = np.inf
+        planner.graph = planner._graph()
+        planner._goal_cache.clear()
+        around = np.array([[0.0, 0.0], [1.5, 0.0], [2.5, 3.5], [3.5, 3.5], [4.5, 2.4], [6.0, 2.4]])
+        assert np.isfinite([planner.segment_cost(a, b) for a, b in zip(around[:-1], around[1:])]).all()
+        dense = np.concatenate([np.linspace(a, b, 8, endpoint=False) for a, b in zip(around[:-1], around[1:])]
+                               + [around[-1:]])
+        cut = planner.shortcut(dense)
+        assert len(cut) < len(dense)               # it did straighten something
+        assert np.isfinite([planner.segment_cost(a, b) for a, b in zip(cut[:-1], cut[1:])]).all()
+        np.testing.assert_allclose(cut[[0, -1]], dense[[0, -1]])

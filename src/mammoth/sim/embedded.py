@@ -19,8 +19,9 @@ log = logging.getLogger(__name__)
 #: bump when the simulator changes in a way that should invalidate cached datasets
 #: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth;
 #: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map;
-#: 4: night worlds cover every biome (plan_dataset), the ahead expert re-aims after a DART burst)
-EMBEDDED_VERSION = 4
+#: 4: night worlds cover every biome (plan_dataset), the ahead expert re-aims after a DART burst;
+#: 5: the ahead expert picks its side by clearance and straightens its grid paths)
+EMBEDDED_VERSION = 5
 
 
 def _source_fingerprint() -> dict[str, Any]:
@@ -44,8 +45,10 @@ RECOVERY = {
 EXPERT_GOALS = {
     "random": {},                                           # random far goals: detours the sensors cannot explain
     # drive through free space, turn for what is ahead; without the random cost field, whose bends no
-    # sensor shows, and re-aimed after each DART burst (see Expert.perturbed)
-    "ahead": {"expert.goal_mode": "ahead", "expert.noise_cost": 0.0, "expert.ahead_reaim": True},
+    # sensor shows, re-aimed after each DART burst (see Expert.perturbed), turning to the side whose ray
+    # runs free the longer (not a coin flip) on any-angle paths (Planner.shortcut: no grid tie-break bends)
+    "ahead": {"expert.goal_mode": "ahead", "expert.noise_cost": 0.0, "expert.ahead_reaim": True,
+              "expert.ahead_side": "clearance", "expert.shortcut": True},
 }
 
 

@@ -98,7 +98,42 @@ class Planner:
         iy, ix = np.divmod(np.array(out), self.n)
         pts = np.stack([-self.world.L + ix * self.res, -self.world.L + iy * self.res], axis=1)
         pts[0] = start_xy
+        if bool(self.cfg.expert.get("shortcut", False)):
+            pts = self.shortcut(pts)
         return smooth_path(pts, float(self.cfg.expert.waypoint_spacing))
+
+    def segment_cost(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Length x mean cell cost of the straight segment a -> b (inf when it crosses a blocked cell)."""
+        length = float(np.hypot(*(b - a)))
+        k = max(2, int(np.ceil(length / (0.5 * self.res))) + 1)
+        u = np.linspace(0.0, 1.0, k)[:, None]
+        xy = a[None] + u * (b - a)[None]
+        ix = np.clip(np.rint((xy[:, 0] + self.world.L) / self.res).astype(int), 0, self.n - 1)
+        iy = np.clip(np.rint((xy[:, 1] + self.world.L) / self.res).astype(int), 0, self.n - 1)
+        return length * float(np.mean(self.cost[iy, ix]))
+
+    def shortcut(self, pts: np.ndarray) -> np.ndarray:
+        """Any-angle version of a grid path: from each kept point, jump to the farthest later point whose
+        straight segment costs no more than the grid path between them. An 8-connected grid has many
+        equally short paths to a goal off its axes (diagonal first or straight first, chosen by tie-breaks),
+        which bend the robot sideways for nothing it could see; straight segments bend only for the costs."""
+        out, i = [pts[0]], 0
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        cell_cost = self.cost.ravel()[[self.cell(p) for p in pts]]
+        along = np.concatenate([[0.0], np.cumsum(seg * 0.5 * (cell_cost[:-1] + cell_cost[1:]))])
+        while i < len(pts) - 1:
+            j = len(pts) - 1
+            with np.errstate(invalid="ignore"):  # inf - inf from a blocked start: no shortcut
+                while j > i + 1 and not self._cheaper(self.segment_cost(pts[i], pts[j]), along[j] - along[i]):
+                    j -= 1
+            out.append(pts[j])
+            i = j
+        return np.asarray(out)
+
+    @staticmethod
+    def _cheaper(straight: float, grid: float) -> bool:
+        # a segment through a blocked cell is never taken, nor one from a blocked start (grid is NaN then)
+        return bool(np.isfinite(straight) and straight <= grid + 1e-9)
 
     def path_cost(self, start_xy: np.ndarray, goal_xy: np.ndarray) -> float:
         return float(self.cost_to_go(goal_xy)[0][self.nearest_free(start_xy)])
@@ -173,21 +208,41 @@ class Expert:
 
     def ahead_goal(self) -> np.ndarray:
         """A free point ``expert.ahead_distance`` along the current heading; where that is blocked or off
-        the map, the same distance along the smallest turn (steps of ``expert.ahead_turn_step_deg``, the side
-        tried first at random). Moved on half-way there, so the expert drives through free space and turns
+        the map, the same distance along the smallest turn (steps of ``expert.ahead_turn_step_deg``; the side
+        tried first at random, or with ``expert.ahead_side=clearance`` the side whose ray runs free the longer,
+        so that the choice in front of a trunk is one the scan shows). Moved on half-way there, so the expert drives through free space and turns
         only for what lies ahead: in exploration mode its labels then depend on what the sensors can see, not
         on a goal they cannot (the ``random`` mode's far goals and detours)."""
         ec = self.cfg.expert
         x, y, yaw = self.sim.pose()
         step = np.deg2rad(float(ec.ahead_turn_step_deg))
-        first = 1.0 if self.rng.random() < 0.5 else -1.0
-        turns = [0.0] + [sgn * k * step for k in range(1, int(np.pi / step) + 1) for sgn in (first, -first)]
         d = float(ec.ahead_distance)
+        side = str(ec.get("ahead_side", "random"))
+        if side not in ("random", "clearance"):
+            raise ValueError(f"expert.ahead_side={side!r}; allowed 'random', 'clearance'")
+        turns = [0.0]
+        for k in range(1, int(np.pi / step) + 1):
+            if side == "clearance":  # the side whose ray runs free the longer: what the LiDAR shows
+                left, right = (self.free_ray(x, y, yaw + sgn * k * step, d) for sgn in (1.0, -1.0))
+                first = 1.0 if left >= right else -1.0
+            else:
+                first = 1.0 if self.rng.random() < 0.5 else -1.0
+            turns += [first * k * step, -first * k * step]
         for t in turns:
             g = np.array([x + d * np.cos(yaw + t), y + d * np.sin(yaw + t)])
-            if np.all(np.abs(g) <= self.world.L - 1.0) and not self.planner.blocked.ravel()[self.planner.cell(g)]:
+            if self._free(g):
                 return g
         return self.world.start[:2].copy()
+
+    def _free(self, xy: np.ndarray) -> bool:
+        return bool(np.all(np.abs(xy) <= self.world.L - 1.0) and not self.planner.blocked.ravel()[self.planner.cell(xy)])
+
+    def free_ray(self, x: float, y: float, heading: float, length: float) -> float:
+        """How far (m, up to ``length``) the ray from (x, y) along ``heading`` runs before a blocked cell."""
+        for s in np.arange(self.planner.res, length + 1e-9, self.planner.res):
+            if not self._free(np.array([x + s * np.cos(heading), y + s * np.sin(heading)])):
+                return float(s)
+        return float(length)
 
     def replan(self) -> None:
         self._t_plan = -np.inf
