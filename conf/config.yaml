@@ -54,6 +54,8 @@ loss:
   lambda_plan: 0.0           # training-only plan regression from the fused context (0 = the paper's loss;
                              # the cpu recipe sets it: see mammoth.training.module.plan_head)
   plan_hidden: 256
+  diffusion_context_grad: 1.0  # share of the denoising loss's gradient that reaches the encoders (1 = the paper's
+                               # loss, 0 = the head trains on a detached context; see the cpu recipe)
 
 optim:
   lr: 1.0e-4                 # paper

@@ -136,3 +136,36 @@ def test_plan_regression_rejects_a_negative_weight():
 
     with pytest.raises(ValueError, match="lambda_plan"):
         _module(["loss.lambda_plan=-1"])
+
+
+def test_scale_gradient_keeps_the_value_and_scales_the_gradient():
+    from mammoth.training.module import scale_gradient
+
+    for factor in (0.0, 0.25, 1.0):
+        x = torch.randn(3, 4, requires_grad=True)
+        y = scale_gradient(x, factor)
+        assert torch.equal(y, x)
+        if factor == 0.0:  # detached: nothing flows back at all
+            assert not y.requires_grad
+            continue
+        (y * torch.arange(12.0).view(3, 4)).sum().backward()
+        torch.testing.assert_close(x.grad, factor * torch.arange(12.0).view(3, 4))
+
+
+def test_diffusion_context_grad_changes_only_what_the_denoising_loss_sends_to_the_encoders():
+    import pytest
+
+    batch = synthetic_batch(4)
+    grads = {}
+    for factor in (1.0, 0.0):
+        module = _module([f"loss.diffusion_context_grad={factor}"])
+        torch.manual_seed(5)
+        terms = module.losses(batch)
+        terms["diff"].backward()
+        grads[factor] = (terms["diff"].detach(), next(module.policy.encoders["rgb"].parameters()).grad,
+                         next(module.policy.head.parameters()).grad.clone())
+    torch.testing.assert_close(grads[1.0][0], grads[0.0][0])   # the same loss value
+    torch.testing.assert_close(grads[1.0][2], grads[0.0][2])   # the head's own gradient unchanged
+    assert grads[1.0][1].abs().sum() > 0 and grads[0.0][1] is None  # the encoders get none at 0
+    with pytest.raises(ValueError, match="diffusion_context_grad"):
+        _module(["loss.diffusion_context_grad=2"])

@@ -53,6 +53,14 @@ def loss_weights(batch: Mapping[str, torch.Tensor], action_dim: int) -> torch.Te
     return w
 
 
+def scale_gradient(x: torch.Tensor, factor: float) -> torch.Tensor:
+    """``x`` in the forward pass; its gradient multiplied by ``factor`` in the backward pass (0 = detached)."""
+    if factor == 1.0:
+        return x
+    detached = x.detach()
+    return detached if factor == 0.0 else detached + factor * (x - detached)
+
+
 def plan_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | None:
     """Training-only regression of the normalised action ``[T, C]`` from the fused context, weighted by
     ``loss.lambda_plan`` (None when 0 or absent: the paper's loss).
@@ -107,6 +115,9 @@ class MammothModule(L.LightningModule):
         self.dropout = ModalityDropout.from_config(self.policy.modalities, model["masking"])
         self.ema = EMA(self.policy, float(ema["decay"])) if ema["enabled"] else None
         self.plan_head = plan_head(self.policy, loss)
+        self._diffusion_context_grad = float(loss.get("diffusion_context_grad", 1.0))
+        if not 0.0 <= self._diffusion_context_grad <= 1.0:
+            raise ValueError(f"loss.diffusion_context_grad={self._diffusion_context_grad} must be in [0, 1]")
         self.num_samples = int(model["num_samples"])
         self.val_metrics = make_metrics("val/")
         self._nonfinite = 0
@@ -131,7 +142,9 @@ class MammothModule(L.LightningModule):
         fused = p.condition(batch, keep, goal_keep)
         x0, clipped = p.codec.encode_with_clip(batch["waypoints"], batch["cost"], self._action_scale(batch))
         weights = loss_weights(batch, p.codec.dim)
-        l_diff = p.head.loss(fused.context, x0, weights)
+        # loss.diffusion_context_grad < 1 lets less of the denoising loss's gradient reach the encoders
+        # (the paper's loss: 1); the head itself trains on the full loss either way
+        l_diff = p.head.loss(scale_gradient(fused.context, self._diffusion_context_grad), x0, weights)
         dist_pred = p.distance_head(fused.context).squeeze(-1)
         w = goal_keep.to(dist_pred.dtype)
         l_dist = (((dist_pred - batch["distance"]) ** 2) * w).sum() / w.sum().clamp_min(1.0)
