@@ -17,7 +17,8 @@
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
-#           to a constant within this budget (masking every sensor left val ADE unchanged); lr 1e-3 (paper
+#           to a constant within this budget (masking every sensor left val ADE unchanged), and the encoders
+#           learn from that regression alone (loss.diffusion_context_grad=0); lr 1e-3 (paper
 #           1e-4, for its many epochs) so that ~1,100 steps from scratch can move the encoders.
 #   steps   a fixed optimizer-step budget (the cosine schedule needs its length up front) sized from the
 #           measured training throughput; trainer.max_time is the hard 60-minute cap.
@@ -40,6 +41,10 @@ data:
     thermal_height: 120
 loss:
   lambda_plan: 1.0
+  # The encoders learn from the plan regression only; the diffusion head trains on the detached context. The
+  # 06dbed1 run's context carried no turn at all (its plan head's lateral end: std 0.03 m vs the labels' 0.24,
+  # r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps (r 0.39).
+  diffusion_context_grad: 0.0
 optim:
   lr: 1.0e-3
 finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
