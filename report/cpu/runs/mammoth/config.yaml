@@ -128,6 +128,7 @@ loss:
   lambda_aux: 1.0
   lambda_plan: 1.0
   plan_hidden: 256
+  diffusion_context_grad: 0.0
 optim:
   lr: 0.001
   weight_decay: 0.01
