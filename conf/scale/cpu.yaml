@@ -43,7 +43,9 @@ loss:
   lambda_plan: 1.0
   # The encoders learn from the plan regression only; the diffusion head trains on the detached context. The
   # 06dbed1 run's context carried no turn at all (its plan head's lateral end: std 0.03 m vs the labels' 0.24,
-  # r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps (r 0.39).
+  # r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps (r 0.39). It did not help:
+  # the 8a1b884 run (report/cpu) is no different in closed loop, and on LiDAR + velocity alone the full loss
+  # and the plan loss learn the same in 250 steps (r 0.150 vs 0.144). Kept so the recipe matches report/cpu.
   diffusion_context_grad: 0.0
 optim:
   lr: 1.0e-3
