@@ -105,19 +105,21 @@ def test_ahead_expert_re_aims_after_a_perturbation_only_when_asked(fast_cfg):
 def test_clearance_side_turns_towards_the_longer_free_ray(fast_cfg):
     for free_side in (1.0, -1.0):
         cfg = fast_cfg("leafy_no_trail", **{"expert.goal_mode": "ahead", "expert.ahead_side": "clearance"})
-        sim = Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"])
+        world = generate_world(3, cfg=cfg)
+        sim = Simulator(world, cfg=cfg, sensors=["odom"])
         with sim:
-            expert = Expert(sim, seed=0)
-            planner = expert.planner
             x, y, yaw = sim.pose()
             d = float(cfg.expert.ahead_distance)
             step = np.deg2rad(float(cfg.expert.ahead_turn_step_deg))
-            planner.blocked[:] = False
+            # open ground, except the goal straight ahead and the other side's ray beyond 2 m
+            world.clearance[:] = 10.0
+            world.ditch[:] = False
             ahead = np.array([x + d * np.cos(yaw), y + d * np.sin(yaw)])
-            planner.blocked.ravel()[planner.cell(ahead)] = True   # the goal straight ahead is blocked
-            for s in np.arange(2.0, d + 0.01, planner.res):         # and the other side's ray ends at 2 m
-                h = yaw - free_side * step
-                planner.blocked.ravel()[planner.cell(np.array([x + s * np.cos(h), y + s * np.sin(h)]))] = True
+            h = yaw - free_side * step
+            ray = np.array([[x + s * np.cos(h), y + s * np.sin(h)] for s in np.arange(2.0, d + 0.01, world.res)])
+            for xy in np.vstack([ahead[None], ray]):
+                world.clearance[world.to_index(xy)] = 0.0
+            expert = Expert(sim, seed=0)  # its planner's blocked grid comes from this clearance map
             for _ in range(5):  # not a coin flip: the same side every time
                 bearing, _ = _bearing(sim, expert.ahead_goal())
                 assert abs(bearing - free_side * step) < 1e-6
@@ -149,8 +151,6 @@ def test_shortcut_straightens_grid_paths_in_the_open_but_not_through_obstacles(f
         wall = (np.abs(np.arange(planner.n) * planner.res - planner.world.L - 3.0) < 0.3)
         rows = np.abs(np.arange(planner.n) * planner.res - planner.world.L - 1.0) < 2.0
         planner.cost[np.ix_(rows, wall)] = np.inf
-        planner.graph = planner._graph()
-        planner._goal_cache.clear()
         around = np.array([[0.0, 0.0], [1.5, 0.0], [2.5, 3.5], [3.5, 3.5], [4.5, 2.4], [6.0, 2.4]])
         assert np.isfinite([planner.segment_cost(a, b) for a, b in zip(around[:-1], around[1:])]).all()
         dense = np.concatenate([np.linspace(a, b, 8, endpoint=False) for a, b in zip(around[:-1], around[1:])]

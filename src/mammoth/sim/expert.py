@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 from scipy import ndimage, sparse
 from scipy.sparse.csgraph import dijkstra
 
+from mammoth.sim.relocate import free_ray_length
 from mammoth.sim.vehicle import pure_pursuit
 from mammoth.sim.world import World, _smooth_noise
 
@@ -65,10 +66,16 @@ class Planner:
         return sparse.csr_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
                                  shape=(n * n, n * n))
 
+    def indices(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest planner-grid indices (iy, ix) of world points ``xy`` (..., 2), clipped to the grid."""
+        xy = np.asarray(xy, dtype=float)
+        ix = np.clip(np.rint((xy[..., 0] + self.world.L) / self.res).astype(int), 0, self.n - 1)
+        iy = np.clip(np.rint((xy[..., 1] + self.world.L) / self.res).astype(int), 0, self.n - 1)
+        return iy, ix
+
     def cell(self, xy: np.ndarray) -> int:
-        ix = int(np.clip(np.rint((xy[0] + self.world.L) / self.res), 0, self.n - 1))
-        iy = int(np.clip(np.rint((xy[1] + self.world.L) / self.res), 0, self.n - 1))
-        return iy * self.n + ix
+        iy, ix = self.indices(xy)
+        return int(iy) * self.n + int(ix)
 
     def nearest_free(self, xy: np.ndarray) -> int:
         c = self.cell(xy)
@@ -107,10 +114,7 @@ class Planner:
         length = float(np.hypot(*(b - a)))
         k = max(2, int(np.ceil(length / (0.5 * self.res))) + 1)
         u = np.linspace(0.0, 1.0, k)[:, None]
-        xy = a[None] + u * (b - a)[None]
-        ix = np.clip(np.rint((xy[:, 0] + self.world.L) / self.res).astype(int), 0, self.n - 1)
-        iy = np.clip(np.rint((xy[:, 1] + self.world.L) / self.res).astype(int), 0, self.n - 1)
-        return length * float(np.mean(self.cost[iy, ix]))
+        return length * float(np.mean(self.cost[self.indices(a[None] + u * (b - a)[None])]))
 
     def shortcut(self, pts: np.ndarray) -> np.ndarray:
         """Any-angle version of a grid path: from each kept point, jump to the farthest later point whose
@@ -119,7 +123,7 @@ class Planner:
         which bend the robot sideways for nothing it could see; straight segments bend only for the costs."""
         out, i = [pts[0]], 0
         seg = np.hypot(*np.diff(pts, axis=0).T)
-        cell_cost = self.cost.ravel()[[self.cell(p) for p in pts]]
+        cell_cost = self.cost[self.indices(pts)]
         along = np.concatenate([[0.0], np.cumsum(seg * 0.5 * (cell_cost[:-1] + cell_cost[1:]))])
         while i < len(pts) - 1:
             j = len(pts) - 1
@@ -209,8 +213,9 @@ class Expert:
     def ahead_goal(self) -> np.ndarray:
         """A free point ``expert.ahead_distance`` along the current heading; where that is blocked or off
         the map, the same distance along the smallest turn (steps of ``expert.ahead_turn_step_deg``; the side
-        tried first at random, or with ``expert.ahead_side=clearance`` the side whose ray runs free the longer,
-        so that the choice in front of a trunk is one the scan shows). Moved on half-way there, so the expert drives through free space and turns
+        tried first at random, or with ``expert.ahead_side=clearance`` the side whose ray runs free the longer
+        (:func:`~mammoth.sim.relocate.free_ray_length`), so that the choice in front of a trunk is one the scan
+        shows). Moved on half-way there, so the expert drives through free space and turns
         only for what lies ahead: in exploration mode its labels then depend on what the sensors can see, not
         on a goal they cannot (the ``random`` mode's far goals and detours)."""
         ec = self.cfg.expert
@@ -223,26 +228,17 @@ class Expert:
         turns = [0.0]
         for k in range(1, int(np.pi / step) + 1):
             if side == "clearance":  # the side whose ray runs free the longer: what the LiDAR shows
-                left, right = (self.free_ray(x, y, yaw + sgn * k * step, d) for sgn in (1.0, -1.0))
+                left, right = (free_ray_length(self.world, self.cfg, np.array([x, y]), yaw + sgn * k * step, d)
+                               for sgn in (1.0, -1.0))
                 first = 1.0 if left >= right else -1.0
             else:
                 first = 1.0 if self.rng.random() < 0.5 else -1.0
             turns += [first * k * step, -first * k * step]
         for t in turns:
             g = np.array([x + d * np.cos(yaw + t), y + d * np.sin(yaw + t)])
-            if self._free(g):
+            if np.all(np.abs(g) <= self.world.L - 1.0) and not self.planner.blocked.ravel()[self.planner.cell(g)]:
                 return g
         return self.world.start[:2].copy()
-
-    def _free(self, xy: np.ndarray) -> bool:
-        return bool(np.all(np.abs(xy) <= self.world.L - 1.0) and not self.planner.blocked.ravel()[self.planner.cell(xy)])
-
-    def free_ray(self, x: float, y: float, heading: float, length: float) -> float:
-        """How far (m, up to ``length``) the ray from (x, y) along ``heading`` runs before a blocked cell."""
-        for s in np.arange(self.planner.res, length + 1e-9, self.planner.res):
-            if not self._free(np.array([x + s * np.cos(heading), y + s * np.sin(heading)])):
-                return float(s)
-        return float(length)
 
     def replan(self) -> None:
         self._t_plan = -np.inf
