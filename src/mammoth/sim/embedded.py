@@ -20,8 +20,9 @@ log = logging.getLogger(__name__)
 #: (2: the bags carry the depth camera, ``/camera/depth/image``; version-1 datasets have no depth;
 #: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map;
 #: 4: night worlds cover every biome (plan_dataset), the ahead expert re-aims after a DART burst;
-#: 5: the ahead expert picks its side by clearance and straightens its grid paths)
-EMBEDDED_VERSION = 5
+#: 5: the ahead expert picks its side by clearance and straightens its grid paths;
+#: 6: its clearance rays are relocate.free_ray_length's (ditches and the map margin count too))
+EMBEDDED_VERSION = 6
 
 
 def _source_fingerprint() -> dict[str, Any]:
