@@ -65,6 +65,11 @@ optim:
   warmup_fraction: 0.05      # linear warm-up over this share of all steps, then cosine decay
   min_lr_ratio: 0.0
 
+validation:
+  explore: true              # a second, goal-masked pass per validation batch: val/explore_ade, the turn agreement
+                             # (sign of the last waypoint's lateral offset where the label turns) and its correlation
+  turn_threshold_m: 0.3      # |lateral offset of the label's last waypoint| that counts as a turn (as mammoth-data explain)
+
 ema:
   enabled: true
   decay: 0.999

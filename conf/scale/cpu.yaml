@@ -17,11 +17,12 @@
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
-#           to a constant within this budget (masking every sensor left val ADE unchanged), and the encoders
-#           learn from that regression alone (loss.diffusion_context_grad=0); lr 1e-3 (paper
+#           to a constant within this budget (masking every sensor left val ADE unchanged); lr 1e-3 (paper
 #           1e-4, for its many epochs) so that ~1,100 steps from scratch can move the encoders.
 #   steps   a fixed optimizer-step budget (the cosine schedule needs its length up front) sized from the
 #           measured training throughput; trainer.max_time is the hard 60-minute cap.
+#   val     every 150 steps on 320 held-out samples, goal-conditioned and goal-masked; checkpoints/best-explore-*
+#           keeps the step whose goal-masked turns correlate best with the labels (tables drive last.ckpt).
 data:
   batch_size: 16
   max_points: 6000
@@ -29,6 +30,7 @@ data:
   val_fraction: 0.15
   turn_weight: 3.0
   turn_scale_m: 0.5
+  val_samples: 320          # spread over every held-out world (the split is read world after world)
   prepare:
     minutes: 40.0
     worlds: 24
@@ -41,12 +43,12 @@ data:
     thermal_height: 120
 loss:
   lambda_plan: 1.0
-  # The encoders learn from the plan regression only; the diffusion head trains on the detached context. The
-  # 06dbed1 run's context carried no turn at all (its plan head's lateral end: std 0.03 m vs the labels' 0.24,
-  # r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps (r 0.39). It did not help:
-  # the 8a1b884 run (report/cpu) is no different in closed loop, and on LiDAR + velocity alone the full loss
-  # and the plan loss learn the same in 250 steps (r 0.150 vs 0.144). Kept so the recipe matches report/cpu.
-  diffusion_context_grad: 0.0
+  # The paper's loss gradient (1.0). The 8a1b884 run (report/cpu) trained with 0.0, the diffusion head on a
+  # detached context, because the 06dbed1 run's context carried no turn (its plan head's lateral end: std
+  # 0.03 m vs the labels' 0.24, r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps
+  # (r 0.39). It did not help: no different in closed loop, and on LiDAR + velocity alone the full loss and
+  # the plan loss learn the same in 250 steps (r 0.150 vs 0.144).
+  diffusion_context_grad: 1.0
 optim:
   lr: 1.0e-3
 finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
@@ -55,6 +57,15 @@ trainer:
   max_steps: 900            # fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
                             # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15, report/cpu: stopped at 853)
   max_time: "00:01:00:00"
-  val_check_interval: 250
-  check_val_every_n_epoch: null
-  limit_val_batches: 25
+  val_check_interval: 150   # six held-out checks, each a goal pass and a goal-masked pass (val/explore_*), so the
+  check_val_every_n_epoch: null   # curve shows whether a turn is learnt and then lost
+  limit_val_batches: 1.0    # all of data.val_samples
+callbacks:
+  explore_checkpoint:       # the checkpoint whose goal-masked lateral offsets correlate best with held-out labels
+    _target_: lightning.pytorch.callbacks.ModelCheckpoint
+    dirpath: ${paths.output_dir}/checkpoints
+    filename: "best-explore-{step}"
+    monitor: val/explore_lateral_r
+    mode: max
+    save_top_k: 1
+    save_last: false

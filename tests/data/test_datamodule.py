@@ -167,6 +167,30 @@ def test_split_is_fixed_by_seed_and_stored(tmp_path: Path, test_source) -> None:
     assert 0.12 < share < 0.28
 
 
+def test_evenly_spaced_covers_the_whole_range() -> None:
+    from mammoth.data.datamodule import evenly_spaced
+
+    assert evenly_spaced(10, 4) == [0, 2, 5, 7]
+    assert evenly_spaced(3, 5) == [0, 1, 2]
+    idx = evenly_spaced(749, 320)
+    assert len(set(idx)) == 320 and idx[0] == 0 and idx[-1] >= 749 - 3  # reaches the last held-out world
+
+
+def test_val_samples_spreads_validation_over_the_split(dataset_dir: Path) -> None:
+    whole = MammothDataModule(datasets=[str(dataset_dir)], batch_size=4, num_workers=0, max_points=50)
+    whole.setup("fit")
+    n = len(whole.val_set)
+    assert n >= 4
+    part = MammothDataModule(datasets=[str(dataset_dir)], batch_size=4, num_workers=0, max_points=50,
+                             val_samples=n // 2)
+    part.setup("fit")
+    assert len(part.val_set) == n // 2
+    last = part.val_set[len(part.val_set) - 1]["waypoints"]  # the subset's last sample is near the split's end
+    assert any(np.array_equal(last, whole.val_set[i]["waypoints"]) for i in range(n // 2, n))
+    with pytest.raises(ValueError, match="val_samples"):
+        MammothDataModule(datasets=[str(dataset_dir)], val_samples=0)
+
+
 def test_goal_sampling_is_nomad_like(dataset_dir: Path) -> None:
     stored = open_dataset(dataset_dir)
     torch.manual_seed(0)

@@ -39,6 +39,8 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert "val/ade" in metrics and "val/cos_sim" in metrics  # validated on the held-out world
+    assert "val/explore_ade" in metrics and "val/explore_lateral_r" in metrics  # and with the goal masked
+    assert list((out / "checkpoints").glob("best-explore-*.ckpt"))
     assert (out / "checkpoints" / "last.ckpt").is_file()
     data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
     meta = json.loads(data[0].read_text())

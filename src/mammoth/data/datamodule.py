@@ -10,7 +10,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import ConcatDataset, DataLoader
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
 from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
 from mammoth.data.sampling import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
@@ -58,6 +58,13 @@ GENERATION_SETTINGS = frozenset({"minutes", "worlds", "recovery", "expert_goals"
                                  "rgb_height", "thermal_width", "thermal_height", "night_share", "biomes", "seed"})
 
 
+def evenly_spaced(size: int, count: int) -> list[int]:
+    """``count`` distinct indices of ``range(size)`` spread evenly over it (all of them if ``count >= size``)."""
+    if count >= size:
+        return list(range(size))
+    return [int(i * size // count) for i in range(count)]
+
+
 class MammothDataModule(L.LightningDataModule):
     """Batches from one or more preprocessed datasets, following :mod:`mammoth.data.batch`.
 
@@ -81,6 +88,9 @@ class MammothDataModule(L.LightningDataModule):
             times as often (within its dataset, whose mixture weight is unchanged), so the few anchors where
             the expert turns for an obstacle are not drowned by straight driving.
         turn_scale_m: lateral offset at which the turn weight saturates.
+        val_samples: validate on this many held-out samples evenly spaced over the whole split (None = all).
+            The validation split is read in order, one world after another, so ``trainer.limit_val_batches``
+            alone would validate on the first held-out worlds only.
         prepare: optional hook run in ``prepare_data()`` that returns dataset paths (added with weight
             1): a callable, or a Hydra node with ``_target_`` (instantiated then).
         verify: check dataset checksums when opening.
@@ -103,6 +113,7 @@ class MammothDataModule(L.LightningDataModule):
         samples_per_epoch: int | None = None,
         turn_weight: float = 0.0,
         turn_scale_m: float = 1.0,
+        val_samples: int | None = None,
         prepare: Any = None,
         verify: bool = True,
         pin_memory: bool = False,
@@ -126,12 +137,15 @@ class MammothDataModule(L.LightningDataModule):
         if turn_weight < 0 or turn_scale_m <= 0:
             raise ValueError(f"data.turn_weight={turn_weight} must be >= 0 and data.turn_scale_m={turn_scale_m} > 0")
         self.turn_weight, self.turn_scale_m = float(turn_weight), float(turn_scale_m)
+        if val_samples is not None and int(val_samples) < 1:
+            raise ValueError(f"data.val_samples={val_samples} must be >= 1 (or null for the whole split)")
+        self.val_samples = None if val_samples is None else int(val_samples)
         self.prepare = prepare
         self.verify = verify
         self.pin_memory, self.persistent_workers, self.drop_last = pin_memory, persistent_workers, drop_last
         self._prepared: list[dict[str, Any]] | None = None
         self.train_set: ConcatDataset | None = None
-        self.val_set: ConcatDataset | None = None
+        self.val_set: Dataset | None = None
         self._train_weights: torch.Tensor | None = None
         self._action: list[dict[str, Any]] = []
 
@@ -204,6 +218,8 @@ class MammothDataModule(L.LightningDataModule):
             raise ValueError("MammothDataModule: none of the datasets has training samples")
         self.train_set = ConcatDataset(trains)
         self.val_set = ConcatDataset([v for v in vals if len(v)]) if any(len(v) for v in vals) else None
+        if self.val_set is not None and self.val_samples is not None and self.val_samples < len(self.val_set):
+            self.val_set = Subset(self.val_set, evenly_spaced(len(self.val_set), self.val_samples))
         self._train_weights = torch.cat(weights)
 
     def _sample_weights(self, train: MammothDataset, dataset_weight: float) -> torch.Tensor:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from torchmetrics import MeanMetric, MetricCollection
+from torchmetrics import MeanMetric, MetricCollection, PearsonCorrCoef
 
 
 def trajectory_errors(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -19,7 +19,25 @@ def cosine_similarity(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return torch.nn.functional.cosine_similarity(d_pred, d_true, dim=1, eps=1e-8)
 
 
+def turn_agreement(pred: torch.Tensor, target: torch.Tensor, threshold_m: float) -> torch.Tensor:
+    """Per turning sample: 1 where the predicted last waypoint lies on the same side as the label's, else 0.
+
+    ``pred, target [B, T, 2]`` in the vehicle frame (x forward, y left). A sample turns when its label's last
+    waypoint is more than ``threshold_m`` to either side; the others are left out (the result has one entry per
+    turning sample, possibly none). 0.5 is chance: the figure asks whether the policy turns the way the expert
+    did where the expert turned, which ADE and cosine similarity, dominated by the forward motion, hide.
+    """
+    if threshold_m < 0:
+        raise ValueError(f"turn threshold {threshold_m} m must be >= 0")
+    lateral_true, lateral_pred = target[:, -1, 1], pred[:, -1, 1]
+    turning = lateral_true.abs() > threshold_m
+    return (torch.sign(lateral_pred[turning]) == torch.sign(lateral_true[turning])).float()
+
+
 def make_metrics(prefix: str) -> MetricCollection:
-    """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, distance MSE and cost MAE."""
-    names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae"]
-    return MetricCollection({n: MeanMetric() for n in names}, prefix=prefix)
+    """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, distance MSE and cost MAE
+    (goal-conditioned), and the exploration pass's (goal masked) ADE, turn agreement and correlation of the
+    last waypoint's lateral offset with the label's."""
+    names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade", "explore_turn_agreement"]
+    metrics = {n: MeanMetric() for n in names}
+    return MetricCollection({**metrics, "explore_lateral_r": PearsonCorrCoef()}, prefix=prefix)

@@ -31,7 +31,7 @@ from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
 from mammoth.models.policy import MammothPolicy
 from mammoth.training.ema import EMA
-from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors
+from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors, turn_agreement
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,8 @@ class MammothModule(L.LightningModule):
         loss: ``alpha``, ``beta``, ``lambda_aux`` and ``lambda_plan`` (optional, default 0: the paper's loss).
         optim: ``lr``, ``weight_decay``, ``betas``, ``warmup_fraction``, ``min_lr_ratio``.
         ema: ``enabled``, ``decay``.
+        validation: ``explore`` (default true: a second, goal-masked pass per validation batch that logs
+            ``val/explore_*``) and ``turn_threshold_m`` (default 0.3, what counts as a turning label).
         max_nonfinite_steps: consecutive non-finite losses tolerated (each skipped) before training stops.
     """
 
@@ -102,11 +104,12 @@ class MammothModule(L.LightningModule):
         loss: Mapping[str, float],
         optim: Mapping[str, Any],
         ema: Mapping[str, Any],
+        validation: Mapping[str, Any] | None = None,
         max_nonfinite_steps: int = 5,
     ) -> None:
         super().__init__()
-        model, loss, optim, ema = (_plain(x) for x in (model, loss, optim, ema))
-        self.save_hyperparameters({"model": model, "loss": loss, "optim": optim, "ema": ema,
+        model, loss, optim, ema, validation = (_plain(x) for x in (model, loss, optim, ema, validation or {}))
+        self.save_hyperparameters({"model": model, "loss": loss, "optim": optim, "ema": ema, "validation": validation,
                                    "max_nonfinite_steps": max_nonfinite_steps})
         for key in ("alpha", "beta"):
             if not 0.0 <= float(loss[key]) <= 1.0:
@@ -119,6 +122,10 @@ class MammothModule(L.LightningModule):
         if not 0.0 <= self._diffusion_context_grad <= 1.0:
             raise ValueError(f"loss.diffusion_context_grad={self._diffusion_context_grad} must be in [0, 1]")
         self.num_samples = int(model["num_samples"])
+        self.validate_explore = bool(validation.get("explore", True))
+        self.turn_threshold_m = float(validation.get("turn_threshold_m", 0.3))
+        if self.turn_threshold_m < 0:
+            raise ValueError(f"validation.turn_threshold_m={self.turn_threshold_m} must be >= 0")
         self.val_metrics = make_metrics("val/")
         self._nonfinite = 0
         self._skipped_step = False
@@ -248,9 +255,25 @@ class MammothModule(L.LightningModule):
                     self.val_metrics["cost_mae"].update(err[n > 0] / n[n > 0])
         if goal_keep.any():
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
+        if self.validate_explore and valid.any():
+            self._validate_exploration(p, batch, keep, valid, gen)
         if pred.expert_counts is not None:
             counts = pred.expert_counts.sum(0)  # [routers, experts]
             self._val_counts = counts if self._val_counts is None else self._val_counts + counts
+
+    def _validate_exploration(self, p: MammothPolicy, batch: Mapping[str, torch.Tensor], keep: torch.Tensor,
+                              valid: torch.Tensor, gen: torch.Generator) -> None:
+        """The goal-masked pass: in exploration the sensors alone must explain a turn (the goal pass can read
+        it off the goal image), so this is where a context blind to obstacles shows."""
+        no_goal = torch.zeros_like(batch["goal_available"])
+        pred = p.predict(batch, keep, no_goal, num_samples=self.num_samples, generator=gen,
+                         action_scale=self._action_scale(batch))
+        chosen, target = pred.chosen[valid], batch["waypoints"][valid]
+        self.val_metrics["explore_ade"].update(trajectory_errors(chosen, target)[0])
+        agree = turn_agreement(chosen, target, self.turn_threshold_m)
+        if agree.numel():
+            self.val_metrics["explore_turn_agreement"].update(agree)
+        self.val_metrics["explore_lateral_r"].update(chosen[:, -1, 1].float(), target[:, -1, 1].float())
 
     def on_validation_epoch_end(self) -> None:
         values = {}

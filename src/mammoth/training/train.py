@@ -152,7 +152,7 @@ def run(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data)
     resolve_action_normalisation(cfg, datamodule)
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
     if cfg.get("init_from"):
         module.load_policy_weights(cfg.init_from)
         log.info("initialised policy weights from %s", cfg.init_from)

@@ -1,0 +1,73 @@
+"""Validation metrics: the exploration pass's turn agreement and lateral correlation."""
+
+import pytest
+import torch
+
+from mammoth.training.metrics import turn_agreement
+from mammoth.training.module import MammothModule
+
+from .helpers import compose_config, small_model_overrides, synthetic_batch
+
+
+def _straight(lateral_end: list[float]) -> torch.Tensor:
+    """Trajectories ``[B, 8, 2]`` 1 m forward whose lateral offset grows linearly to ``lateral_end``."""
+    t = torch.linspace(0.125, 1.0, 8)
+    end = torch.tensor(lateral_end).unsqueeze(-1)
+    return torch.stack([t.expand(len(lateral_end), 8), end * t], dim=-1)
+
+
+def test_turn_agreement_counts_turning_labels_only():
+    target = _straight([0.5, -0.6, 0.1, -0.2, 0.9])     # the last two within +-0.3 m do not turn ... except 0.9
+    pred = _straight([0.2, 0.4, -0.5, 0.3, -0.01])
+    agree = turn_agreement(pred, target, threshold_m=0.3)
+    assert agree.tolist() == [1.0, 0.0, 0.0]              # 0.5 -> left ok, -0.6 -> left wrong, 0.9 -> right wrong
+    assert turn_agreement(pred, target, threshold_m=1.0).numel() == 0
+    with pytest.raises(ValueError, match="must be >= 0"):
+        turn_agreement(pred, target, threshold_m=-0.1)
+
+
+def _module(validation):
+    cfg = compose_config(small_model_overrides())
+    torch.manual_seed(0)
+    return MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, validation).eval()
+
+
+def test_validation_logs_the_goal_masked_pass():
+    module = _module({"explore": True, "turn_threshold_m": 0.0})
+    batch = synthetic_batch(6)
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    m = module.val_metrics
+    assert m["explore_ade"].update_count == 1 and m["explore_lateral_r"].update_count == 1
+    assert m["explore_turn_agreement"].update_count == 1  # threshold 0: every label with a lateral offset turns
+    r = float(m["explore_lateral_r"].compute())
+    assert -1.0 <= r <= 1.0
+    off = _module({"explore": False})
+    with torch.no_grad():
+        off.validation_step(batch, 0)
+    assert off.val_metrics["explore_ade"].update_count == 0 and off.val_metrics["ade"].update_count == 1
+
+
+def test_exploration_pass_masks_the_goal(monkeypatch):
+    """The exploration pass runs the policy with every goal masked, the goal-conditioned pass with the goals
+    the batch has."""
+    module = _module({"explore": True})
+    batch = synthetic_batch(4)
+    batch["goal_available"] = torch.tensor([True, True, False, True])
+    policy, seen = module.eval_policy, []
+    real_predict = policy.predict
+
+    def spy(b, keep, goal_keep, **kw):
+        seen.append(goal_keep.clone())
+        return real_predict(b, keep, goal_keep, **kw)
+
+    monkeypatch.setattr(policy, "predict", spy)
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    assert len(seen) == 2
+    assert seen[0].tolist() == [True, True, False, True] and not seen[1].any()
+
+
+def test_bad_turn_threshold_is_refused():
+    with pytest.raises(ValueError, match="turn_threshold_m"):
+        _module({"turn_threshold_m": -1.0})
