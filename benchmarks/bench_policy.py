@@ -53,6 +53,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import os
 import platform
 import statistics
@@ -198,10 +199,21 @@ def matmul_rate(dtype: torch.dtype, n: int = 2048, repeats: int = 5) -> float:
     return 2 * n**3 / statistics.median(ts) / 1e9
 
 
+def _conv_backward_flops(grad_out_shape, x_shape, w_shape, _bias, _stride, _padding, _dilation, transposed,
+                         _output_padding, _groups, output_mask, out_shape=None, **_kw) -> int:
+    """FLOPs of a convolution's backward: the input gradient and the weight gradient each cost what the forward
+    convolution does, groups included. torch.utils.flop_counter's own formula ignores ``groups``, so it counts
+    the weight gradient of a depthwise convolution (EfficientNet's) as a dense one: channels times too many,
+    which made an EfficientNet's fwd + bwd read 41x its forward instead of about 3x."""
+    forward = 2 * math.prod(x_shape if transposed else grad_out_shape) * math.prod(w_shape[1:])
+    return forward * (int(bool(output_mask[0])) + int(bool(output_mask[1])))
+
+
 def count_flops(fn: Callable[[], Any]) -> int:
+    """FLOPs ``fn`` runs (torch's counter, with a groups-aware convolution backward)."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    with FlopCounterMode(display=False) as fc:
+    with FlopCounterMode(display=False, custom_mapping={torch.ops.aten.convolution_backward: _conv_backward_flops}) as fc:
         fn()
     return int(fc.get_total_flops())
 
@@ -550,13 +562,37 @@ def kpts(points: int) -> str:
     return f"{points / 1000:g}k"
 
 
+def overlapping_items(ds: Any, batch: int, group: int, context: int = 4) -> list[dict]:
+    """``batch`` synthetic samples in groups of ``group`` whose context windows slide by one frame over a
+    shared pool of ``group + context - 1`` frames (what ``data.frame_groups`` draws), with ``frame_key``."""
+    if batch % group:
+        raise ValueError(f"batch {batch} is not a multiple of the group size {group}")
+    items = []
+    for g in range(batch // group):
+        pool = [(ds[(g * 7 + j) % len(ds)], f) for j in range(math.ceil((group + context - 1) / context))
+                for f in range(context)][: group + context - 1]
+        for a in range(group):
+            item = dict(ds[(g * group + a) % len(ds)])  # its own labels and goal
+            frames = pool[a: a + context]
+            item["rgb"] = torch.stack([it["rgb"][f] for it, f in frames])
+            item["thermal"] = torch.stack([it["thermal"][f] for it, f in frames])
+            item["velocity"] = torch.stack([it["velocity"][f] for it, f in frames])
+            item["available"] = torch.stack([it["available"][:, f] for it, f in frames], dim=1)
+            item["lidar"] = [it["lidar"][f] for it, f in frames]
+            item["frame_key"] = np.arange(g * 1000 + a, g * 1000 + a + context, dtype=np.int64)
+            items.append(item)
+    return items
+
+
 def training_step_fn(experiment: str, batch: int, points: int, precision: str, seed: int = 0,
-                     overrides: list[str] | None = None) -> tuple[Callable[[], Any], Callable[[int], int]]:
+                     overrides: list[str] | None = None, group: int = 1
+                     ) -> tuple[Callable[[], Any], Callable[[int], int]]:
     """One training step (forward, backward, AdamW as configured, EMA) of ``experiment`` on a fixed
     synthetic batch, and a FLOP counter of the same step at a given batch size (FLOPs are linear in it).
 
     ``precision`` is Lightning's name: ``32-true`` or ``bf16-mixed`` (autocast of the forward, as its
-    MixedPrecision plugin does; the optimizer and weights stay fp32)."""
+    MixedPrecision plugin does; the optimizer and weights stay fp32). ``group`` > 1: the batch is made of
+    groups of neighbouring anchors sharing context frames (``data.frame_groups``), encoded once each."""
     from mammoth.data.dataset import collate
     from mammoth.data.synthetic import SyntheticNavigationDataset
     from mammoth.training.module import MammothModule, build_adamw
@@ -568,7 +604,11 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train().to(DEVICE)
     opt = build_adamw(module.policy.parameters(), cfg.optim)
     ds = SyntheticNavigationDataset(batch, 4, 8, seed=seed, points_per_scan=points)
-    full = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(batch)]).items()}
+
+    def items(n: int) -> list[dict]:
+        return overlapping_items(ds, n, group) if group > 1 else [ds[i] for i in range(n)]
+
+    full = {k: v.to(DEVICE) for k, v in collate(items(batch)).items()}
     current = {"data": full}
 
     def step() -> None:
@@ -583,7 +623,7 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
     def flops(n: int) -> int:
         """FLOPs of a step with every modality and the goal kept (masked frames are not encoded, so a random
         mask draw would make the count vary from call to call): the per-sample upper bound."""
-        current["data"] = {k: v.to(DEVICE) for k, v in collate([ds[i] for i in range(n)]).items()}
+        current["data"] = {k: v.to(DEVICE) for k, v in collate(items(max(n, group))).items()}
         sample = module.dropout.sample
 
         def keep_all(b: int, device: Any = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -602,24 +642,30 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
 
 def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS, small_points: int = 6000,
                    precisions: tuple[str, ...] = ("32-true", "bf16-mixed"), before: bool = True,
-                   recipe: tuple[int, int] = (16, 1500)) -> None:
+                   recipe: tuple[int, int] = (16, 900), group: int = 4) -> None:
     """Training samples/s of MAMMOTH (at ``points`` and ``small_points`` per scan) and NoMaD, fp32 and
     bf16-mixed, side by side (interleaved blocks), with wall and process-CPU time per step, FLOPs per sample
     against the measured matmul rate of the precision, and projections onto the paper's schedule and the CPU
-    recipe (``recipe`` = (batch, optimizer steps) of conf/scale/cpu.yaml, run at ``small_points``)."""
+    recipe (``recipe`` = (batch, optimizer steps) of conf/scale/cpu.yaml, run at ``small_points``).
+    ``group`` > 1 adds fp32 MAMMOTH on batches of neighbouring anchors (``data.frame_groups=group``)."""
     runs: dict[str, tuple[str, int, str, list[str]]] = {}
+    groups: dict[str, int] = {}
     for prec in precisions:
         tag = "fp32" if prec == "32-true" else "bf16"
         runs[f"mammoth_{kpts(points)}_{tag}"] = ("mammoth", points, prec, [])
         runs[f"mammoth_{kpts(small_points)}_{tag}"] = ("mammoth", small_points, prec, [])
         runs[f"nomad_{tag}"] = ("nomad", points, prec, [])
+    if group > 1 and batch % group == 0:
+        for pts in (points, small_points):
+            name = f"mammoth_{kpts(pts)}_fp32_groups{group}"
+            runs[name], groups[name] = ("mammoth", pts, "32-true", []), group
     if before:  # the plain path this issue started from: decorated pillar net, per-parameter AdamW loop
         runs[f"mammoth_{kpts(points)}_fp32_before"] = ("mammoth", points, "32-true",
                                                           ["model.encoders.lidar.train_pillars=decorated",
                                                            "optim.implementation=for_loop"])
     fns, counters = {}, {}
     for name, (exp, pts, prec, ov) in runs.items():
-        fns[name], counters[name] = training_step_fn(exp, batch, pts, prec, overrides=ov)
+        fns[name], counters[name] = training_step_fn(exp, batch, pts, prec, overrides=ov, group=groups.get(name, 1))
     progress(f"training: {len(fns)} configurations built")
     gc.collect()
     reset_peak_rss()
@@ -641,13 +687,15 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
     for name, (exp, pts, prec, ov) in runs.items():
         s = stats(times[name])
         sps = batch / (s["median_ms"] / 1e3)
-        key = (exp if exp == "nomad" else f"{exp}_{pts}", len(ov))
+        key = (exp if exp == "nomad" else f"{exp}_{pts}", len(ov), groups.get(name, 1))
         if key not in gflop_cache:  # FLOPs do not depend on the precision; count a 2-sample step and scale
-            gflop_cache[key] = counters[name](2) / 2 / 1e9
+            m = max(2, groups.get(name, 1))
+            gflop_cache[key] = counters[name](m) / m / 1e9
         gps = gflop_cache[key]
         cpu_ms = statistics.median(cpu_times[name][-len(times[name]):]) * 1e3
         rate = rates.get("bf16" if prec == "bf16-mixed" else "fp32")
-        r = {"experiment": exp, "points_per_scan": pts, "precision": prec, "overrides": ov, **s,
+        r = {"experiment": exp, "points_per_scan": pts, "precision": prec, "overrides": ov,
+             "frame_groups": groups.get(name, 1), **s,
              "samples_per_s": round(sps, 2), "process_cpu_ms_median": round(cpu_ms, 1),
              "gflop_per_sample": round(gps, 2), "achieved_gflops": round(gps * sps, 1),
              "fraction_of_matmul_peak": round(gps * sps / rate, 3) if rate else None,
@@ -755,12 +803,18 @@ def goals(results: dict) -> list[dict]:
         k = kpts(tr["points_per_scan"])
         cfgs = {n: v for n, v in tr.items() if isinstance(v, dict) and "samples_per_s" in v}
         best48 = max((v["samples_per_s"] for n, v in cfgs.items() if n.startswith(f"mammoth_{k}_")
-                      and not v["overrides"]), default=None)
+                      and not v["overrides"] and v.get("frame_groups", 1) == 1), default=None)
+        grouped = max((v for n, v in cfgs.items() if n.startswith(f"mammoth_{k}_") and v.get("frame_groups", 1) > 1),
+                      key=lambda v: v["samples_per_s"], default=None)
         for n, v in cfgs.items():
             add(f"training samples/s, {n} (batch {tr['batch']})", v["samples_per_s"], "(report)", True)
         if best48 is not None:
             add(f"training samples/s, MAMMOTH {k} points, best precision (batch {tr['batch']})", best48,
                 f">= 10 (was {TRAINING_BEFORE['mammoth_48k']})", best48 >= 10)
+        if grouped is not None:
+            add(f"training samples/s, MAMMOTH {k} points, batches of {grouped['frame_groups']} neighbouring anchors "
+                f"(data.frame_groups, shared frames encoded once; batch {tr['batch']})", grouped["samples_per_s"],
+                ">= 10", grouped["samples_per_s"] >= 10)
         nomad = cfgs.get("nomad_fp32")
         if nomad:
             add("training samples/s, NoMaD config fp32", nomad["samples_per_s"],
@@ -794,7 +848,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-train-before", action="store_true", help="skip the pre-issue-13 reference configuration")
     ap.add_argument("--train-steps", type=int, default=300, help="steps of --only trainloop (the GPU check)")
     ap.add_argument("--recipe-batch", type=int, default=16, help="CPU recipe batch (conf/scale/cpu.yaml)")
-    ap.add_argument("--recipe-steps", type=int, default=1500, help="CPU recipe optimizer steps (conf/scale/cpu.yaml)")
+    ap.add_argument("--recipe-steps", type=int, default=900, help="CPU recipe optimizer steps (conf/scale/cpu.yaml)")
     ap.add_argument("--train-repeats", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "results" / "policy.json"))
     ap.add_argument("--only", default="step,backends,moe,experts,heuristic,training,floor")

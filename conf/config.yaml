@@ -39,6 +39,9 @@ model:
   horizon: 8                 # waypoints per trajectory
   embed_dim: 256             # token size of every encoder
   num_samples: 8             # trajectories sampled per step, ranked by predicted cost
+  dedup_frames: true         # encode a frame that several samples' context windows share once (batch frame_key;
+                             # data.frame_groups makes batches of such samples). Same tokens and gradients with
+                             # eval-mode encoders; in training BatchNorm then counts each distinct frame once
   action:                    # waypoint normalisation per platform, as NoMaD (mammoth.models.actions)
     from_data: true          # divide each dataset's steps by its own platform's max speed x waypoint period
                              # (stored in its manifest); step_m then becomes the first training dataset's

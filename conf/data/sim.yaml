@@ -23,6 +23,10 @@ include_depth: false         # true adds the FlowNav depth key; every dataset mu
 samples_per_epoch: null      # null = size of all training splits
 turn_weight: 0.0             # 0 = uniform draw (paper); > 0 draws turning samples more often (MammothDataModule)
 turn_scale_m: 1.0            # lateral offset of the last waypoint at which the turn weight saturates
+val_samples: null            # validate on this many held-out samples spread evenly over the split (null = all;
+                             # trainer.limit_val_batches alone would keep the first held-out worlds only)
+frame_groups: 1              # 1 = independent draws (paper); g > 1: batches of groups of g neighbouring anchors whose
+                             # shared context frames are encoded once (model.dedup_frames): faster steps, fewer draws
 verify: true                 # sha256 checks on open (fast path when unchanged)
 pin_memory: false
 persistent_workers: false

@@ -15,6 +15,9 @@ key                       dtype / shape        meaning
 ``depth_available``       bool [B,K]           with ``depth``: the frame has a depth image
 ``lidar_points``          float32 [P,4]        x, y, z, intensity of every kept point, flattened
 ``lidar_frame``           int64 [P]            which context frame a point belongs to: b*K + k
+``frame_key``             int64 [B,K]          optional: one id per recorded frame (-1: none), equal
+                                               where context windows share a frame, whose sensor
+                                               data is then identical (the policy encodes it once)
 ``velocity``              float32 [B,K,1]      ego speed (norm of the twist), m/s
 ``available``             bool [B,M,K]         data-side availability per modality and frame
 ``goal_rgb``              uint8 [B,3,H,W]      goal image
@@ -96,6 +99,8 @@ def validate_batch(batch: Mapping[str, torch.Tensor], context: int, horizon: int
     expect("action_scale", torch.float32, (b,))
     if "depth_available" in batch:
         expect("depth_available", torch.bool, (b, context))
+    if "frame_key" in batch:
+        expect("frame_key", torch.int64, (b, context))
     if bool((batch["action_scale"] <= 0).any()):
         raise BatchError("batch['action_scale'] must be > 0 (platform max speed x waypoint period, m)")
     expect("distance", torch.float32, (b,))

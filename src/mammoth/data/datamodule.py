@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset, Subset
 
-from mammoth.data.dataset import DEFAULT_MAX_POINTS, GoalConfig, MammothDataset, collate
+from mammoth.data.dataset import DEFAULT_MAX_POINTS, FRAME_KEY_DATASET, GoalConfig, MammothDataset, collate
 from mammoth.data.sampling import EpochKeyedDataset, EpochSeededSampler, ResumableDataLoader
 from mammoth.data.stats import CLIP_WARNING_SHARE
 from mammoth.data.storage import SPLIT_UNITS, load_or_make_split, open_dataset
@@ -88,6 +88,10 @@ class MammothDataModule(L.LightningDataModule):
             times as often (within its dataset, whose mixture weight is unchanged), so the few anchors where
             the expert turns for an obstacle are not drowned by straight driving.
         turn_scale_m: lateral offset at which the turn weight saturates.
+        frame_groups: build training batches from groups of this many neighbouring anchors of one run (1 =
+            independent draws, the paper's). Their context windows share ``context - 1`` frames, which the
+            policy encodes once (``model.dedup_frames``): a batch of 16 in groups of 4 encodes 28 frames
+            instead of 64, at the price of 4 independent draws per batch instead of 16.
         val_samples: validate on this many held-out samples evenly spaced over the whole split (None = all).
             The validation split is read in order, one world after another, so ``trainer.limit_val_batches``
             alone would validate on the first held-out worlds only.
@@ -114,6 +118,7 @@ class MammothDataModule(L.LightningDataModule):
         turn_weight: float = 0.0,
         turn_scale_m: float = 1.0,
         val_samples: int | None = None,
+        frame_groups: int = 1,
         prepare: Any = None,
         verify: bool = True,
         pin_memory: bool = False,
@@ -140,6 +145,10 @@ class MammothDataModule(L.LightningDataModule):
         if val_samples is not None and int(val_samples) < 1:
             raise ValueError(f"data.val_samples={val_samples} must be >= 1 (or null for the whole split)")
         self.val_samples = None if val_samples is None else int(val_samples)
+        if int(frame_groups) < 1 or int(batch_size) % int(frame_groups):
+            raise ValueError(f"data.frame_groups={frame_groups} must be >= 1 and divide data.batch_size={batch_size}")
+        self.frame_groups = int(frame_groups)
+        self._train_groups: torch.Tensor | None = None
         self.prepare = prepare
         self.verify = verify
         self.pin_memory, self.persistent_workers, self.drop_last = pin_memory, persistent_workers, drop_last
@@ -194,7 +203,7 @@ class MammothDataModule(L.LightningDataModule):
         if not entries:
             raise ValueError("MammothDataModule: no datasets configured (data.datasets is empty, no prepare hook)")
         trains, vals, weights = [], [], []
-        for e in entries:
+        for n_ds, e in enumerate(entries):
             path = Path(e["path"])
             if not path.exists():
                 raise FileNotFoundError(f"dataset {path} does not exist; run `mammoth-data preprocess` first")
@@ -205,6 +214,7 @@ class MammothDataModule(L.LightningDataModule):
                   "seed": self.split_seed}
             tr = MammothDataset(stored, "train", val_blocks, **kw)
             va = MammothDataset(stored, "val", val_blocks, **kw)
+            tr.key_base = va.key_base = n_ds * FRAME_KEY_DATASET  # frame keys never collide across datasets
             log.info("dataset %s: %d train / %d val samples (weight %g)", path, len(tr), len(va), e["weight"])
             self._report(path, tr)
             if len(tr) == 0:
@@ -221,6 +231,27 @@ class MammothDataModule(L.LightningDataModule):
         if self.val_set is not None and self.val_samples is not None and self.val_samples < len(self.val_set):
             self.val_set = Subset(self.val_set, evenly_spaced(len(self.val_set), self.val_samples))
         self._train_weights = torch.cat(weights)
+        if self.frame_groups > 1:
+            self._train_groups, self._train_weights = self._groups(trains, self._train_weights)
+
+    def _groups(self, trains: list[MammothDataset], weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rows of ``frame_groups`` neighbouring anchors over all training splits (global indices) and their
+        draw weights: each row the mean of its members', rescaled so every dataset keeps its mixture weight."""
+        rows, row_w, offset = [], [], 0
+        for tr in trains:
+            local = torch.as_tensor(tr.neighbour_groups(self.frame_groups), dtype=torch.long)
+            w = weights[offset: offset + len(tr)]
+            if len(local) == 0:
+                raise ValueError(f"dataset {tr.stored.root}: no run has {self.frame_groups} consecutive anchors "
+                                 "for data.frame_groups; lower it")
+            gw = w[local].mean(1)
+            rows.append(local + offset)
+            row_w.append(gw / gw.sum() * w.sum())
+            offset += len(tr)
+        groups = torch.cat(rows)
+        log.info("frame groups: %d rows of %d neighbouring anchors (a batch of %d holds %d independent draws)",
+                 len(groups), self.frame_groups, self.batch_size, self.batch_size // self.frame_groups)
+        return groups, torch.cat(row_w)
 
     def _sample_weights(self, train: MammothDataset, dataset_weight: float) -> torch.Tensor:
         """Sampling weights of one training split, summing to ``dataset_weight`` (uniform, or turn-weighted)."""
@@ -277,8 +308,10 @@ class MammothDataModule(L.LightningDataModule):
         assert self.train_set is not None and self._train_weights is not None
         n = int(self.samples_per_epoch or len(self.train_set))
         # Epoch-seeded weighted sampling, split by DDP rank, resumable mid-epoch (mammoth.data.sampling).
+        if self.frame_groups > 1:  # whole groups per epoch, and batches of whole groups (batch_size divides)
+            n = max(self.frame_groups, n // self.frame_groups * self.frame_groups)
         sampler = EpochSeededSampler(len(self.train_set), self.seed, weights=self._train_weights, num_samples=n,
-                                     encode_epoch=True)
+                                     encode_epoch=True, groups=self._train_groups)
         drop = self.drop_last and n >= self.batch_size
         return self._loader(EpochKeyedDataset(self.train_set), sampler, drop_last=drop, resumable=True)
 

@@ -34,6 +34,10 @@ from mammoth.data.storage import StoredDataset, split_masks
 
 #: LiDAR points kept per scan by default: the paper's (and the simulator's Livox pattern's) 48,000
 DEFAULT_MAX_POINTS = 48000
+#: ``frame_key`` = key_base + shard * FRAME_KEY_SHARD + frame: room for 2**24 frames per shard (a 4 Hz
+#: bag of 48 days) and, with ``FRAME_KEY_DATASET`` per dataset, 2**16 shards per dataset
+FRAME_KEY_SHARD = 1 << 24
+FRAME_KEY_DATASET = 1 << 40
 
 _MOD_INDEX = {m: i for i, m in enumerate(MODALITIES)}
 
@@ -80,6 +84,7 @@ class MammothDataset(Dataset):
         self.goal = goal or GoalConfig()
         self.max_points, self.include_depth, self.seed = max_points, include_depth, seed
         self.epoch = 0
+        self.key_base = 0  # added to every frame_key: the datamodule gives each dataset its own range
         self.size = int(m["image_size"])
         if include_depth and not any(sh.has("depth") for sh in stored.shards):
             raise ValueError(
@@ -144,7 +149,30 @@ class MammothDataset(Dataset):
             return np.zeros((channels, self.size, self.size), np.uint8)
         return np.ascontiguousarray(shard.array(name)[i].transpose(2, 0, 1))
 
-    def _points(self, si: int, i: int, rng: np.random.Generator) -> np.ndarray:
+    def neighbour_groups(self, size: int) -> np.ndarray:
+        """``[G, size]`` rows of anchor indices ``(s, k), (s, k + spacing), ...``: anchors of this split and of
+        one run whose context windows overlap in ``context - 1`` frames (for ``data.frame_groups``). Every
+        anchor with enough successors starts a row."""
+        if size < 1:
+            raise ValueError(f"group size {size} must be >= 1")
+        rows = []
+        for si, shard in enumerate(self.stored.shards):
+            at = np.full(shard.num_frames + (size - 1) * self.spacing + 1, -1, np.int64)
+            mine = np.nonzero(self.anchors[:, 0] == si)[0]
+            at[self.anchors[mine, 1]] = mine
+            k = self.anchors[mine, 1]
+            run = np.append(self._run_keys[si], np.full(len(at) - shard.num_frames, -2))
+            members = np.stack([at[k + j * self.spacing] for j in range(size)], axis=1)
+            same_run = np.stack([run[k + j * self.spacing] == run[k] for j in range(size)], axis=1)
+            rows.append(members[(members >= 0).all(1) & same_run.all(1)])
+        return np.concatenate(rows) if rows else np.zeros((0, size), np.int64)
+
+    def frame_key(self, si: int, i: int) -> int:
+        """The id of frame ``i`` of shard ``si`` in the batch's ``frame_key`` (unique over the datamodule's
+        datasets once each has its ``key_base``)."""
+        return self.key_base + si * FRAME_KEY_SHARD + i
+
+    def _points(self, si: int, i: int) -> np.ndarray:
         shard = self.stored.shards[si]
         off = shard.array("point_offsets")
         a, b = int(off[i]), int(off[i + 1])
@@ -152,8 +180,10 @@ class MammothDataset(Dataset):
         n = b - a
         if n > self.max_points:
             # evenly strided subset (random phase when training): keeps the scan's spatial coverage,
-            # reads one contiguous range and costs no sort, unlike a random choice without replacement
-            phase = float(rng.random()) if self.split == "train" else 0.0
+            # reads one contiguous range and costs no sort, unlike a random choice without replacement. The
+            # phase depends on the frame and epoch only, so a frame two samples share is the same scan in both.
+            phase = float(np.random.default_rng([self.seed, self.epoch, si, i]).random()) \
+                if self.split == "train" else 0.0
             sel = ((np.arange(self.max_points) + phase) * (n / self.max_points)).astype(np.int64)
             # gather whole 16-byte points as one complex128 each: ~15x faster than 2-D fancy indexing
             rows = np.ascontiguousarray(pts[a:b]).view(np.complex128).reshape(-1) if not pts.flags.c_contiguous \
@@ -177,6 +207,7 @@ class MammothDataset(Dataset):
         available = np.zeros((len(MODALITIES), K), bool)
         depth_ok = np.zeros(K, bool)
         points: list[np.ndarray] = []
+        keys = np.full(K, -1, np.int64)
         vel_all = shard.array("velocity")
         for j in range(K):
             i = k - (K - 1 - j) * self.spacing
@@ -185,6 +216,7 @@ class MammothDataset(Dataset):
                 continue
             av = np.asarray(avail_all[i])
             available[:, j] = av
+            keys[j] = self.frame_key(si, i)
             if av[_MOD_INDEX["rgb"]]:
                 rgb[j] = self._image(si, "rgb", i, 3)
             if av[_MOD_INDEX["thermal"]]:
@@ -192,7 +224,7 @@ class MammothDataset(Dataset):
             if depth is not None and shard.has("depth") and bool(shard.array("depth_available")[i]):
                 depth[j] = self._image(si, "depth", i, 1)
                 depth_ok[j] = True
-            points.append(self._points(si, i, rng) if av[_MOD_INDEX["lidar"]] else np.zeros((0, 4), np.float32))
+            points.append(self._points(si, i) if av[_MOD_INDEX["lidar"]] else np.zeros((0, 4), np.float32))
             if av[_MOD_INDEX["velocity"]]:
                 velocity[j, 0] = float(vel_all[i])
         available[_MOD_INDEX["lidar"]] &= np.array([len(p) > 0 for p in points])
@@ -204,6 +236,7 @@ class MammothDataset(Dataset):
             "lidar": points,
             "velocity": velocity,
             "available": available,
+            "frame_key": keys,
             "goal_rgb": goal_rgb,
             "goal_available": goal_ok,
             "waypoints": np.asarray(shard.array("waypoints")[k, : self.horizon], np.float32),
@@ -330,6 +363,8 @@ def collate(items: Sequence[Mapping[str, Any]]) -> dict[str, torch.Tensor]:
         "distance": torch.tensor([float(it["distance"]) for it in items], dtype=torch.float32),
         "action_valid": torch.tensor([bool(it["action_valid"]) for it in items], dtype=torch.bool),
     }
+    if all("frame_key" in it for it in items):
+        batch["frame_key"] = stack("frame_key")
     if all("depth" in it for it in items):
         batch["depth"] = stack("depth")
         if all("depth_available" in it for it in items):

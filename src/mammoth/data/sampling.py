@@ -42,11 +42,15 @@ class EpochSeededSampler(Sampler[int]):
         encode_epoch: yield ``epoch * size + index`` for an :class:`EpochKeyedDataset`.
         num_replicas, rank: the DDP split; None reads the initialised process group when iterating (1, 0
             without one), since Lightning creates the group after the datamodule.
+        groups: optional ``[G, g]`` dataset indices: the order is then made of whole rows (``weights``, if
+            given, weigh rows: ``[G]``), each yielded as ``g`` consecutive indices and kept together on one
+            rank, so a batch of a multiple of ``g`` holds whole groups (``data.frame_groups``: neighbouring
+            anchors whose context windows share frames).
     """
 
     def __init__(self, size: int, seed: int, weights: Sequence[float] | torch.Tensor | None = None,
                  num_samples: int | None = None, encode_epoch: bool = False, num_replicas: int | None = None,
-                 rank: int | None = None) -> None:
+                 rank: int | None = None, groups: torch.Tensor | None = None) -> None:
         if size <= 0:
             raise ValueError("EpochSeededSampler needs a non-empty dataset")
         if (num_replicas is None) != (rank is None):
@@ -55,7 +59,17 @@ class EpochSeededSampler(Sampler[int]):
             raise ValueError(f"EpochSeededSampler: rank {rank} outside [0, {num_replicas})")
         self.size, self.seed = int(size), int(seed)
         self.weights = None if weights is None else torch.as_tensor(weights, dtype=torch.double)
+        self.groups = None if groups is None else torch.as_tensor(groups, dtype=torch.long)
+        self.group = 1 if self.groups is None else int(self.groups.shape[1])
+        if self.groups is not None:
+            if self.groups.dim() != 2 or len(self.groups) == 0:
+                raise ValueError(f"EpochSeededSampler: groups must be a non-empty [G, g] table, got {tuple(self.groups.shape)}")
+            if self.weights is not None and len(self.weights) != len(self.groups):
+                raise ValueError(f"EpochSeededSampler: {len(self.weights)} weights for {len(self.groups)} groups")
         self.num_samples = int(num_samples or size)
+        if self.num_samples % self.group:
+            raise ValueError(f"EpochSeededSampler: {self.num_samples} samples per epoch is not a multiple of the "
+                             f"group size {self.group}")
         self.num_replicas, self.rank = num_replicas, rank
         self.epoch = 0
         self.consumed = 0  # indices of this rank's shard already trained on this epoch
@@ -79,18 +93,23 @@ class EpochSeededSampler(Sampler[int]):
     def order(self, epoch: int) -> torch.Tensor:
         """The epoch's global order (every rank computes the same one), before sharding."""
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + epoch)
+        rows = self.num_samples // self.group
+        population = self.size if self.groups is None else len(self.groups)
         if self.weights is not None:
-            return torch.multinomial(self.weights, self.num_samples, replacement=True, generator=g)
-        return torch.randperm(self.size, generator=g)[: self.num_samples]
+            picked = torch.multinomial(self.weights, rows, replacement=True, generator=g)
+        else:
+            reps = math.ceil(rows / population)  # more rows than groups: several shuffled passes
+            picked = torch.cat([torch.randperm(population, generator=g) for _ in range(reps)])[:rows]
+        return picked if self.groups is None else self.groups[picked].reshape(-1)
 
     def shard(self, epoch: int) -> torch.Tensor:
         """This rank's indices for ``epoch``: ``order[rank::world]`` of the order padded to a multiple of world."""
         world, rank = self.world()
-        order = self.order(epoch)
-        total = math.ceil(len(order) / world) * world
-        if total > len(order):  # wrap around so every rank has the same length (DistributedSampler does too)
-            order = torch.cat([order, order[: total - len(order)]])
-        return order[rank::world]
+        rows = self.order(epoch).view(-1, self.group)  # a group stays on one rank
+        total = math.ceil(len(rows) / world) * world
+        if total > len(rows):  # wrap around so every rank has the same length (DistributedSampler does too)
+            rows = torch.cat([rows, rows[: total - len(rows)]])
+        return rows[rank::world].reshape(-1)
 
     def __iter__(self) -> Iterator[int]:
         order = self.shard(self.epoch)[self._skip :]
@@ -100,7 +119,7 @@ class EpochSeededSampler(Sampler[int]):
         return iter(order.tolist())
 
     def __len__(self) -> int:
-        return math.ceil(self.num_samples / self.world()[0])
+        return math.ceil(self.num_samples // self.group / self.world()[0]) * self.group
 
 
 class EpochKeyedDataset(torch.utils.data.Dataset):

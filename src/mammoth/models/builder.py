@@ -108,7 +108,7 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
     codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
     return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids,
-                         readout=not nomad, token_embed=not nomad)
+                         readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)))
 
 
 def count_parameters(module: torch.nn.Module) -> int:

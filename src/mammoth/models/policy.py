@@ -9,7 +9,9 @@ position encoding instead (:mod:`mammoth.models.nomad`).
 
 Only frames that take part are encoded: a masked or unavailable frame is never fed to its encoder and its
 token is excluded from attention, routing, load statistics and pooling. Changing its input therefore changes
-nothing (tested with a max abs difference of exactly 0).
+nothing (tested with a max abs difference of exactly 0). A frame that several samples' context windows share
+(same ``frame_key``) is encoded once and its token copied (``dedup_frames``): the same tokens and gradients
+with encoders in eval mode; in training, BatchNorm's batch statistics then count each distinct frame once.
 """
 
 from __future__ import annotations
@@ -41,6 +43,24 @@ class Prediction:
     expert_counts: torch.Tensor | None  # [layers, routers, experts]
 
 
+def distinct_frames(frame_key: torch.Tensor | None, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Which of the kept context slots ``idx`` (flat ``b * K + k``) to encode, and how to copy their tokens
+    back: ``(src, copy)`` with ``tokens[idx] = encoded[src][copy]``, ``src`` the first slot of each distinct
+    ``frame_key`` (slots keyed -1 count as distinct). ``copy`` is None when every frame is distinct (or
+    there are no keys): then ``src`` is ``idx`` itself."""
+    if frame_key is None or idx.numel() < 2:
+        return idx, None
+    keys = frame_key.reshape(-1)[idx]
+    # slots without a key get unique negative ids, so they are never merged with each other
+    keys = torch.where(keys >= 0, keys, -1 - torch.arange(keys.numel(), device=keys.device))
+    uniq, copy = torch.unique(keys, return_inverse=True)
+    if uniq.numel() == keys.numel():
+        return idx, None
+    first = torch.full((uniq.numel(),), keys.numel(), dtype=torch.long, device=keys.device)
+    first.scatter_reduce_(0, copy, torch.arange(keys.numel(), device=keys.device), reduce="amin")
+    return idx[first], copy
+
+
 class MammothPolicy(nn.Module):
     """Multi-modal goal-masked generative navigation policy (also NoMaD/FlowNav/baselines by config)."""
 
@@ -59,6 +79,7 @@ class MammothPolicy(nn.Module):
         router_ids: torch.Tensor,
         readout: bool = True,
         token_embed: bool = True,
+        dedup_frames: bool = True,
     ) -> None:
         super().__init__()
         unknown = [m for m in modalities if m not in POLICY_MODALITIES]
@@ -74,6 +95,7 @@ class MammothPolicy(nn.Module):
         self.fusion, self.head, self.codec = fusion, head, codec
         self.embed_dim, self.context, self.horizon, self.ranking = embed_dim, context, horizon, ranking
         self.has_readout, self.token_embed = readout, token_embed
+        self.dedup_frames = dedup_frames
         n_types = len(modalities) + 2  # + goal + readout
         self.type_embed = nn.Parameter(torch.randn(n_types, embed_dim) * 0.02) if token_embed else None
         self.time_embed = nn.Parameter(torch.randn(context, embed_dim) * 0.02) if token_embed else None
@@ -117,25 +139,28 @@ class MammothPolicy(nn.Module):
     def encode_frames(self, m: str, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> torch.Tensor:
         """Encode the kept frames of modality ``m``; ``keep [B, K]`` -> tokens ``[B, K, D]`` (zeros elsewhere).
 
-        Frames are encoded independently of each other, which is what lets the runtime cache them.
+        Frames are encoded independently of each other, which is what lets the runtime cache them, and a
+        frame kept in several context slots (equal ``frame_key``) only once.
         """
         b, k = keep.shape
         idx = keep.reshape(-1).nonzero(as_tuple=True)[0]
         out = self._ref().new_zeros(b * k, self.embed_dim)
+        src, copy = distinct_frames(batch.get("frame_key") if self.dedup_frames else None, idx)
         enc = self.encoders[m]
         if m in IMAGE_MODALITIES:
-            enc_out = enc(batch[m].flatten(0, 1)[idx])
+            enc_out = enc(batch[m].flatten(0, 1)[src])
         elif m == "velocity":
-            enc_out = enc(batch["velocity"].reshape(b * k, -1)[idx])
+            enc_out = enc(batch["velocity"].reshape(b * k, -1)[src])
         elif m == "lidar":
             remap = torch.full((b * k,), -1, dtype=torch.long, device=keep.device)
-            remap[idx] = torch.arange(idx.numel(), device=keep.device)
+            remap[src] = torch.arange(src.numel(), device=keep.device)
             point_frame = remap[batch["lidar_frame"]]
             sel = point_frame >= 0
-            enc_out = enc(batch["lidar_points"][sel], point_frame[sel], idx.numel())
+            enc_out = enc(batch["lidar_points"][sel], point_frame[sel], src.numel())
         else:  # pragma: no cover - guarded in __init__
             raise KeyError(m)
-        out[idx] = enc_out.to(out.dtype)
+        enc_out = enc_out.to(out.dtype)
+        out[idx] = enc_out if copy is None else enc_out[copy]
         return out.view(b, k, self.embed_dim)
 
     def encode_goal(
