@@ -128,7 +128,7 @@ loss:
   lambda_aux: 1.0
   lambda_plan: 1.0
   plan_hidden: 256
-  diffusion_context_grad: 0.0
+  diffusion_context_grad: 1.0
 optim:
   lr: 0.001
   weight_decay: 0.01
@@ -138,6 +138,9 @@ optim:
   implementation: fused
   warmup_fraction: 0.05
   min_lr_ratio: 0.0
+validation:
+  explore: true
+  turn_threshold_m: 0.3
 ema:
   enabled: true
   decay: 0.999
@@ -184,6 +187,7 @@ data:
   persistent_workers: false
   drop_last: true
   seed: 0
+  val_samples: 320
 trainer:
   _target_: lightning.Trainer
   accelerator: cpu
@@ -199,8 +203,8 @@ trainer:
   fast_dev_run: false
   max_steps: 900
   limit_train_batches: 1.0
-  limit_val_batches: 25
-  val_check_interval: 250
+  limit_val_batches: 1.0
+  val_check_interval: 150
   check_val_every_n_epoch: null
   accumulate_grad_batches: 1
   use_distributed_sampler: false
@@ -230,3 +234,11 @@ callbacks:
   expert_load:
     _target_: mammoth.training.callbacks.ExpertLoadWriter
     path: /work/main/runs/cpu/mammoth/expert_load.json
+  explore_checkpoint:
+    _target_: lightning.pytorch.callbacks.ModelCheckpoint
+    dirpath: /work/main/runs/cpu/mammoth/checkpoints
+    filename: best-explore-{step}
+    monitor: val/explore_lateral_r
+    mode: max
+    save_top_k: 1
+    save_last: false
