@@ -43,7 +43,7 @@ data:
     thermal_height: 120
 loss:
   lambda_plan: 1.0
-  # The paper's loss gradient (1.0). The 8a1b884 run (report/cpu) trained with 0.0, the diffusion head on a
+  # The paper's loss gradient (1.0), as in report/cpu (a48d455). The 8a1b884 run trained with 0.0, the diffusion head on a
   # detached context, because the 06dbed1 run's context carried no turn (its plan head's lateral end: std
   # 0.03 m vs the labels' 0.24, r 0.04 on held-out worlds) while a LiDAR encoder alone learnt one in 600 steps
   # (r 0.39). It did not help: no different in closed loop, and on LiDAR + velocity alone the full loss and
@@ -55,7 +55,7 @@ finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the pape
 trainer:
   max_epochs: -1
   max_steps: 900            # fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
-                            # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15, report/cpu: stopped at 853)
+                            # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15: stopped at 853); 0.23-0.28 it/s on a third (2026-12-17, report/cpu: stopped at 750 with val every 150 steps)
   max_time: "00:01:00:00"
   val_check_interval: 150   # six held-out checks, each a goal pass and a goal-masked pass (val/explore_*), so the
   check_val_every_n_epoch: null   # curve shows whether a turn is learnt and then lost
