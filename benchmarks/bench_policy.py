@@ -569,7 +569,8 @@ def overlapping_items(ds: Any, batch: int, group: int, context: int = 4) -> list
         raise ValueError(f"batch {batch} is not a multiple of the group size {group}")
     items = []
     for g in range(batch // group):
-        pool = [(ds[(g * 7 + j) % len(ds)], f) for j in range(math.ceil((group + context - 1) / context))
+        items_per_pool = math.ceil((group + context - 1) / context)  # synthetic samples whose frames form the pool
+        pool = [(ds[(g * items_per_pool + j) % len(ds)], f) for j in range(items_per_pool)
                 for f in range(context)][: group + context - 1]
         for a in range(group):
             item = dict(ds[(g * group + a) % len(ds)])  # its own labels and goal

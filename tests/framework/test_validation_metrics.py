@@ -54,17 +54,22 @@ def test_exploration_pass_masks_the_goal(monkeypatch):
     module = _module({"explore": True})
     batch = synthetic_batch(4)
     batch["goal_available"] = torch.tensor([True, True, False, True])
-    policy, seen = module.eval_policy, []
-    real_predict = policy.predict
+    policy, seen, encoded = module.eval_policy, [], []
+    real_with_goal, real_encode = policy._with_goal, policy.encode_all_frames
 
-    def spy(b, keep, goal_keep, **kw):
+    def spy(b, frame_tokens, keep, goal_keep):
         seen.append(goal_keep.clone())
-        return real_predict(b, keep, goal_keep, **kw)
+        return real_with_goal(b, frame_tokens, keep, goal_keep)
 
-    monkeypatch.setattr(policy, "predict", spy)
+    def count(b, keep):
+        encoded.append(1)
+        return real_encode(b, keep)
+
+    monkeypatch.setattr(policy, "_with_goal", spy)
+    monkeypatch.setattr(policy, "encode_all_frames", count)
     with torch.no_grad():
         module.validation_step(batch, 0)
-    assert len(seen) == 2
+    assert len(seen) == 2 and len(encoded) == 1  # both passes share one encoding of the frames
     assert seen[0].tolist() == [True, True, False, True] and not seen[1].any()
 
 

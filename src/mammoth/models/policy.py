@@ -205,7 +205,14 @@ class MammothPolicy(nn.Module):
 
     def tokens(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor):
         """Encode a batch and build ``(tokens [B, S, D], valid [B, S])`` for the final keep masks."""
-        frame_tokens = [self.encode_frames(m, batch, keep[:, i]) for i, m in enumerate(self.modalities)]
+        return self._with_goal(batch, self.encode_all_frames(batch, keep), keep, goal_keep)
+
+    def encode_all_frames(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> list[torch.Tensor]:
+        """Frame tokens ``[B, K, D]`` of every modality for the keep mask ``[B, M, K]``."""
+        return [self.encode_frames(m, batch, keep[:, i]) for i, m in enumerate(self.modalities)]
+
+    def _with_goal(self, batch: Mapping[str, torch.Tensor], frame_tokens: list[torch.Tensor], keep: torch.Tensor,
+                   goal_keep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         goal_keep = self.effective_goal_keep(batch, goal_keep)
         if "rgb" in self.modalities:
             current_keep = keep[:, self.modalities.index("rgb"), -1]
@@ -216,8 +223,14 @@ class MammothPolicy(nn.Module):
 
     def condition(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor) -> FusionOutput:
         """Fused context ``[B, D]`` (and MoE statistics) for the given keep masks."""
-        tokens, valid = self.tokens(batch, keep, goal_keep)
-        return self.fusion(tokens, valid, self.router_ids)
+        return self.conditions(batch, keep, [goal_keep])[0]
+
+    def conditions(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor,
+                   goal_keeps: list[torch.Tensor]) -> list[FusionOutput]:
+        """:meth:`condition` for several goal masks (goal-conditioned and goal-masked validation), with the
+        frames encoded once: only the goal token depends on the goal mask."""
+        frame_tokens = self.encode_all_frames(batch, keep)
+        return [self.fusion(*self._with_goal(batch, frame_tokens, keep, g), self.router_ids) for g in goal_keeps]
 
     # ---------------------------------------------------------------------------------------- heads
     def rank(self, costs: torch.Tensor | None, num_samples: int, batch_size: int, device) -> torch.Tensor:

@@ -29,7 +29,7 @@ from mammoth.models.builder import build_policy
 from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
-from mammoth.models.policy import MammothPolicy
+from mammoth.models.policy import MammothPolicy, Prediction
 from mammoth.training.ema import EMA
 from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors, turn_agreement
 
@@ -234,9 +234,12 @@ class MammothModule(L.LightningModule):
         keep = p.availability(batch)
         goal_keep = p.effective_goal_keep(batch, torch.ones_like(batch["goal_available"]))
         gen = torch.Generator().manual_seed(batch_idx)
-        pred = p.predict(batch, keep, goal_keep, num_samples=self.num_samples, generator=gen,
-                         action_scale=self._action_scale(batch))
         valid = batch["action_valid"]
+        explore = self.validate_explore and bool(valid.any())
+        # one encoding of the frames for both passes: only the goal token differs
+        fused = p.conditions(batch, keep, [goal_keep, torch.zeros_like(goal_keep)] if explore else [goal_keep])
+        scale = self._action_scale(batch)
+        pred = p.predict_from_context(fused[0], self.num_samples, generator=gen, action_scale=scale)
         b = valid.shape[0]
         if valid.any():
             target = batch["waypoints"][valid]
@@ -255,19 +258,16 @@ class MammothModule(L.LightningModule):
                     self.val_metrics["cost_mae"].update(err[n > 0] / n[n > 0])
         if goal_keep.any():
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
-        if self.validate_explore and valid.any():
-            self._validate_exploration(p, batch, keep, valid, gen)
+        if explore:
+            self._validate_exploration(p.predict_from_context(fused[1], self.num_samples, generator=gen,
+                                                              action_scale=scale), batch, valid)
         if pred.expert_counts is not None:
             counts = pred.expert_counts.sum(0)  # [routers, experts]
             self._val_counts = counts if self._val_counts is None else self._val_counts + counts
 
-    def _validate_exploration(self, p: MammothPolicy, batch: Mapping[str, torch.Tensor], keep: torch.Tensor,
-                              valid: torch.Tensor, gen: torch.Generator) -> None:
-        """The goal-masked pass: in exploration the sensors alone must explain a turn (the goal pass can read
-        it off the goal image), so this is where a context blind to obstacles shows."""
-        no_goal = torch.zeros_like(batch["goal_available"])
-        pred = p.predict(batch, keep, no_goal, num_samples=self.num_samples, generator=gen,
-                         action_scale=self._action_scale(batch))
+    def _validate_exploration(self, pred: Prediction, batch: Mapping[str, torch.Tensor], valid: torch.Tensor) -> None:
+        """Metrics of the goal-masked pass: in exploration the sensors alone must explain a turn (the goal pass
+        can read it off the goal image), so this is where a context blind to obstacles shows."""
         chosen, target = pred.chosen[valid], batch["waypoints"][valid]
         self.val_metrics["explore_ade"].update(trajectory_errors(chosen, target)[0])
         agree = turn_agreement(chosen, target, self.turn_threshold_m)
