@@ -72,6 +72,9 @@ validation:
   explore: true              # a second, goal-masked pass per validation batch: val/explore_ade, the turn agreement
                              # (sign of the last waypoint's lateral offset where the label turns) and its correlation
   turn_threshold_m: 0.3      # |lateral offset of the label's last waypoint| that counts as a turn (as mammoth-data explain)
+  explore_subsets: []        # modality subsets, each a further goal-masked pass keeping only those sensors
+                             # (val/explore_*_lidar_velocity, ...): which sensors carry the turn. Subsets a row's
+                             # policy lacks a sensor of are skipped
 
 ema:
   enabled: true

@@ -21,8 +21,10 @@
 #           1e-4, for its many epochs) so that ~1,100 steps from scratch can move the encoders.
 #   steps   a fixed optimizer-step budget (the cosine schedule needs its length up front) sized from the
 #           measured training throughput; trainer.max_time is the hard 60-minute cap.
-#   val     every 150 steps on 320 held-out samples, goal-conditioned and goal-masked; checkpoints/best-explore-*
-#           keeps the step whose goal-masked turns correlate best with the labels (tables drive last.ckpt).
+#   val     every 150 steps on 320 held-out samples, goal-conditioned and goal-masked (also with only LiDAR +
+#           velocity and only the cameras kept); checkpoints/best-explore-* keeps the step whose goal-masked
+#           turns correlate best with the labels (tables drive last.ckpt). `mammoth-probe RUN_DIR` then says
+#           whether the fused context carries the turn that the heads fail to express.
 data:
   batch_size: 16
   max_points: 6000
@@ -60,6 +62,8 @@ trainer:
   val_check_interval: 150   # six held-out checks, each a goal pass and a goal-masked pass (val/explore_*), so the
   check_val_every_n_epoch: null   # curve shows whether a turn is learnt and then lost
   limit_val_batches: 1.0    # all of data.val_samples
+validation:
+  explore_subsets: [[lidar, velocity], [rgb, thermal]]   # does each sensor family carry the turn inside the fused model
 callbacks:
   explore_checkpoint:       # the checkpoint whose goal-masked lateral offsets correlate best with held-out labels
     _target_: lightning.pytorch.callbacks.ModelCheckpoint

@@ -40,8 +40,16 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert "val/ade" in metrics and "val/cos_sim" in metrics  # validated on the held-out world
     assert "val/explore_ade" in metrics and "val/explore_lateral_r" in metrics  # and with the goal masked
+    assert "val/explore_lateral_r_lidar_velocity" in metrics  # and with only the recipe's sensor subsets
     assert list((out / "checkpoints").glob("best-explore-*.ckpt"))
     assert (out / "checkpoints" / "last.ckpt").is_file()
+    # the context probe reads the run back: ridge readout of the turn and the heads' figures, as JSON
+    r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.context_probe", str(out), "--train-batches", "2"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    probe = json.loads((out / "context_probe.json").read_text())
+    assert set(probe["ridge"]) == {"1", "10", "100"} and {"chosen", "mean", "plan"} <= set(probe["heads"])
+    assert probe["samples"]["train"] > 0 and probe["samples"]["val"] > 0 and "held-out turn r" in r.stdout
     data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
     meta = json.loads(data[0].read_text())
     assert meta["settings"]["recovery"] == "dart" and meta["anchors"] > 0

@@ -76,3 +76,29 @@ def test_exploration_pass_masks_the_goal(monkeypatch):
 def test_bad_turn_threshold_is_refused():
     with pytest.raises(ValueError, match="turn_threshold_m"):
         _module({"turn_threshold_m": -1.0})
+
+
+def test_subset_passes_fuse_only_the_subset_without_encoding_again(monkeypatch):
+    """validation.explore_subsets adds a goal-masked pass per modality subset: it keeps only that subset's
+    frames, reuses the one encoding, and logs its own turn metrics."""
+    module = _module({"explore": True, "turn_threshold_m": 0.0, "explore_subsets": [["lidar", "velocity"]]})
+    policy, kept, encoded = module.eval_policy, [], []
+    real_with_goal, real_encode = policy._with_goal, policy.encode_all_frames
+    monkeypatch.setattr(policy, "_with_goal", lambda b, t, keep, g: (kept.append(keep.clone()),
+                                                                    real_with_goal(b, t, keep, g))[1])
+    monkeypatch.setattr(policy, "encode_all_frames", lambda b, keep: (encoded.append(1), real_encode(b, keep))[1])
+    with torch.no_grad():
+        module.validation_step(synthetic_batch(6), 0)
+    assert len(encoded) == 1 and len(kept) == 3  # goal pass, goal-masked pass, the subset's goal-masked pass
+    rows = [policy.modalities.index(m) for m in ("lidar", "velocity")]
+    others = [i for i in range(len(policy.modalities)) if i not in rows]
+    assert kept[2][:, others].sum() == 0 and torch.equal(kept[2][:, rows], kept[1][:, rows])
+    m = module.val_metrics
+    for name in ("explore_lateral_r_lidar_velocity", "explore_mean_lateral_r_lidar_velocity",
+                 "explore_turn_agreement_lidar_velocity", "explore_mean_lateral_r"):
+        assert m[name].update_count == 1, name
+
+
+def test_unknown_subset_modality_is_refused():
+    with pytest.raises(ValueError, match=r"explore_subsets entry \[.sonar.\]: unknown modality"):
+        _module({"explore_subsets": [["sonar"]]})

@@ -223,14 +223,14 @@ class MammothPolicy(nn.Module):
 
     def condition(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor) -> FusionOutput:
         """Fused context ``[B, D]`` (and MoE statistics) for the given keep masks."""
-        return self.conditions(batch, keep, [goal_keep])[0]
+        return self.fuse(batch, self.encode_all_frames(batch, keep), keep, goal_keep)
 
-    def conditions(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor,
-                   goal_keeps: list[torch.Tensor]) -> list[FusionOutput]:
-        """:meth:`condition` for several goal masks (goal-conditioned and goal-masked validation), with the
-        frames encoded once: only the goal token depends on the goal mask."""
-        frame_tokens = self.encode_all_frames(batch, keep)
-        return [self.fusion(*self._with_goal(batch, frame_tokens, keep, g), self.router_ids) for g in goal_keeps]
+    def fuse(self, batch: Mapping[str, torch.Tensor], frame_tokens: list[torch.Tensor], keep: torch.Tensor,
+             goal_keep: torch.Tensor) -> FusionOutput:
+        """Fuse already encoded ``frame_tokens`` (:meth:`encode_all_frames`) under ``keep [B, M, K]``, which
+        may keep fewer frames than were encoded: a frame's token does not depend on the others, so a subset
+        of sensors is fused without encoding anything again."""
+        return self.fusion(*self._with_goal(batch, frame_tokens, keep, goal_keep), self.router_ids)
 
     # ---------------------------------------------------------------------------------------- heads
     def rank(self, costs: torch.Tensor | None, num_samples: int, batch_size: int, device) -> torch.Tensor:

@@ -34,10 +34,21 @@ def turn_agreement(pred: torch.Tensor, target: torch.Tensor, threshold_m: float)
     return (torch.sign(lateral_pred[turning]) == torch.sign(lateral_true[turning])).float()
 
 
-def make_metrics(prefix: str) -> MetricCollection:
+def subset_name(modalities: list[str] | tuple[str, ...]) -> str:
+    """Metric-name suffix of a modality subset: ``[lidar, velocity]`` -> ``lidar_velocity``."""
+    return "_".join(modalities)
+
+
+def make_metrics(prefix: str, subsets: list[list[str]] | tuple = ()) -> MetricCollection:
     """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, distance MSE and cost MAE
     (goal-conditioned), and the exploration pass's (goal masked) ADE, turn agreement and correlation of the
-    last waypoint's lateral offset with the label's."""
-    names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade", "explore_turn_agreement"]
-    metrics = {n: MeanMetric() for n in names}
-    return MetricCollection({**metrics, "explore_lateral_r": PearsonCorrCoef()}, prefix=prefix)
+    last waypoint's lateral offset with the label's, for the chosen trajectory and for the mean of the
+    samples (less sampling noise: whether the context carries the turn at all). Each modality subset in
+    ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``)."""
+    names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade"]
+    metrics: dict = {n: MeanMetric() for n in names}
+    for suffix in ["", *(f"_{subset_name(s)}" for s in subsets)]:
+        metrics[f"explore_turn_agreement{suffix}"] = MeanMetric()
+        metrics[f"explore_lateral_r{suffix}"] = PearsonCorrCoef()
+        metrics[f"explore_mean_lateral_r{suffix}"] = PearsonCorrCoef()
+    return MetricCollection(metrics, prefix=prefix)

@@ -29,9 +29,15 @@ from mammoth.models.builder import build_policy
 from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
-from mammoth.models.policy import MammothPolicy, Prediction
+from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy, Prediction
 from mammoth.training.ema import EMA
-from mammoth.training.metrics import cosine_similarity, make_metrics, trajectory_errors, turn_agreement
+from mammoth.training.metrics import (
+    cosine_similarity,
+    make_metrics,
+    subset_name,
+    trajectory_errors,
+    turn_agreement,
+)
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +100,9 @@ class MammothModule(L.LightningModule):
         optim: ``lr``, ``weight_decay``, ``betas``, ``warmup_fraction``, ``min_lr_ratio``.
         ema: ``enabled``, ``decay``.
         validation: ``explore`` (default true: a second, goal-masked pass per validation batch that logs
-            ``val/explore_*``) and ``turn_threshold_m`` (default 0.3, what counts as a turning label).
+            ``val/explore_*``), ``turn_threshold_m`` (default 0.3, what counts as a turning label) and
+            ``explore_subsets`` (modality subsets, each a further goal-masked pass with only those sensors:
+            ``val/explore_*_<subset>``; subsets this policy lacks a sensor of are skipped).
         max_nonfinite_steps: consecutive non-finite losses tolerated (each skipped) before training stops.
     """
 
@@ -126,7 +134,19 @@ class MammothModule(L.LightningModule):
         self.turn_threshold_m = float(validation.get("turn_threshold_m", 0.3))
         if self.turn_threshold_m < 0:
             raise ValueError(f"validation.turn_threshold_m={self.turn_threshold_m} must be >= 0")
-        self.val_metrics = make_metrics("val/")
+        self.explore_subsets = []
+        for subset in [list(x) for x in validation.get("explore_subsets") or []]:
+            unknown = [m for m in subset if m not in POLICY_MODALITIES]
+            if not subset or unknown:
+                raise ValueError(f"validation.explore_subsets entry {subset}: "
+                                 f"{'empty' if not subset else f'unknown modality {unknown}'} "
+                                 f"(modalities: {list(POLICY_MODALITIES)})")
+            if all(m in self.policy.modalities for m in subset):
+                self.explore_subsets.append(subset)
+            else:  # one scale's subsets serve every row, sensor ablations included
+                log.info("validation.explore_subsets: skipping %s, which this policy (%s) does not have",
+                         subset, self.policy.modalities)
+        self.val_metrics = make_metrics("val/", self.explore_subsets)
         self._nonfinite = 0
         self._skipped_step = False
         self._clip_warned = False
@@ -236,10 +256,11 @@ class MammothModule(L.LightningModule):
         gen = torch.Generator().manual_seed(batch_idx)
         valid = batch["action_valid"]
         explore = self.validate_explore and bool(valid.any())
-        # one encoding of the frames for both passes: only the goal token differs
-        fused = p.conditions(batch, keep, [goal_keep, torch.zeros_like(goal_keep)] if explore else [goal_keep])
+        # one encoding of the frames for every pass: the goal token and the kept sensors differ
+        frame_tokens = p.encode_all_frames(batch, keep)
+        fused = p.fuse(batch, frame_tokens, keep, goal_keep)
         scale = self._action_scale(batch)
-        pred = p.predict_from_context(fused[0], self.num_samples, generator=gen, action_scale=scale)
+        pred = p.predict_from_context(fused, self.num_samples, generator=gen, action_scale=scale)
         b = valid.shape[0]
         if valid.any():
             target = batch["waypoints"][valid]
@@ -259,21 +280,33 @@ class MammothModule(L.LightningModule):
         if goal_keep.any():
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
         if explore:
-            self._validate_exploration(p.predict_from_context(fused[1], self.num_samples, generator=gen,
-                                                              action_scale=scale), batch, valid)
+            no_goal = torch.zeros_like(goal_keep)
+            for subset in [None, *self.explore_subsets]:
+                sub_keep = keep if subset is None else keep & torch.tensor(
+                    [m in subset for m in p.modalities], device=keep.device).view(1, -1, 1)
+                explored = p.predict_from_context(p.fuse(batch, frame_tokens, sub_keep, no_goal), self.num_samples,
+                                                  generator=torch.Generator().manual_seed(batch_idx),
+                                                  action_scale=scale)
+                self._validate_exploration(explored, batch, valid, "" if subset is None else f"_{subset_name(subset)}")
         if pred.expert_counts is not None:
             counts = pred.expert_counts.sum(0)  # [routers, experts]
             self._val_counts = counts if self._val_counts is None else self._val_counts + counts
 
-    def _validate_exploration(self, pred: Prediction, batch: Mapping[str, torch.Tensor], valid: torch.Tensor) -> None:
-        """Metrics of the goal-masked pass: in exploration the sensors alone must explain a turn (the goal pass
-        can read it off the goal image), so this is where a context blind to obstacles shows."""
+    def _validate_exploration(self, pred: Prediction, batch: Mapping[str, torch.Tensor], valid: torch.Tensor,
+                              suffix: str = "") -> None:
+        """Metrics of a goal-masked pass: in exploration the sensors alone must explain a turn (the goal pass
+        can read it off the goal image), so this is where a context blind to obstacles shows. ``suffix`` names
+        the modality subset the pass kept ("" = every available sensor)."""
         chosen, target = pred.chosen[valid], batch["waypoints"][valid]
-        self.val_metrics["explore_ade"].update(trajectory_errors(chosen, target)[0])
+        if not suffix:
+            self.val_metrics["explore_ade"].update(trajectory_errors(chosen, target)[0])
         agree = turn_agreement(chosen, target, self.turn_threshold_m)
         if agree.numel():
-            self.val_metrics["explore_turn_agreement"].update(agree)
-        self.val_metrics["explore_lateral_r"].update(chosen[:, -1, 1].float(), target[:, -1, 1].float())
+            self.val_metrics[f"explore_turn_agreement{suffix}"].update(agree)
+        lateral = target[:, -1, 1].float()
+        self.val_metrics[f"explore_lateral_r{suffix}"].update(chosen[:, -1, 1].float(), lateral)
+        mean_lateral = pred.trajectories[valid][:, :, -1, 1].float().mean(1)
+        self.val_metrics[f"explore_mean_lateral_r{suffix}"].update(mean_lateral, lateral)
 
     def on_validation_epoch_end(self) -> None:
         values = {}

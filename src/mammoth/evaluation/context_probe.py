@@ -1,0 +1,155 @@
+"""Where is the turn lost? A linear probe of the fused context beside what the heads make of it.
+
+``mammoth-probe RUN_DIR`` loads a run's checkpoint and data config, encodes goal-masked contexts (every
+available sensor, as exploration drives) of training and held-out samples, and reports for the label's turn
+(the last waypoint's lateral offset):
+
+* ``ridge``: a ridge readout fitted on the *training* contexts (standardised with their statistics), scored
+  on the held-out worlds: how much of the turn the context carries, linearly, where nothing was memorised;
+* ``chosen`` / ``mean``: the correlation of the diffusion head's chosen sample and of its samples' mean;
+* ``plan``: the training-only plan head's, where the run has one.
+
+A context that carries the turn (ridge r well above 0) while the heads' r stays near 0 says the heads do not
+read it; a ridge r near 0 says the encoders or the fusion never got it. The untrained policy of the same
+architecture (``--untrained``) is the floor of the ridge figure: random features fitted on a few hundred
+samples overfit the training worlds and score about 0 on held-out ones. Writes ``RUN_DIR/context_probe.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from mammoth.training.callbacks import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+
+def pearson(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Pearson correlation of two 1-D tensors (0 when either is constant)."""
+    a, b = a.double() - a.double().mean(), b.double() - b.double().mean()
+    denom = float(a.norm() * b.norm())
+    return float((a * b).sum()) / denom if denom > 0 else 0.0
+
+
+def ridge_probe(x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tensor, y_val: torch.Tensor,
+                lam: float) -> dict[str, float]:
+    """Ridge regression of ``y`` on ``x`` (features standardised with the training statistics, plus a bias),
+    fitted on the training rows: its correlation with the labels on the training and the held-out rows."""
+    if lam <= 0:
+        raise ValueError(f"ridge penalty {lam} must be > 0")
+    mu, sd = x_train.mean(0), x_train.std(0).clamp_min(1e-6)
+
+    def design(x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([(x.double() - mu.double()) / sd.double(), torch.ones(x.shape[0], 1, dtype=torch.double)], 1)
+
+    a = design(x_train)
+    w = torch.linalg.solve(a.T @ a + lam * torch.eye(a.shape[1], dtype=torch.double), a.T @ y_train.double())
+    return {"train_r": pearson(a @ w, y_train), "val_r": pearson(design(x_val) @ w, y_val)}
+
+
+@torch.no_grad()
+def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed: int = 0,
+            desc: str = "probe") -> dict[str, torch.Tensor]:
+    """Goal-masked contexts ``ctx [N, D]`` and the lateral end of the label and of each head's output
+    (``label``, ``chosen``, ``mean``, ``plan`` where the module has a plan head) for samples with a valid action."""
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("ctx", "label", "chosen", "mean", "plan")}
+    total = len(loader) if max_batches is None else min(len(loader), max_batches)
+    for i, batch in enumerate(tqdm(loader, total=total, desc=desc, leave=False)):
+        if i >= total:
+            break
+        valid = batch["action_valid"]
+        if not bool(valid.any()):
+            continue
+        fused = policy.condition(batch, policy.availability(batch), torch.zeros_like(batch["goal_available"]))
+        scale = module._action_scale(batch)
+        pred = policy.predict_from_context(fused, module.num_samples, generator=torch.Generator().manual_seed(seed + i),
+                                           action_scale=scale)
+        rows["ctx"].append(fused.context[valid].float())
+        rows["label"].append(batch["waypoints"][valid][:, -1, 1].float())
+        rows["chosen"].append(pred.chosen[valid][:, -1, 1].float())
+        rows["mean"].append(pred.trajectories[valid][:, :, -1, 1].float().mean(1))
+        if module.plan_head is not None:
+            z = module.plan_head(fused.context).view(valid.shape[0], policy.horizon, policy.codec.dim)
+            rows["plan"].append(policy.codec.decode(z, scale)[0][valid][:, -1, 1].float())
+    if not rows["ctx"]:
+        raise ValueError(f"{desc}: no sample with a valid action in {total} batches")
+    return {k: torch.cat(v) for k, v in rows.items() if v}
+
+
+def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,
+              lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
+              turn_threshold_m: float = 0.3) -> dict[str, Any]:
+    """Probe one training run (its ``.hydra/config.yaml`` and checkpoint, default ``checkpoints/last.ckpt``)."""
+    from mammoth.training.module import MammothModule
+
+    run = Path(run_dir)
+    config = run / ".hydra" / "config.yaml"
+    if not config.is_file():
+        raise FileNotFoundError(f"{config} not found: {run} is not a train.py run directory")
+    if weights not in ("ema", "live"):
+        raise ValueError(f"weights={weights!r}: expected 'ema' or 'live'")
+    cfg = OmegaConf.load(config)
+    ckpt = Path(checkpoint) if checkpoint else run / "checkpoints" / "last.ckpt"
+    if untrained:
+        torch.manual_seed(int(cfg.get("seed", 0)))
+        module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
+    else:
+        if not ckpt.is_file():
+            raise FileNotFoundError(f"checkpoint {ckpt} does not exist")
+        module = MammothModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    module.eval()
+    policy = (module.eval_policy if weights == "ema" else module.policy).eval()
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    train = collect(module, policy, datamodule.train_dataloader(), train_batches, desc="probe train")
+    val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val")
+    turning = val["label"].abs() > turn_threshold_m
+    heads = {}
+    for name in ("chosen", "mean", "plan"):
+        if name in val:
+            side = torch.sign(val[name][turning]) == torch.sign(val["label"][turning])
+            heads[name] = {"val_r": pearson(val[name], val["label"]), "train_r": pearson(train[name], train["label"]),
+                           "val_turn_agreement": float(side.float().mean()) if bool(turning.any()) else None,
+                           "val_std_m": float(val[name].std())}
+    return {
+        "run": str(run), "checkpoint": None if untrained else str(ckpt), "weights": "untrained" if untrained else weights,
+        "samples": {"train": int(train["label"].numel()), "val": int(val["label"].numel()),
+                    "val_turning": int(turning.sum())},
+        "label_std_m": {"train": float(train["label"].std()), "val": float(val["label"].std())},
+        "ridge": {f"{lam:g}": ridge_probe(train["ctx"], train["label"], val["ctx"], val["label"], lam) for lam in lambdas},
+        "heads": heads,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``mammoth-probe``."""
+    parser = argparse.ArgumentParser(prog="mammoth-probe", description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dir", help="a train.py run directory (holds .hydra/config.yaml and checkpoints/)")
+    parser.add_argument("--checkpoint", default=None, help="default: RUN_DIR/checkpoints/last.ckpt")
+    parser.add_argument("--train-batches", type=int, default=100, help="training batches whose contexts fit the ridge")
+    parser.add_argument("--weights", choices=("ema", "live"), default="ema")
+    parser.add_argument("--untrained", action="store_true", help="the same architecture at its initialisation")
+    parser.add_argument("--out", default=None, help="default: RUN_DIR/context_probe[_untrained].json")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    result = probe_run(args.run_dir, args.checkpoint, args.train_batches, weights=args.weights, untrained=args.untrained)
+    out = Path(args.out) if args.out else Path(args.run_dir) / f"context_probe{'_untrained' if args.untrained else ''}.json"
+    atomic_write_text(out, json.dumps(result, indent=2))
+    ridge = ", ".join(f"lambda {k}: {v['val_r']:.3f}" for k, v in result["ridge"].items())
+    heads = ", ".join(f"{k} {v['val_r']:.3f}" for k, v in result["heads"].items())
+    print(f"held-out turn r ({result['samples']['val']} samples, {result['samples']['val_turning']} turning): "
+          f"ridge on the training contexts {ridge}; heads {heads}\nwritten to {out}")
+
+
+if __name__ == "__main__":
+    main()
