@@ -29,6 +29,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from mammoth.training.callbacks import atomic_write_text
+from mammoth.training.metrics import side_agreement
 
 log = logging.getLogger(__name__)
 
@@ -117,9 +118,9 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
     heads = {}
     for name in ("chosen", "mean", "plan"):
         if name in val:
-            side = torch.sign(val[name][turning]) == torch.sign(val["label"][turning])
+            side = side_agreement(val[name], val["label"], turn_threshold_m)
             heads[name] = {"val_r": pearson(val[name], val["label"]), "train_r": pearson(train[name], train["label"]),
-                           "val_turn_agreement": float(side.float().mean()) if bool(turning.any()) else None,
+                           "val_turn_agreement": float(side.mean()) if side.numel() else None,
                            "val_std_m": float(val[name].std())}
     return {
         "run": str(run), "checkpoint": None if untrained else str(ckpt), "weights": "untrained" if untrained else weights,

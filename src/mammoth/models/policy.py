@@ -203,10 +203,6 @@ class MammothPolicy(nn.Module):
             return torch.zeros_like(goal_keep)
         return goal_keep & batch["goal_available"]
 
-    def tokens(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor, goal_keep: torch.Tensor):
-        """Encode a batch and build ``(tokens [B, S, D], valid [B, S])`` for the final keep masks."""
-        return self._with_goal(batch, self.encode_all_frames(batch, keep), keep, goal_keep)
-
     def encode_all_frames(self, batch: Mapping[str, torch.Tensor], keep: torch.Tensor) -> list[torch.Tensor]:
         """Frame tokens ``[B, K, D]`` of every modality for the keep mask ``[B, M, K]``."""
         return [self.encode_frames(m, batch, keep[:, i]) for i, m in enumerate(self.modalities)]

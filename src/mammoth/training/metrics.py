@@ -27,9 +27,13 @@ def turn_agreement(pred: torch.Tensor, target: torch.Tensor, threshold_m: float)
     turning sample, possibly none). 0.5 is chance: the figure asks whether the policy turns the way the expert
     did where the expert turned, which ADE and cosine similarity, dominated by the forward motion, hide.
     """
+    return side_agreement(pred[:, -1, 1], target[:, -1, 1], threshold_m)
+
+
+def side_agreement(lateral_pred: torch.Tensor, lateral_true: torch.Tensor, threshold_m: float) -> torch.Tensor:
+    """:func:`turn_agreement` on lateral offsets ``[B]`` of the last waypoint (one entry per turning label)."""
     if threshold_m < 0:
         raise ValueError(f"turn threshold {threshold_m} m must be >= 0")
-    lateral_true, lateral_pred = target[:, -1, 1], pred[:, -1, 1]
     turning = lateral_true.abs() > threshold_m
     return (torch.sign(lateral_pred[turning]) == torch.sign(lateral_true[turning])).float()
 

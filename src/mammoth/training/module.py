@@ -146,6 +146,9 @@ class MammothModule(L.LightningModule):
             else:  # one scale's subsets serve every row, sensor ablations included
                 log.info("validation.explore_subsets: skipping %s, which this policy (%s) does not have",
                          subset, self.policy.modalities)
+        # which modality rows of the keep mask [B, M, K] each subset's pass keeps (built once, not per batch)
+        self._subset_rows = [torch.tensor([m in subset for m in self.policy.modalities]).view(1, -1, 1)
+                             for subset in self.explore_subsets]
         self.val_metrics = make_metrics("val/", self.explore_subsets)
         self._nonfinite = 0
         self._skipped_step = False
@@ -281,13 +284,13 @@ class MammothModule(L.LightningModule):
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
         if explore:
             no_goal = torch.zeros_like(goal_keep)
-            for subset in [None, *self.explore_subsets]:
-                sub_keep = keep if subset is None else keep & torch.tensor(
-                    [m in subset for m in p.modalities], device=keep.device).view(1, -1, 1)
+            passes = [(keep, ""), *((keep & rows.to(keep.device), f"_{subset_name(subset)}")
+                                    for rows, subset in zip(self._subset_rows, self.explore_subsets))]
+            for sub_keep, suffix in passes:
                 explored = p.predict_from_context(p.fuse(batch, frame_tokens, sub_keep, no_goal), self.num_samples,
                                                   generator=torch.Generator().manual_seed(batch_idx),
                                                   action_scale=scale)
-                self._validate_exploration(explored, batch, valid, "" if subset is None else f"_{subset_name(subset)}")
+                self._validate_exploration(explored, batch, valid, suffix)
         if pred.expert_counts is not None:
             counts = pred.expert_counts.sum(0)  # [routers, experts]
             self._val_counts = counts if self._val_counts is None else self._val_counts + counts
