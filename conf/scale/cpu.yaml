@@ -25,6 +25,9 @@
 #           velocity and only the cameras kept); checkpoints/best-explore-* keeps the step whose goal-masked
 #           turns correlate best with the labels (tables drive last.ckpt). `mammoth-probe RUN_DIR` then says
 #           whether the fused context carries the turn that the heads fail to express.
+#   heads   callbacks.head_stage (off: enabled=false): after the schedule, the diffusion and distance heads
+#           train alone on the frozen EMA encoders' cached contexts (mammoth.training.head_stage), which
+#           last.ckpt then holds. It did not make the heads read a turn (REPRODUCE.md, "Head stage").
 data:
   batch_size: 16
   max_points: 6000
@@ -73,3 +76,20 @@ callbacks:
     mode: max
     save_top_k: 1
     save_last: false
+  head_stage:               # after the schedule: the heads alone on the frozen (EMA) encoders' cached contexts
+    _target_: mammoth.training.head_stage.HeadStage   # (mammoth.training.head_stage; also `mammoth-head-stage RUN_DIR`)
+    checkpoint_path: ${paths.output_dir}/checkpoints/last.ckpt
+    report_path: ${paths.output_dir}/head_stage.json
+    enabled: false          # measured 2026-12-18 (report/cpu/REPRODUCE.md, "Head stage"): 26 min on 2 cores, no
+                            # held-out turn gained (goal-masked r -0.03 -> -0.01); on for the next experiments
+    steps: 4000             # toy check (tests/framework/test_head_stage.py): 300 steps learn nothing, 1,000 learn the turn
+    batch_size: 64
+    lr: 3.0e-3
+    weight_decay: 0.01
+    warmup_fraction: 0.05
+    mask_draws: 4           # training masks per cached sample (the paper's modality / goal masking)
+    train_batches: null     # null: one pass over the training loader
+    standardise: true       # fold a per-dimension standardisation of the context into the fusion's last affine
+    num_samples: ${model.num_samples}
+    turn_threshold_m: ${validation.turn_threshold_m}
+    seed: ${seed}

@@ -13,3 +13,6 @@ trainer:
   max_time: "00:00:12:00"
   val_check_interval: 200
   limit_val_batches: 10
+callbacks:
+  head_stage:
+    steps: 1000             # if enabled: the recipe's 4,000 took 17 min on 2 cores, 1,000 take ~4

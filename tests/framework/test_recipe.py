@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from .helpers import REPO, compose_config
 
@@ -33,7 +34,7 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     env = dict(os.environ, MAMMOTH_ROOT=str(tmp_path), OMP_NUM_THREADS="1", MUJOCO_GL="egl")
     out = tmp_path / "run"
     args = ["scale=cpu", *TINY_DATA, "trainer.max_steps=3", "trainer.val_check_interval=3",
-            "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}"]
+            "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}", "callbacks.head_stage.enabled=true", "callbacks.head_stage.steps=5"]
     r = subprocess.run([sys.executable, str(REPO / "train.py"), *args], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -43,6 +44,19 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     assert "val/explore_lateral_r_lidar_velocity" in metrics  # and with only the recipe's sensor subsets
     assert list((out / "checkpoints").glob("best-explore-*.ckpt"))
     assert (out / "checkpoints" / "last.ckpt").is_file()
+    # the recipe's last stage trained the heads on the frozen encoders' contexts and rewrote last.ckpt with it
+    stage = json.loads((out / "head_stage.json").read_text())
+    assert stage["standardised"] and stage["train_contexts"] > 0 and "after" in stage
+    ckpt = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ckpt["head_stage"]["settings"]["steps"] == 5
+    # on a finished run the command refuses to run it twice, and with --force keeps the original checkpoint
+    stage_cmd = [sys.executable, "-m", "mammoth.training.head_stage", str(out), "--steps", "2", "--train-batches", "1"]
+    r = subprocess.run(stage_cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0 and "already went through the head stage" in r.stderr
+    r = subprocess.run([*stage_cmd, "--force"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "held-out goal-masked lateral r" in r.stdout
+    assert (out / "checkpoints" / "last-pre-head-stage.ckpt").is_file()
     # the context probe reads the run back: ridge readout of the turn and the heads' figures, as JSON
     r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.context_probe", str(out), "--train-batches", "2"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)

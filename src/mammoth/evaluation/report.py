@@ -316,8 +316,8 @@ def header_lines(scale: str, summaries: dict, runs_root: Path) -> list[str]:
 def bundle_results(summaries: dict, runs_root: Path, out_dir: Path) -> None:
     """Make the report folder self-contained (to commit or share it): copy every cell's ``summary.json`` and its
     first world's ``map.png``/``strip.png``/``run.mp4`` to ``cells/<table>/<experiment>/<condition>/``, and each training
-    run's ``config.yaml``, ``metrics.json``, ``tables_train.json`` and ``expert_load.json`` to ``runs/<run>/``
-    (never checkpoints). Cells' ``_dir`` then points into the bundle, so the index links stay inside it."""
+    run's ``config.yaml``, ``metrics.json``, ``tables_train.json``, ``expert_load.json`` and, where they exist,
+    ``head_stage.json`` and ``context_probe.json`` to ``runs/<run>/`` (never checkpoints). Cells' ``_dir`` then points into the bundle, so the index links stay inside it."""
     for (table, exp, cond), s in summaries.items():
         src = Path(s["_dir"])
         dst = out_dir / "cells" / table / exp / cond
@@ -330,7 +330,8 @@ def bundle_results(summaries: dict, runs_root: Path, out_dir: Path) -> None:
                     shutil.copy2(world / name, dst / world.name / name)
         s["_dir"] = str(dst)
     for run in sorted(p for p in Path(runs_root).glob("*") if p.is_dir()):
-        for name in ("config.yaml", "metrics.json", "tables_train.json", "expert_load.json"):
+        for name in ("config.yaml", "metrics.json", "tables_train.json", "expert_load.json", "head_stage.json",
+                     "context_probe.json"):
             if (run / name).is_file():
                 (out_dir / "runs" / run.name).mkdir(parents=True, exist_ok=True)
                 shutil.copy2(run / name, out_dir / "runs" / run.name / name)
