@@ -36,3 +36,25 @@ def test_pearson_and_bad_penalty():
     assert pearson(a, torch.ones(4)) == 0.0
     with pytest.raises(ValueError, match="must be > 0"):
         ridge_probe(torch.zeros(3, 2), torch.zeros(3), torch.zeros(3, 2), torch.zeros(3), lam=0.0)
+
+
+def test_collect_keeps_only_the_requested_sensors():
+    from mammoth.evaluation.context_probe import collect
+    from mammoth.training.module import MammothModule
+
+    from .helpers import compose_config, small_model_overrides, synthetic_batch
+
+    cfg = compose_config(small_model_overrides())
+    torch.manual_seed(0)
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, {"explore": True}).eval()
+    policy = module.eval_policy.eval()
+    batch = synthetic_batch(4)
+    sub = collect(module, policy, [batch], None, modalities=["lidar", "velocity"])
+    keep = policy.availability(batch) & torch.tensor([m in ("lidar", "velocity") for m in policy.modalities]).view(1, -1, 1)
+    with torch.no_grad():
+        direct = policy.condition(batch, keep, torch.zeros_like(batch["goal_available"])).context
+    valid = batch["action_valid"]
+    torch.testing.assert_close(sub["ctx"], direct[valid].float())
+    assert not torch.allclose(sub["ctx"], collect(module, policy, [batch], None)["ctx"])
+    with pytest.raises(ValueError, match="probe modalities"):
+        collect(module, policy, [batch], None, modalities=["sonar"])

@@ -59,9 +59,16 @@ def ridge_probe(x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tenso
 
 @torch.no_grad()
 def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed: int = 0,
-            desc: str = "probe") -> dict[str, torch.Tensor]:
+            desc: str = "probe", modalities: Sequence[str] | None = None) -> dict[str, torch.Tensor]:
     """Goal-masked contexts ``ctx [N, D]`` and the lateral end of the label and of each head's output
-    (``label``, ``chosen``, ``mean``, ``plan`` where the module has a plan head) for samples with a valid action."""
+    (``label``, ``chosen``, ``mean``, ``plan`` where the module has a plan head) for samples with a valid action.
+    ``modalities``: keep only these sensors (default: every available one, as exploration drives)."""
+    rows_kept = None
+    if modalities is not None:
+        unknown = [m for m in modalities if m not in policy.modalities]
+        if unknown or not modalities:
+            raise ValueError(f"probe modalities {list(modalities)}: this policy has {policy.modalities}")
+        rows_kept = torch.tensor([m in modalities for m in policy.modalities]).view(1, -1, 1)
     rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("ctx", "label", "chosen", "mean", "plan")}
     total = len(loader) if max_batches is None else min(len(loader), max_batches)
     for i, batch in enumerate(tqdm(loader, total=total, desc=desc, leave=False)):
@@ -70,7 +77,10 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
         valid = batch["action_valid"]
         if not bool(valid.any()):
             continue
-        fused = policy.condition(batch, policy.availability(batch), torch.zeros_like(batch["goal_available"]))
+        keep = policy.availability(batch)
+        if rows_kept is not None:
+            keep = keep & rows_kept.to(keep.device)
+        fused = policy.condition(batch, keep, torch.zeros_like(batch["goal_available"]))
         scale = module._action_scale(batch)
         pred = policy.predict_from_context(fused, module.num_samples, generator=torch.Generator().manual_seed(seed + i),
                                            action_scale=scale)
@@ -88,8 +98,9 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
 
 def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,
               lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
-              turn_threshold_m: float = 0.3) -> dict[str, Any]:
-    """Probe one training run (its ``.hydra/config.yaml`` and checkpoint, default ``checkpoints/last.ckpt``)."""
+              turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None) -> dict[str, Any]:
+    """Probe one training run (its ``.hydra/config.yaml`` and checkpoint, default ``checkpoints/last.ckpt``);
+    ``modalities`` keeps only those sensors in every context (default: all available)."""
     from mammoth.training.module import MammothModule
 
     run = Path(run_dir)
@@ -112,8 +123,9 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()
     datamodule.setup("fit")
-    train = collect(module, policy, datamodule.train_dataloader(), train_batches, desc="probe train")
-    val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val")
+    train = collect(module, policy, datamodule.train_dataloader(), train_batches, desc="probe train",
+                    modalities=modalities)
+    val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val", modalities=modalities)
     turning = val["label"].abs() > turn_threshold_m
     heads = {}
     for name in ("chosen", "mean", "plan"):
@@ -124,6 +136,7 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
                            "val_std_m": float(val[name].std())}
     return {
         "run": str(run), "checkpoint": None if untrained else str(ckpt), "weights": "untrained" if untrained else weights,
+        "modalities": list(modalities) if modalities is not None else "all available",
         "samples": {"train": int(train["label"].numel()), "val": int(val["label"].numel()),
                     "val_turning": int(turning.sum())},
         "label_std_m": {"train": float(train["label"].std()), "val": float(val["label"].std())},
@@ -140,11 +153,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--train-batches", type=int, default=100, help="training batches whose contexts fit the ridge")
     parser.add_argument("--weights", choices=("ema", "live"), default="ema")
     parser.add_argument("--untrained", action="store_true", help="the same architecture at its initialisation")
-    parser.add_argument("--out", default=None, help="default: RUN_DIR/context_probe[_untrained].json")
+    parser.add_argument("--modalities", default=None,
+                        help="comma-separated sensors to keep, e.g. lidar,velocity (default: every available one)")
+    parser.add_argument("--out", default=None, help="default: RUN_DIR/context_probe[_untrained][_<sensors>].json")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    result = probe_run(args.run_dir, args.checkpoint, args.train_batches, weights=args.weights, untrained=args.untrained)
-    out = Path(args.out) if args.out else Path(args.run_dir) / f"context_probe{'_untrained' if args.untrained else ''}.json"
+    modalities = [m.strip() for m in args.modalities.split(",") if m.strip()] if args.modalities else None
+    result = probe_run(args.run_dir, args.checkpoint, args.train_batches, weights=args.weights, untrained=args.untrained,
+                       modalities=modalities)
+    name = "context_probe" + ("_untrained" if args.untrained else "") + ("_" + "_".join(modalities) if modalities else "")
+    out = Path(args.out) if args.out else Path(args.run_dir) / f"{name}.json"
     atomic_write_text(out, json.dumps(result, indent=2))
     ridge = ", ".join(f"lambda {k}: {v['val_r']:.3f}" for k, v in result["ridge"].items())
     heads = ", ".join(f"{k} {v['val_r']:.3f}" for k, v in result["heads"].items())
