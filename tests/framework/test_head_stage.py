@@ -9,13 +9,12 @@ from mammoth.models.nomad import NoMaDFusion
 from mammoth.training.head_stage import (
     ContextCache,
     HeadStageSettings,
-    cosine_lr,
     evaluate_heads,
     fold_standardisation,
     run_head_stage,
     train_heads,
 )
-from mammoth.training.module import MammothModule
+from mammoth.training.module import MammothModule, warmup_cosine
 
 from .helpers import compose_config, small_model_overrides, synthetic_batch
 
@@ -58,10 +57,11 @@ def test_a_fusion_without_a_last_affine_is_left_alone():
     assert all(torch.equal(v, policy.state_dict()[k]) for k, v in state.items())
 
 
-def test_cosine_lr_warms_up_then_decays_to_zero():
-    assert cosine_lr(0, 100, 10) == pytest.approx(0.1) and cosine_lr(9, 100, 10) == pytest.approx(1.0)
-    assert cosine_lr(10, 100, 10) == pytest.approx(1.0) and cosine_lr(100, 100, 10) == pytest.approx(0.0)
-    assert cosine_lr(55, 100, 10) == pytest.approx(0.5)
+def test_the_shared_schedule_warms_up_then_decays_to_its_floor():
+    assert warmup_cosine(0, 100, 10) == pytest.approx(0.1) and warmup_cosine(9, 100, 10) == pytest.approx(1.0)
+    assert warmup_cosine(10, 100, 10) == pytest.approx(1.0) and warmup_cosine(100, 100, 10) == pytest.approx(0.0)
+    assert warmup_cosine(55, 100, 10) == pytest.approx(0.5)
+    assert warmup_cosine(100, 100, 10, floor=0.1) == pytest.approx(0.1)
 
 
 def _turn_cache(policy, n: int, seed: int) -> ContextCache:

@@ -68,7 +68,7 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
         unknown = [m for m in modalities if m not in policy.modalities]
         if unknown or not modalities:
             raise ValueError(f"probe modalities {list(modalities)}: this policy has {policy.modalities}")
-        rows_kept = torch.tensor([m in modalities for m in policy.modalities]).view(1, -1, 1)
+        rows_kept = policy.subset_rows(list(modalities))
     rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("ctx", "label", "chosen", "mean", "plan")}
     total = len(loader) if max_batches is None else min(len(loader), max_batches)
     for i, batch in enumerate(tqdm(loader, total=total, desc=desc, leave=False)):

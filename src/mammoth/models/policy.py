@@ -115,6 +115,10 @@ class MammothPolicy(nn.Module):
     def num_tokens(self) -> int:
         return len(self.modalities) * self.context + 1 + int(self.has_readout)
 
+    def subset_rows(self, subset: list[str] | tuple[str, ...]) -> torch.Tensor:
+        """``[1, M, 1]`` bool: which modality rows of a keep mask ``[B, M, K]`` belong to ``subset``."""
+        return torch.tensor([m in subset for m in self.modalities]).view(1, -1, 1)
+
     def availability(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Data-side availability ``[B, M_policy, K]`` for this policy's modalities.
 

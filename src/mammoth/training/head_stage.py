@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import shutil
 import time
@@ -52,6 +51,8 @@ from mammoth.models.fusion.transformer import ConcatFusion, FusionOutput, Fusion
 from mammoth.models.policy import MammothPolicy
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.metrics import side_agreement
+from mammoth.training.module import MammothModule, goal_distance_loss, loss_weights, warmup_cosine
+from mammoth.training.resume import save_checkpoint_atomically
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +116,6 @@ def cache_contexts(module: Any, policy: MammothPolicy, loader: Iterable[Mapping[
     ``goal_masked_only``: one draw per sample with every available sensor and the goal masked (the
     exploration setting of the held-out report); otherwise ``mask_draws`` draws of the module's training
     masks (:class:`~mammoth.models.masking.ModalityDropout`) per sample."""
-    from mammoth.training.module import loss_weights
-
     rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("context", "x0", "weight", "goal_keep", "distance",
                                                            "lateral", "scale")}
     total = len(loader) if max_batches is None else min(len(loader), max_batches)  # type: ignore[arg-type]
@@ -195,13 +194,6 @@ def _standardise(cache: ContextCache, mean: torch.Tensor, std: torch.Tensor) -> 
     cache.context = (cache.context - mean) / std
 
 
-def cosine_lr(step: int, total: int, warmup: int) -> float:
-    """Linear warm-up over ``warmup`` steps, then a cosine decay to 0 at ``total`` (a multiplier of the lr)."""
-    if step < warmup:
-        return (step + 1) / warmup
-    return 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
-
-
 def train_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadStageSettings, alpha: float, beta: float,
                 desc: str = "head stage: train") -> list[float]:
     """Train the diffusion and distance heads on cached contexts; returns the mean loss of each tenth of the
@@ -212,7 +204,7 @@ def train_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadStageS
         p.requires_grad_(True)
     opt = torch.optim.AdamW(params, lr=settings.lr, weight_decay=settings.weight_decay)
     warmup = int(settings.warmup_fraction * settings.steps)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: cosine_lr(s, settings.steps, warmup))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, settings.steps, warmup))
     gen = torch.Generator().manual_seed(settings.seed)
     n, dev = len(cache), policy._ref().device
     chunk = max(1, settings.steps // 10)
@@ -224,9 +216,8 @@ def train_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadStageS
             idx = torch.randint(0, n, (settings.batch_size,), generator=gen)
             cond = cache.context[idx].to(dev)
             l_diff = policy.head.loss(cond, cache.x0[idx].to(dev), cache.weight[idx].to(dev))
-            w = cache.goal_keep[idx].to(dev).float()
-            dist = policy.distance_head(cond).squeeze(-1)
-            l_dist = (((dist - cache.distance[idx].to(dev)) ** 2) * w).sum() / w.sum().clamp_min(1.0)
+            l_dist = goal_distance_loss(policy.distance_head(cond).squeeze(-1), cache.distance[idx].to(dev),
+                                        cache.goal_keep[idx].to(dev))
             loss = (1 - alpha) * beta * l_diff + alpha * l_dist
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -353,11 +344,8 @@ class HeadStage(L.Callback):
                     for k, v in self.report.get(when, {}).items()
                     if isinstance(v, float)}
             trainer.logger.log_metrics(flat, step=trainer.global_step)
-        tmp = self.checkpoint_path.with_name(f".{self.checkpoint_path.name}.tmp")
-        self.checkpoint_path.parent.mkdir(parents=True, exist_ok=True)
-        trainer.save_checkpoint(tmp)
+        save_checkpoint_atomically(trainer, self.checkpoint_path)
         if trainer.is_global_zero:
-            os.replace(tmp, self.checkpoint_path)
             atomic_write_text(self.report_path, json.dumps(self.report, indent=1))
 
     def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict) -> None:
@@ -377,8 +365,6 @@ def stage_run(run_dir: str | Path, checkpoint: str | Path | None = None, force: 
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from mammoth.training.module import MammothModule
-
     run = Path(run_dir)
     config = run / ".hydra" / "config.yaml"
     if not config.is_file():
@@ -395,7 +381,8 @@ def stage_run(run_dir: str | Path, checkpoint: str | Path | None = None, force: 
     known = set(HeadStageSettings.__dataclass_fields__)
     from_run = {k: node[k] for k in known if k in node}  # key by key: the callback's paths need Hydra's runtime
     settings = HeadStageSettings(**{**from_run, **overrides})
-    module = MammothModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    module = MammothModule(**raw["hyper_parameters"])  # from the dict already read: one load of the file
+    module.load_state_dict(raw["state_dict"])
     module.eval()
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()

@@ -67,6 +67,21 @@ def scale_gradient(x: torch.Tensor, factor: float) -> torch.Tensor:
     return detached if factor == 0.0 else detached + factor * (x - detached)
 
 
+def goal_distance_loss(pred: torch.Tensor, target: torch.Tensor, goal_keep: torch.Tensor) -> torch.Tensor:
+    """Squared temporal-distance error averaged over the goal-conditioned samples only (see module docstring)."""
+    w = goal_keep.to(pred.dtype)
+    return (((pred - target) ** 2) * w).sum() / w.sum().clamp_min(1.0)
+
+
+def warmup_cosine(step: int, total: int, warmup: int, floor: float = 0.0) -> float:
+    """Learning-rate multiplier: linear warm-up over ``warmup`` steps, then a cosine decay from 1 to ``floor``
+    at ``total``."""
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
 def plan_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | None:
     """Training-only regression of the normalised action ``[T, C]`` from the fused context, weighted by
     ``loss.lambda_plan`` (None when 0 or absent: the paper's loss).
@@ -147,8 +162,7 @@ class MammothModule(L.LightningModule):
                 log.info("validation.explore_subsets: skipping %s, which this policy (%s) does not have",
                          subset, self.policy.modalities)
         # which modality rows of the keep mask [B, M, K] each subset's pass keeps (built once, not per batch)
-        self._subset_rows = [torch.tensor([m in subset for m in self.policy.modalities]).view(1, -1, 1)
-                             for subset in self.explore_subsets]
+        self._subset_rows = [self.policy.subset_rows(subset) for subset in self.explore_subsets]
         self.val_metrics = make_metrics("val/", self.explore_subsets)
         self._nonfinite = 0
         self._skipped_step = False
@@ -175,9 +189,7 @@ class MammothModule(L.LightningModule):
         # loss.diffusion_context_grad < 1 lets less of the denoising loss's gradient reach the encoders
         # (the paper's loss: 1); the head itself trains on the full loss either way
         l_diff = p.head.loss(scale_gradient(fused.context, self._diffusion_context_grad), x0, weights)
-        dist_pred = p.distance_head(fused.context).squeeze(-1)
-        w = goal_keep.to(dist_pred.dtype)
-        l_dist = (((dist_pred - batch["distance"]) ** 2) * w).sum() / w.sum().clamp_min(1.0)
+        l_dist = goal_distance_loss(p.distance_head(fused.context).squeeze(-1), batch["distance"], goal_keep)
         cfg = self.hparams.loss
         l_moe = float(cfg["lambda_aux"]) * fused.aux_loss
         alpha, beta = float(cfg["alpha"]), float(cfg["beta"])
@@ -345,13 +357,7 @@ class MammothModule(L.LightningModule):
         warmup = int(float(cfg["warmup_fraction"]) * total)
         floor = float(cfg["min_lr_ratio"])
 
-        def lr_lambda(step: int) -> float:
-            if step < warmup:
-                return (step + 1) / warmup
-            progress = min(1.0, (step - warmup) / max(1, total - warmup))
-            return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
-
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: warmup_cosine(step, total, warmup, floor))
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     def _total_steps(self) -> int:

@@ -113,6 +113,16 @@ class ResumeState(L.Callback):
             self._rng_to_restore = None
 
 
+def save_checkpoint_atomically(trainer: L.Trainer, path: Path) -> None:
+    """``trainer.save_checkpoint`` to a temporary name, then renamed over ``path`` (by rank 0), so a kill
+    during the write leaves the previous file intact."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    trainer.save_checkpoint(tmp)
+    if trainer.is_global_zero:
+        os.replace(tmp, path)
+
+
 class AtomicLastCheckpoint(L.Callback):
     """Keeps ``dirpath/last.ckpt`` current: every ``every_n_train_steps``, at each epoch end and on SIGTERM."""
 
@@ -123,11 +133,7 @@ class AtomicLastCheckpoint(L.Callback):
     def save(self, trainer: L.Trainer) -> None:
         if trainer.sanity_checking or trainer.fast_dev_run:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        trainer.save_checkpoint(tmp)
-        if trainer.is_global_zero:
-            os.replace(tmp, self.path)
+        save_checkpoint_atomically(trainer, self.path)
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx: int) -> None:
         if trainer.received_sigterm:
