@@ -5,6 +5,8 @@ depth: 4
 heads: 4
 hidden: 1024                # expert hidden width (4x the token size, as a transformer FFN)
 dropout: 0.1
+pooling: mean               # context: mean of the valid fused tokens (NoMaD's, kept by the paper) or readout (the
+                            # never-masked readout token's state, which attention can weigh by sensor)
 num_experts: 16
 top_k: 4
 noisy_gating: true          # Shazeer's noisy top-k, training only

@@ -5,3 +5,5 @@ depth: 4
 heads: 4
 hidden: 1024
 dropout: 0.1
+pooling: mean               # context: mean of the valid fused tokens (NoMaD's, kept by the paper) or readout (the
+                            # never-masked readout token's state, which attention can weigh by sensor)

@@ -9,7 +9,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from mammoth.models.actions import ActionCodec
-from mammoth.models.fusion.transformer import ConcatFusion, FusionTransformer
+from mammoth.models.fusion.transformer import POOLING_TYPES, ConcatFusion, FusionTransformer
 from mammoth.models.nomad import NoMaDFusion
 from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy
 
@@ -47,6 +47,8 @@ def validate_model_config(cfg: Mapping[str, Any]) -> None:
             raise ConfigError(f"model.fusion.gating={f['gating']!r}; allowed ['laplace', 'softmax']")
         if not 1 <= int(f["top_k"]) <= int(f["num_experts"]):
             raise ConfigError(f"model.fusion.top_k={f['top_k']} must be in [1, model.fusion.num_experts={f['num_experts']}]")
+    if f["type"] in ("moe", "transformer") and f.get("pooling", "mean") not in POOLING_TYPES:
+        raise ConfigError(f"model.fusion.pooling={f['pooling']!r}; allowed {list(POOLING_TYPES)}")
     if f["type"] != "concat" and cfg["embed_dim"] % f["heads"]:
         raise ConfigError(f"model.embed_dim={cfg['embed_dim']} must be divisible by model.fusion.heads={f['heads']}")
     if cfg["ranking"] not in ("cost", "first"):
@@ -103,7 +105,7 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
         moe = {key: f[key] for key in MOE_KEYS if key in f} if f["type"] == "moe" else {}
         fusion = FusionTransformer(
             dim, int(f["depth"]), int(f["heads"]), "moe" if f["type"] == "moe" else "dense",
-            int(f["hidden"]), float(f["dropout"]), num_routers, **moe,
+            int(f["hidden"]), float(f["dropout"]), num_routers, pooling=str(f.get("pooling", "mean")), **moe,
         )
     codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from mammoth.models.fusion.moe import SparseMoE
-from mammoth.models.fusion.transformer import FusionTransformer, masked_mean
+from mammoth.models.fusion.transformer import FusionTransformer, pool_tokens
 from mammoth.models.heads.dense_sampler import DenseSampler
 from mammoth.models.policy import IMAGE_MODALITIES, MammothPolicy
 
@@ -102,7 +102,7 @@ class StaticFusion(nn.Module):
             y = torch.zeros_like(x)
             y[idx] = y_valid.to(y.dtype)
             x = x + y
-        return masked_mean(f.norm(x), valid)
+        return pool_tokens(f.norm(x), valid, f.pooling)
 
 
 class _Sampler(nn.Module):

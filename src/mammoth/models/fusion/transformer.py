@@ -25,6 +25,19 @@ def masked_mean(tokens: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     return (tokens * w).sum(1) / w.sum(1).clamp_min(1.0)
 
 
+#: How the fused tokens become the heads' context: ``mean`` over the valid tokens (NoMaD's pooling, which
+#: the paper keeps) or the state of the ``readout`` token (the last one, never masked), which attends over
+#: the others and so can weigh sensors by what they say instead of by how many tokens they have.
+POOLING_TYPES = ("mean", "readout")
+
+
+def pool_tokens(tokens: torch.Tensor, valid: torch.Tensor, pooling: str) -> torch.Tensor:
+    """``tokens [B, S, D]``, ``valid [B, S]`` -> context ``[B, D]`` by ``pooling`` (:data:`POOLING_TYPES`)."""
+    if pooling == "readout":
+        return tokens[:, -1]
+    return masked_mean(tokens, valid)
+
+
 class FusionLayer(nn.Module):
     """Pre-norm multi-head self-attention followed by a sparse-MoE or dense feed-forward block.
 
@@ -66,6 +79,9 @@ class FusionTransformer(nn.Module):
         ffn: ``"moe"`` for MAMMOTH or ``"dense"`` for the dense-transformer baseline (Modified-NoMaD).
         hidden: feed-forward / expert hidden width.
         num_routers: routers handed to each MoE layer (set by the policy from ``router``).
+        pooling: ``"mean"`` (paper, NoMaD) or ``"readout"``: the context is the last token's state, so the
+            token layout must end with the never-masked readout token (:class:`~mammoth.models.policy.MammothPolicy`
+            with ``readout=True``).
         moe_kwargs: ``num_experts``, ``top_k``, ``gating``, ``noisy_gating``, ``noise_eps``, ``router_init_std``.
     """
 
@@ -78,9 +94,13 @@ class FusionTransformer(nn.Module):
         hidden: int,
         dropout: float,
         num_routers: int,
+        pooling: str = "mean",
         **moe_kwargs,
     ) -> None:
         super().__init__()
+        if pooling not in POOLING_TYPES:
+            raise ValueError(f"model.fusion.pooling must be one of {list(POOLING_TYPES)}, got {pooling!r}")
+        self.pooling = pooling
         layers = []
         for _ in range(depth):
             if ffn == "moe":
@@ -102,7 +122,7 @@ class FusionTransformer(nn.Module):
             if stats is not None:
                 aux.append(stats.aux_loss)
                 counts.append(stats.counts)
-        context = masked_mean(self.norm(x), valid)
+        context = pool_tokens(self.norm(x), valid, self.pooling)
         aux_loss = torch.stack(aux).mean() if aux else tokens.new_zeros(())
         return FusionOutput(context, aux_loss, torch.stack(counts) if counts else None)
 
