@@ -7,7 +7,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mammoth.models.builder import build_policy
+from mammoth.models.builder import ConfigError, build_policy
+from mammoth.models.fusion.transformer import pool_tokens
 from mammoth.models.masking import ModalityDropout
 
 from .helpers import compose_config, small_model_overrides, synthetic_batch
@@ -74,10 +75,11 @@ def test_dropout_ignores_modalities_the_policy_lacks_and_rejects_bad_probabiliti
         ModalityDropout(MODS, [], 0.0, False, {"thermal": 1.5}, 0.5)
 
 
-@pytest.fixture(scope="module")
-def policy():
+@pytest.fixture(scope="module", params=["mean", "readout"])
+def policy(request):
+    """The small MAMMOTH policy with each context pooling (model.fusion.pooling)."""
     torch.manual_seed(0)
-    cfg = compose_config(small_model_overrides())
+    cfg = compose_config([*small_model_overrides(), f"model.fusion.pooling={request.param}"])
     return build_policy(cfg.model)
 
 
@@ -128,3 +130,34 @@ def test_everything_masked_still_gives_finite_output(policy):
     keep = torch.zeros(2, 4, 4, dtype=torch.bool)
     pred = policy.predict(batch, keep, torch.zeros(2, dtype=torch.bool), num_samples=3)
     assert torch.isfinite(pred.trajectories).all() and torch.isfinite(pred.distance).all()
+
+
+def test_pooling_reads_the_valid_mean_or_the_readout_token():
+    """mean: the average of the valid tokens only; readout: the last (readout) token's state, whatever the rest."""
+    g = torch.Generator().manual_seed(0)
+    tokens = torch.randn(2, 5, 3, generator=g)
+    valid = torch.tensor([[True, False, True, False, True], [False, False, False, False, True]])
+    mean = pool_tokens(tokens, valid, "mean")
+    assert torch.allclose(mean[0], tokens[0, [0, 2, 4]].mean(0)) and torch.allclose(mean[1], tokens[1, 4])
+    assert torch.equal(pool_tokens(tokens, valid, "readout"), tokens[:, -1])
+
+
+def test_readout_pooling_context_is_the_readout_tokens_fused_state():
+    """End to end through the policy: the readout-pooled context is the final LayerNorm of the last token,
+    and it differs from the mean-pooled context of the same weights."""
+    torch.manual_seed(0)
+    cfg = compose_config([*small_model_overrides(), "model.fusion.pooling=readout"])
+    p = build_policy(cfg.model).eval()
+    batch = synthetic_batch(2)
+    keep, goal_keep = torch.ones(2, 4, 4, dtype=torch.bool), torch.ones(2, dtype=torch.bool)
+    seen = {}
+    p.fusion.norm.register_forward_hook(lambda mod, inp, out: seen.update(normed=out))
+    context = p.condition(batch, keep, goal_keep).context
+    assert torch.equal(context, seen["normed"][:, -1])
+    assert (context - seen["normed"].mean(1)).abs().max() > 1e-3
+
+
+def test_unknown_pooling_is_refused_with_its_key():
+    cfg = compose_config([*small_model_overrides(), "model.fusion.pooling=max"])
+    with pytest.raises(ConfigError, match="model.fusion.pooling"):
+        build_policy(cfg.model)

@@ -10,7 +10,7 @@ from mammoth.navigation.export import TracedBackend, export_policy
 from mammoth.navigation.navigator import Navigator
 from mammoth.navigation.topomap import TopoMap, TopoPlanner
 
-from .conftest import feed
+from .conftest import feed, small_policy
 
 EXPORT_TOL = 1e-4  # frozen graphs may fold ops (different float rounding); metres
 
@@ -49,6 +49,19 @@ def test_export_handles_empty_scan_and_batched_fuse(policy, exported):
     ref = policy.fusion(t, v, policy.router_ids).context
     got = exported.fuse(tokens * keep[..., None], keep, goal * gk[:, None], gk)
     assert torch.allclose(got, ref, atol=1e-5)
+
+
+def test_readout_pooled_export_fuses_like_the_eager_policy(tmp_path):
+    """The traced fusion pools as the eager one does with model.fusion.pooling=readout too."""
+    policy = small_policy(["model.fusion.pooling=readout"])[0]
+    exported = TracedBackend.load(export_policy(policy, tmp_path, num_samples=8))
+    n, k, d = len(policy.modalities), policy.context, policy.embed_dim
+    g = torch.Generator().manual_seed(1)
+    tokens, keep = torch.randn(2, n, k, d, generator=g), torch.rand(2, n, k, generator=g) > 0.4
+    goal, gk = torch.randn(2, d, generator=g), torch.tensor([True, False])
+    t, v = policy.assemble([tokens[:, i] * keep[:, i, :, None] for i in range(n)], goal * gk[:, None], keep, gk)
+    ref = policy.fusion(t, v, policy.router_ids).context
+    assert torch.allclose(exported.fuse(tokens * keep[..., None], keep, goal * gk[:, None], gk), ref, atol=1e-5)
 
 
 def test_mixed_bf16_export_stays_close_to_fp32(policy, exported, nav_cfg, tmp_path):
