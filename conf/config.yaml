@@ -57,6 +57,16 @@ loss:
   lambda_plan: 0.0           # training-only plan regression from the fused context (0 = the paper's loss;
                              # the cpu recipe sets it: see mammoth.training.module.plan_head)
   plan_hidden: 256
+  lambda_geometry: 0.0       # training-only regression of each LiDAR token's scan geometry (0 = the paper's loss;
+                             # see mammoth.training.module.geometry_head)
+  geometry_target:           # the scan features it regresses (mammoth.evaluation.scan_geometry.GeometrySettings)
+    sectors: 24              # azimuth sectors over the field of view
+    fov_deg: 180.0
+    max_range_m: 12.0        # nearest-obstacle range per sector, capped here (also its unit scale)
+    obstacle_height_m: 0.15  # above the local ground: lower points are terrain
+    ground_radius_m: 4.0     # the local ground is a low percentile of the points this close
+    ground_percentile: 20.0
+  geometry_count_scale: 8.0  # unit scale of the log point counts (log1p of a 3,000-point scan)
   diffusion_context_grad: 1.0  # share of the denoising loss's gradient that reaches the encoders (1 = the paper's
                                # loss, 0 = the head trains on a detached context; see the cpu recipe)
 

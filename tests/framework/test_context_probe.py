@@ -4,7 +4,13 @@ share, even in a low-variance direction, and finds nothing in noise."""
 import pytest
 import torch
 
-from mammoth.evaluation.context_probe import pearson, ridge_probe
+from mammoth.evaluation.context_probe import MLPSettings, mlp_probe, pearson, ridge_probe
+from mammoth.evaluation.scan_geometry import (
+    GeometrySettings,
+    batch_geometry,
+    current_scan_columns,
+    scan_features,
+)
 
 
 def _contexts(n: int, signal: bool, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -58,3 +64,61 @@ def test_collect_keeps_only_the_requested_sensors():
     assert not torch.allclose(sub["ctx"], collect(module, policy, [batch], None)["ctx"])
     with pytest.raises(ValueError, match="probe modalities"):
         collect(module, policy, [batch], None, modalities=["sonar"])
+    # the scan-geometry reference comes with every valid sample: the whole window, speed last
+    settings = GeometrySettings()
+    assert sub["geo"].shape == (int(valid.sum()), policy.context * settings.per_frame + 1)
+    torch.testing.assert_close(sub["geo"], batch_geometry(batch, policy.context, settings)[valid])
+
+
+def test_mlp_readout_finds_a_turn_that_ridge_cannot():
+    """The label is a product of two features: linearly invisible, plain to one hidden layer."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1200, 8, generator=g)
+    y = x[:, 0] * x[:, 1] + 0.1 * torch.randn(1200, generator=g)
+    xt, yt, xv, yv = x[:900], y[:900], x[900:], y[900:]
+    assert abs(ridge_probe(xt, yt, xv, yv, lam=1.0)["val_r"]) < 0.2
+    assert mlp_probe(xt, yt, xv, yv, MLPSettings(epochs=60))["val_r"] > 0.6
+    # and noise stays noise on the held-out rows
+    assert abs(mlp_probe(xt, torch.randn(900, generator=g), xv, yv)["val_r"]) < 0.2
+
+
+def _scan(obstacles: list[tuple[float, float]]) -> torch.Tensor:
+    """A flat ground at z = -0.7 m around the sensor plus 30 points of a 1 m tall trunk at each (x, y)."""
+    g = torch.Generator().manual_seed(0)
+    ground = torch.cat([torch.rand(400, 2, generator=g) * torch.tensor([12.0, 16.0]) - torch.tensor([0.0, 8.0]),
+                        torch.full((400, 1), -0.7), torch.zeros(400, 1)], 1)
+    parts = [ground]
+    for x, y in obstacles:
+        z = torch.linspace(-0.6, 0.3, 30).unsqueeze(1)
+        parts.append(torch.cat([torch.full((30, 1), x), torch.full((30, 1), y), z, torch.zeros(30, 1)], 1))
+    return torch.cat(parts)
+
+
+def test_scan_features_see_the_nearest_obstacle_in_its_sector_and_nothing_in_the_ground():
+    s = GeometrySettings(sectors=6, fov_deg=180.0, max_range_m=12.0)
+    empty = scan_features(_scan([]), s)
+    assert torch.equal(empty[:6], torch.full((6,), 12.0)) and torch.equal(empty[6:], torch.zeros(6))
+    f = scan_features(_scan([(3.0, 1.0), (6.0, 2.0), (2.0, -4.0)]), s)
+    # sectors of 30 degrees from -90: (3, 1) and (6, 2) at +18 deg share sector 3, (2, -4) at -63 deg is in sector 0
+    assert f[3] == pytest.approx(10 ** 0.5, abs=1e-4) and f[0] == pytest.approx(20 ** 0.5, abs=1e-4)
+    above = int((torch.linspace(-0.6, 0.3, 30) > -0.7 + s.obstacle_height_m).sum())  # trunk points above terrain
+    assert f[6 + 3] == pytest.approx(torch.log1p(torch.tensor(2.0 * above)).item())
+    assert torch.equal(f[[1, 2, 4, 5]], torch.full((4,), 12.0))
+    assert torch.equal(scan_features(torch.zeros(0, 4), s), empty)
+
+
+def test_batch_geometry_orders_frames_oldest_first_with_the_current_scan_last():
+    s = GeometrySettings(sectors=4)
+    scans = [_scan([(2.0 + k, 0.0)]) for k in range(2)] + [_scan([]), _scan([(5.0, 0.5)])]  # 2 samples x 2 frames
+    batch = {"lidar_points": torch.cat(scans), "velocity": torch.tensor([0.1, 0.2, 0.3, 0.4]).view(2, 2, 1),
+             "lidar_frame": torch.cat([torch.full((len(p),), i) for i, p in enumerate(scans)])}
+    geo = batch_geometry(batch, 2, s)
+    assert geo.shape == (2, 2 * s.per_frame + 1)
+    for b in range(2):
+        for k in range(2):
+            torch.testing.assert_close(geo[b, k * s.per_frame:(k + 1) * s.per_frame], scan_features(scans[2 * b + k], s))
+    assert geo[:, -1].tolist() == pytest.approx([0.2, 0.4])
+    cur = current_scan_columns(2, s)
+    torch.testing.assert_close(geo[1, cur[:-1]], scan_features(scans[3], s))
+    with pytest.raises(ValueError, match="scan geometry"):
+        GeometrySettings(sectors=0)

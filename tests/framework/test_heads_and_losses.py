@@ -169,3 +169,32 @@ def test_diffusion_context_grad_changes_only_what_the_denoising_loss_sends_to_th
     assert grads[1.0][1].abs().sum() > 0 and grads[0.0][1] is None  # the encoders get none at 0
     with pytest.raises(ValueError, match="diffusion_context_grad"):
         _module(["loss.diffusion_context_grad=2"])
+
+
+def test_geometry_regression_is_off_by_default_and_trains_the_lidar_encoder_only_through_kept_frames():
+    from mammoth.training.module import scaled_geometry
+
+    assert _module().geometry_head is None  # the paper's loss
+    module = _module(["loss.lambda_geometry=2.0", "masking=none"])
+    batch = synthetic_batch(4)
+    torch.manual_seed(5)
+    terms = module.losses(batch)
+    paper = _module(["masking=none"])
+    paper.load_state_dict(module.state_dict(), strict=False)  # same policy weights, no geometry head
+    torch.manual_seed(5)
+    base = paper.losses(batch)
+    assert torch.isclose(terms["loss"] - base["loss"], 2.0 * terms["geometry"], rtol=1e-4, atol=1e-6)
+    # the target: every kept LiDAR frame's scan features on a unit scale (ranges over max range)
+    target = scaled_geometry(batch, module.policy.context, module._geometry, 8.0)
+    assert target.shape == (4, module.policy.context, module._geometry.per_frame)
+    assert 0.0 <= float(target[..., :module._geometry.sectors].min()) and float(target[..., :module._geometry.sectors].max()) <= 1.0
+    terms["geometry"].backward()
+    assert module.geometry_head[0].weight.grad.abs().sum() > 0
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in module.policy.encoders["lidar"].parameters())
+    assert all(p.grad is None for p in module.policy.encoders["rgb"].parameters())  # LiDAR tokens only
+    assert not any("geometry" in k for k in module.eval_policy.state_dict())
+    assert {id(p) for p in module.geometry_head.parameters()} <= {id(p) for p in module.trainable_parameters()}
+    import pytest
+
+    with pytest.raises(ValueError, match="lambda_geometry"):
+        _module(["loss.lambda_geometry=-1"])

@@ -7,7 +7,11 @@ available sensor, as exploration drives) of training and held-out samples, and r
 * ``ridge``: a ridge readout fitted on the *training* contexts (standardised with their statistics), scored
   on the held-out worlds: how much of the turn the context carries, linearly, where nothing was memorised;
 * ``chosen`` / ``mean``: the correlation of the diffusion head's chosen sample and of its samples' mean;
-* ``plan``: the training-only plan head's, where the run has one.
+* ``plan``: the training-only plan head's, where the run has one;
+* ``mlp``: a small MLP readout of the same contexts (does the context carry the turn non-linearly?);
+* ``geometry``: the reference of :mod:`mammoth.evaluation.scan_geometry`, ridge and MLP readouts of
+  hand-made scan features (nearest obstacle per sector) of the same samples, from the current scan and
+  from the whole context window: what a LiDAR encoder could hand the heads without learning anything.
 
 A context that carries the turn (ridge r well above 0) while the heads' r stays near 0 says the heads do not
 read it; a ridge r near 0 says the encoders or the fusion never got it. The untrained policy of the same
@@ -20,14 +24,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+from mammoth.evaluation.scan_geometry import GeometrySettings, batch_geometry, current_scan_columns
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.metrics import side_agreement
 
@@ -57,11 +63,62 @@ def ridge_probe(x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tenso
     return {"train_r": pearson(a @ w, y_train), "val_r": pearson(design(x_val) @ w, y_val)}
 
 
+@dataclass(frozen=True)
+class MLPSettings:
+    """The non-linear readout: one hidden GELU layer with dropout, AdamW, a fixed number of epochs (no early
+    stopping on the held-out rows, which would fit them)."""
+
+    hidden: int = 128
+    dropout: float = 0.2
+    epochs: int = 40
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-2
+    seed: int = 0
+
+
+def mlp_probe(x_train: torch.Tensor, y_train: torch.Tensor, x_val: torch.Tensor, y_val: torch.Tensor,
+              settings: MLPSettings = MLPSettings()) -> dict[str, float]:
+    """An MLP regression of ``y`` on ``x`` (features standardised with the training statistics) fitted on
+    the training rows: its correlation with the labels on the training and the held-out rows."""
+    s = settings
+    mu, sd = x_train.float().mean(0), x_train.float().std(0).clamp_min(1e-6)
+    xt, xv = (x_train.float() - mu) / sd, (x_val.float() - mu) / sd
+    y_mu, y_sd = y_train.float().mean(), y_train.float().std().clamp_min(1e-6)
+    yt = (y_train.float() - y_mu) / y_sd
+    g = torch.Generator().manual_seed(s.seed)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(s.seed)
+        net = torch.nn.Sequential(torch.nn.Linear(xt.shape[1], s.hidden), torch.nn.GELU(), torch.nn.Dropout(s.dropout),
+                                  torch.nn.Linear(s.hidden, 1))
+        opt = torch.optim.AdamW(net.parameters(), lr=s.lr, weight_decay=s.weight_decay)
+        with torch.enable_grad():
+            for _ in range(s.epochs):
+                net.train()
+                for idx in torch.randperm(xt.shape[0], generator=g).split(s.batch_size):
+                    loss = torch.nn.functional.mse_loss(net(xt[idx]).squeeze(-1), yt[idx])
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+        net.eval()
+        return {"train_r": pearson(net(xt).squeeze(-1).detach(), y_train),
+                "val_r": pearson(net(xv).squeeze(-1).detach(), y_val)}
+
+
+def readouts(train_x: torch.Tensor, train_y: torch.Tensor, val_x: torch.Tensor, val_y: torch.Tensor,
+             lambdas: Sequence[float], mlp: MLPSettings) -> dict[str, Any]:
+    """Ridge at each penalty and the MLP, fitted on the training rows, scored on both."""
+    return {"ridge": {f"{lam:g}": ridge_probe(train_x, train_y, val_x, val_y, lam) for lam in lambdas},
+            "mlp": mlp_probe(train_x, train_y, val_x, val_y, mlp)}
+
+
 @torch.no_grad()
 def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed: int = 0,
-            desc: str = "probe", modalities: Sequence[str] | None = None) -> dict[str, torch.Tensor]:
+            desc: str = "probe", modalities: Sequence[str] | None = None,
+            geometry: GeometrySettings | None = GeometrySettings()) -> dict[str, torch.Tensor]:
     """Goal-masked contexts ``ctx [N, D]`` and the lateral end of the label and of each head's output
-    (``label``, ``chosen``, ``mean``, ``plan`` where the module has a plan head) for samples with a valid action.
+    (``label``, ``chosen``, ``mean``, ``plan`` where the module has a plan head) for samples with a valid action,
+    and (unless ``geometry`` is None) their scan features ``geo`` (:func:`~mammoth.evaluation.scan_geometry.batch_geometry`).
     ``modalities``: keep only these sensors (default: every available one, as exploration drives)."""
     rows_kept = None
     if modalities is not None:
@@ -69,7 +126,7 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
         if unknown or not modalities:
             raise ValueError(f"probe modalities {list(modalities)}: this policy has {policy.modalities}")
         rows_kept = policy.subset_rows(list(modalities))
-    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("ctx", "label", "chosen", "mean", "plan")}
+    rows: dict[str, list[torch.Tensor]] = {k: [] for k in ("ctx", "label", "chosen", "mean", "plan", "geo")}
     total = len(loader) if max_batches is None else min(len(loader), max_batches)
     for i, batch in enumerate(tqdm(loader, total=total, desc=desc, leave=False)):
         if i >= total:
@@ -88,6 +145,8 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
         rows["label"].append(batch["waypoints"][valid][:, -1, 1].float())
         rows["chosen"].append(pred.chosen[valid][:, -1, 1].float())
         rows["mean"].append(pred.trajectories[valid][:, :, -1, 1].float().mean(1))
+        if geometry is not None and "lidar" in policy.modalities:
+            rows["geo"].append(batch_geometry(batch, policy.context, geometry)[valid])
         if module.plan_head is not None:
             z = module.plan_head(fused.context).view(valid.shape[0], policy.horizon, policy.codec.dim)
             rows["plan"].append(policy.codec.decode(z, scale)[0][valid][:, -1, 1].float())
@@ -98,9 +157,11 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
 
 def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,
               lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
-              turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None) -> dict[str, Any]:
+              turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None,
+              geometry: GeometrySettings | None = GeometrySettings(), mlp: MLPSettings = MLPSettings()) -> dict[str, Any]:
     """Probe one training run (its ``.hydra/config.yaml`` and checkpoint, default ``checkpoints/last.ckpt``);
-    ``modalities`` keeps only those sensors in every context (default: all available)."""
+    ``modalities`` keeps only those sensors in every context (default: all available); ``geometry`` None
+    skips the scan-geometry reference."""
     from mammoth.training.module import MammothModule
 
     run = Path(run_dir)
@@ -124,8 +185,9 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
     datamodule.prepare_data()
     datamodule.setup("fit")
     train = collect(module, policy, datamodule.train_dataloader(), train_batches, desc="probe train",
-                    modalities=modalities)
-    val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val", modalities=modalities)
+                    modalities=modalities, geometry=geometry)
+    val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val", modalities=modalities,
+                  geometry=geometry)
     turning = val["label"].abs() > turn_threshold_m
     heads = {}
     for name in ("chosen", "mean", "plan"):
@@ -140,9 +202,19 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
         "samples": {"train": int(train["label"].numel()), "val": int(val["label"].numel()),
                     "val_turning": int(turning.sum())},
         "label_std_m": {"train": float(train["label"].std()), "val": float(val["label"].std())},
-        "ridge": {f"{lam:g}": ridge_probe(train["ctx"], train["label"], val["ctx"], val["label"], lam) for lam in lambdas},
+        **readouts(train["ctx"], train["label"], val["ctx"], val["label"], lambdas, mlp),
         "heads": heads,
+        "geometry": geometry_reference(train, val, policy.context, geometry, lambdas, mlp) if "geo" in train else None,
     }
+
+
+def geometry_reference(train: Mapping[str, torch.Tensor], val: Mapping[str, torch.Tensor], context: int,
+                       geometry: GeometrySettings, lambdas: Sequence[float], mlp: MLPSettings) -> dict[str, Any]:
+    """Readouts of the scan features: the current scan + speed, and the whole context window + speed."""
+    cur = current_scan_columns(context, geometry)
+    return {"settings": asdict(geometry),
+            "current_scan": readouts(train["geo"][:, cur], train["label"], val["geo"][:, cur], val["label"], lambdas, mlp),
+            "context": readouts(train["geo"], train["label"], val["geo"], val["label"], lambdas, mlp)}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -155,19 +227,36 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--untrained", action="store_true", help="the same architecture at its initialisation")
     parser.add_argument("--modalities", default=None,
                         help="comma-separated sensors to keep, e.g. lidar,velocity (default: every available one)")
+    parser.add_argument("--no-geometry", action="store_true", help="skip the scan-geometry reference")
+    parser.add_argument("--mlp-epochs", type=int, default=MLPSettings.epochs, help="epochs of the MLP readouts")
     parser.add_argument("--out", default=None, help="default: RUN_DIR/context_probe[_untrained][_<sensors>].json")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     modalities = [m.strip() for m in args.modalities.split(",") if m.strip()] if args.modalities else None
     result = probe_run(args.run_dir, args.checkpoint, args.train_batches, weights=args.weights, untrained=args.untrained,
-                       modalities=modalities)
+                       modalities=modalities, geometry=None if args.no_geometry else GeometrySettings(),
+                       mlp=MLPSettings(epochs=args.mlp_epochs))
     name = "context_probe" + ("_untrained" if args.untrained else "") + ("_" + "_".join(modalities) if modalities else "")
     out = Path(args.out) if args.out else Path(args.run_dir) / f"{name}.json"
     atomic_write_text(out, json.dumps(result, indent=2))
-    ridge = ", ".join(f"lambda {k}: {v['val_r']:.3f}" for k, v in result["ridge"].items())
+    print(summary_line(result) + f"\nwritten to {out}")
+
+
+def _readout_text(r: Mapping[str, Any]) -> str:
+    ridge = " / ".join(f"{v['val_r']:.3f}" for v in r["ridge"].values())
+    return f"ridge (penalty {' / '.join(r['ridge'])}) {ridge}, MLP {r['mlp']['val_r']:.3f}"
+
+
+def summary_line(result: Mapping[str, Any]) -> str:
+    """The held-out figures of a :func:`probe_run` result in one line per reference."""
     heads = ", ".join(f"{k} {v['val_r']:.3f}" for k, v in result["heads"].items())
-    print(f"held-out turn r ({result['samples']['val']} samples, {result['samples']['val_turning']} turning): "
-          f"ridge on the training contexts {ridge}; heads {heads}\nwritten to {out}")
+    lines = [f"held-out turn r ({result['samples']['val']} samples, {result['samples']['val_turning']} turning): "
+             f"context {_readout_text(result)}; heads {heads}"]
+    geo = result.get("geometry")
+    if geo:
+        lines.append(f"scan geometry reference: current scan {_readout_text(geo['current_scan'])}; "
+                     f"context window {_readout_text(geo['context'])}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

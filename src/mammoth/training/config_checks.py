@@ -33,7 +33,7 @@ def validate_config(cfg: DictConfig) -> None:
             raise ConfigError(f"model.masking.joint_modalities: unknown modality {name!r}")
     for key in ("alpha", "beta"):
         _check_probability(f"loss.{key}", cfg.loss[key])
-    for key in ("lambda_aux", "lambda_plan"):
+    for key in ("lambda_aux", "lambda_plan", "lambda_geometry"):
         if float(cfg.loss.get(key, 0.0)) < 0:
             raise ConfigError(f"loss.{key}={cfg.loss[key]} must be >= 0")
     if float(cfg.optim.lr) <= 0:

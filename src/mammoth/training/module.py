@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
 from mammoth.data.batch import validate_batch
+from mammoth.evaluation.scan_geometry import GeometrySettings, batch_geometry
 from mammoth.models.builder import build_policy
 from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
@@ -102,6 +103,38 @@ def plan_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | Non
     return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, out))
 
 
+def geometry_target_settings(loss: Mapping[str, Any]) -> GeometrySettings:
+    """The scan features the LiDAR tokens regress (``loss.geometry_target``; defaults where keys are missing)."""
+    return GeometrySettings(**dict(loss.get("geometry_target") or {}))
+
+
+def geometry_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | None:
+    """Training-only regression of each kept LiDAR frame's scan geometry (nearest obstacle range and point
+    count per azimuth sector, :mod:`mammoth.evaluation.scan_geometry`) from that frame's token, weighted
+    by ``loss.lambda_geometry`` (None when 0 or absent: the paper's loss, or a policy without LiDAR).
+
+    Why: ``mammoth-probe`` found that such plain features of the 4-scan context explain the expert's turn
+    on held-out worlds better than the context a cpu-scale run learns end to end; a self-supervised target
+    that the scan itself provides tells the from-scratch LiDAR encoder what to keep. Never exported, never
+    used at inference."""
+    weight = float(loss.get("lambda_geometry", 0.0) or 0.0)
+    if weight < 0:
+        raise ValueError(f"loss.lambda_geometry={weight} must be >= 0")
+    if weight == 0 or "lidar" not in policy.modalities:
+        return None
+    dim = policy.embed_dim
+    return nn.Sequential(nn.Linear(dim, dim), nn.GELU(), nn.Linear(dim, geometry_target_settings(loss).per_frame))
+
+
+def scaled_geometry(batch: Mapping[str, torch.Tensor], context: int, settings: GeometrySettings,
+                    count_scale: float) -> torch.Tensor:
+    """:func:`~mammoth.evaluation.scan_geometry.batch_geometry` per frame ``[B, K, 2S]`` on a unit scale:
+    ranges over ``max_range_m``, log point counts over ``count_scale`` (about ``log1p`` of a scan's points)."""
+    geo = batch_geometry(batch, context, settings)[:, :-1].view(-1, context, settings.per_frame)
+    s = settings.sectors
+    return torch.cat([geo[..., :s] / settings.max_range_m, geo[..., s:] / count_scale], -1)
+
+
 class NonFiniteLossError(FloatingPointError):
     """Raised when too many consecutive steps had a NaN/inf loss."""
 
@@ -111,7 +144,8 @@ class MammothModule(L.LightningModule):
 
     Args:
         model: the ``model`` config section (modalities, encoders, fusion, head, masking, ...).
-        loss: ``alpha``, ``beta``, ``lambda_aux`` and ``lambda_plan`` (optional, default 0: the paper's loss).
+        loss: ``alpha``, ``beta``, ``lambda_aux`` and ``lambda_plan`` and ``lambda_geometry`` (optional, default 0: the paper's loss;
+            ``geometry_target``: the scan features' settings).
         optim: ``lr``, ``weight_decay``, ``betas``, ``warmup_fraction``, ``min_lr_ratio``.
         ema: ``enabled``, ``decay``.
         validation: ``explore`` (default true: a second, goal-masked pass per validation batch that logs
@@ -141,6 +175,8 @@ class MammothModule(L.LightningModule):
         self.dropout = ModalityDropout.from_config(self.policy.modalities, model["masking"])
         self.ema = EMA(self.policy, float(ema["decay"])) if ema["enabled"] else None
         self.plan_head = plan_head(self.policy, loss)
+        self.geometry_head = geometry_head(self.policy, loss)
+        self._geometry = geometry_target_settings(loss) if self.geometry_head is not None else None
         self._diffusion_context_grad = float(loss.get("diffusion_context_grad", 1.0))
         if not 0.0 <= self._diffusion_context_grad <= 1.0:
             raise ValueError(f"loss.diffusion_context_grad={self._diffusion_context_grad} must be in [0, 1]")
@@ -183,7 +219,8 @@ class MammothModule(L.LightningModule):
         drop, goal_drop = self.dropout.sample(b, device=self.device)
         keep = p.availability(batch) & ~drop.unsqueeze(-1)
         goal_keep = p.effective_goal_keep(batch, ~goal_drop)
-        fused = p.condition(batch, keep, goal_keep)
+        frame_tokens = p.encode_all_frames(batch, keep)
+        fused = p.fuse(batch, frame_tokens, keep, goal_keep)
         x0, clipped = p.codec.encode_with_clip(batch["waypoints"], batch["cost"], self._action_scale(batch))
         weights = loss_weights(batch, p.codec.dim)
         # loss.diffusion_context_grad < 1 lets less of the denoising loss's gradient reach the encoders
@@ -199,11 +236,22 @@ class MammothModule(L.LightningModule):
             plan = self.plan_head(fused.context).view_as(x0)
             terms["plan"] = masked_mse(plan, x0, weights)
             total = total + float(cfg["lambda_plan"]) * terms["plan"]
+        if self.geometry_head is not None:
+            lidar = p.modalities.index("lidar")
+            kept = keep[:, lidar]
+            if bool(kept.any()):
+                target = scaled_geometry(batch, p.context, self._geometry, float(cfg.get("geometry_count_scale", 8.0)))
+                target = target.to(frame_tokens[lidar].dtype)
+                pred = self.geometry_head(frame_tokens[lidar][kept])
+                terms["geometry"] = nn.functional.mse_loss(pred, target[kept])
+            else:  # LiDAR dropped for the whole batch: a zero that keeps the head in the graph
+                terms["geometry"] = sum(q.sum() for q in self.geometry_head.parameters()) * 0.0
+            total = total + float(cfg["lambda_geometry"]) * terms["geometry"]
         return {"loss": total, **terms, "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
 
     def trainable_parameters(self) -> list[nn.Parameter]:
-        """What the optimizer updates: the policy and the training-only plan head (never the EMA copy)."""
-        extra = list(self.plan_head.parameters()) if self.plan_head is not None else []
+        """What the optimizer updates: the policy and the training-only plan and geometry heads (never the EMA copy)."""
+        extra = [q for head in (self.plan_head, self.geometry_head) if head is not None for q in head.parameters()]
         return [p for p in [*self.policy.parameters(), *extra] if p.requires_grad]
 
     def _action_scale(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor | None:
