@@ -28,6 +28,9 @@
 #   heads   callbacks.head_stage (off: enabled=false): after the schedule, the diffusion and distance heads
 #           train alone on the frozen EMA encoders' cached contexts (mammoth.training.head_stage), which
 #           last.ckpt then holds. It did not make the heads read a turn (REPRODUCE.md, "Head stage").
+#   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
+#           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
+#           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").
 data:
   batch_size: 16
   max_points: 6000
