@@ -138,8 +138,11 @@ def test_alpha_weighs_the_distance_term_and_beta_the_diffusion_term():
     (g_dist,) = torch.autograd.grad(terms["dist"], [dist_w], retain_graph=True)
     (g_diff,) = torch.autograd.grad(terms["diff"], [unet_w], retain_graph=True)
     assert g_dist.abs().sum() > 0 and g_diff.abs().sum() > 0
-    assert torch.allclose(g_total_dist, alpha * g_dist, rtol=1e-5, atol=1e-9)
-    assert torch.allclose(g_total_unet, (1 - alpha) * beta * g_diff, rtol=1e-5, atol=1e-9)
+    # fp32 rounding: the two graphs accumulate the same products in a different order, so an element near 0
+    # can differ by ~1e-5 of its own size; the tolerance is set by the gradient's scale, far below the 20%
+    # a wrong weight (1 - alpha instead of (1 - alpha) * beta) would make
+    for got, want in ((g_total_dist, alpha * g_dist), (g_total_unet, (1 - alpha) * beta * g_diff)):
+        assert torch.allclose(got, want, rtol=1e-5, atol=1e-6 * float(want.abs().max()))
 
 
 # ------------------------------------------------------------------------------- ranking
