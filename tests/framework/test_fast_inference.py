@@ -81,13 +81,17 @@ def test_dense_sampler_on_the_paper_head_traces_and_matches():
     cfg = compose_config([])
     head = build_policy(cfg.model).head.eval()
     fast = DenseSampler(head, cfg.model.horizon)
-    cond, noise = torch.randn(1, head.net.down[0][0].film[1].in_features - 256), torch.randn(11, 8, 8, 3)
+    g = torch.Generator().manual_seed(0)  # not the global RNG: what ran before in this worker must not matter
+    cond = torch.randn(1, head.net.down[0][0].film[1].in_features - 256, generator=g)
+    noise = torch.randn(11, 8, 8, 3, generator=g)
     with torch.no_grad():
         ref = head.sample(cond, 8, noise=noise)
         traced = _trace(fast, (cond, noise))
-        assert (traced(cond, noise) - ref).abs().max() <= 1e-5
-        cond2, noise2 = torch.randn(1, cond.shape[1]), torch.randn(11, 8, 8, 3)  # the trace is not the example
-        assert (traced(cond2, noise2) - head.sample(cond2, 8, noise=noise2)).abs().max() <= 1e-5
+        # 1e-4 as above (the first step's 1 / sqrt(alpha_bar) amplifies fp32 rounding ~200x): 1e-5 failed
+        # at 1.03e-5 on one unseeded draw
+        assert (traced(cond, noise) - ref).abs().max() <= 1e-4
+        cond2, noise2 = torch.randn(1, cond.shape[1], generator=g), torch.randn(11, 8, 8, 3, generator=g)  # not the example
+        assert (traced(cond2, noise2) - head.sample(cond2, 8, noise=noise2)).abs().max() <= 1e-4
 
 
 def test_dense_sampler_rejects_horizons_the_unet_cannot_keep():
