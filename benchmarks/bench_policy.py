@@ -586,14 +586,18 @@ def overlapping_items(ds: Any, batch: int, group: int, context: int = 4) -> list
 
 
 def training_step_fn(experiment: str, batch: int, points: int, precision: str, seed: int = 0,
-                     overrides: list[str] | None = None, group: int = 1
+                     overrides: list[str] | None = None, group: int = 1,
+                     module_hook: Callable[[Any], None] | None = None
                      ) -> tuple[Callable[[], Any], Callable[[int], int]]:
     """One training step (forward, backward, AdamW as configured, EMA) of ``experiment`` on a fixed
     synthetic batch, and a FLOP counter of the same step at a given batch size (FLOPs are linear in it).
+    The step returns its (detached) loss.
 
     ``precision`` is Lightning's name: ``32-true`` or ``bf16-mixed`` (autocast of the forward, as its
     MixedPrecision plugin does; the optimizer and weights stay fp32). ``group`` > 1: the batch is made of
-    groups of neighbouring anchors sharing context frames (``data.frame_groups``), encoded once each."""
+    groups of neighbouring anchors sharing context frames (``data.frame_groups``), encoded once each.
+    ``module_hook(module)`` runs on the freshly built :class:`MammothModule` before its optimizer is made
+    (e.g. to wrap encoder parts in ``torch.compile``: benchmarks/compile_probe.py)."""
     from mammoth.data.dataset import collate
     from mammoth.data.synthetic import SyntheticNavigationDataset
     from mammoth.training.module import MammothModule, build_adamw
@@ -603,6 +607,8 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
     torch.manual_seed(seed)
     cfg = compose_config(([] if experiment == "mammoth" else [f"experiment={experiment}"]) + list(overrides or []))
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train().to(DEVICE)
+    if module_hook is not None:
+        module_hook(module)
     opt = build_adamw(module.policy.parameters(), cfg.optim)
     ds = SyntheticNavigationDataset(batch, 4, 8, seed=seed, points_per_scan=points)
 
@@ -612,7 +618,7 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
     full = {k: v.to(DEVICE) for k, v in collate(items(batch)).items()}
     current = {"data": full}
 
-    def step() -> None:
+    def step() -> torch.Tensor:
         with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
             loss = module.losses(current["data"])["loss"]
         opt.zero_grad(set_to_none=True)
@@ -620,6 +626,7 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
         opt.step()
         if module.ema is not None:
             module.ema.update(module.policy)
+        return loss.detach()
 
     def flops(n: int) -> int:
         """FLOPs of a step with every modality and the goal kept (masked frames are not encoded, so a random

@@ -12,58 +12,44 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from framework.helpers import compose_config
-from mammoth.data.dataset import collate
-from mammoth.data.synthetic import SyntheticNavigationDataset
-from mammoth.training.module import MammothModule, build_adamw
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_policy import training_step_fn  # noqa: E402  (this folder goes on the path first)
 
 BATCH, POINTS, REPEATS = 8, 48_000, int(sys.argv[1]) if len(sys.argv) > 1 else 6
 if REPEATS < 1:
     sys.exit(f"REPEATS must be >= 1 (got {REPEATS}): the medians need at least one timed step each")
 
 
-def make(compiled: bool):
-    torch.manual_seed(0)
-    cfg = compose_config([])
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train()
-    if compiled:
-        enc = module.policy.encoders
-        enc["lidar"].backbone = torch.compile(enc["lidar"].backbone, dynamic=True)
-        for m in ("rgb", "thermal"):
-            enc[m].features = torch.compile(enc[m].features, dynamic=True)
-    opt = build_adamw(module.policy.parameters(), cfg.optim)
-    return module, opt
+def compile_encoders(module) -> None:
+    enc = module.policy.encoders
+    enc["lidar"].backbone = torch.compile(enc["lidar"].backbone, dynamic=True)
+    for m in ("rgb", "thermal"):
+        enc[m].features = torch.compile(enc[m].features, dynamic=True)
 
 
-ds = SyntheticNavigationDataset(BATCH, 4, 8, seed=0, points_per_scan=POINTS)
-data = collate([ds[i] for i in range(BATCH)])
-runs = {k: make(k == "compiled") for k in ("eager", "compiled")}
-
-
-def step(name, seed):
-    module, opt = runs[name]
-    torch.manual_seed(seed)
+def timed(step, seed: int) -> tuple[float, float]:
+    torch.manual_seed(seed)  # the same seed gives both runs the same mask draws
     t = time.perf_counter()
-    loss = module.losses(data)["loss"]
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    opt.step()
-    return time.perf_counter() - t, float(loss.detach())
+    loss = float(step())
+    return time.perf_counter() - t, loss
 
 
-out = {"first_step": {}}
-for name in runs:  # first step: compile time for the compiled one; same seed -> same masks, same init
-    dt, loss = step(name, 123)
-    out["first_step"][name] = {"s": round(dt, 1), "loss": loss}
-    print(name, "first step", out["first_step"][name], flush=True)
-times = {k: [] for k in runs}
-for r in range(REPEATS):
-    for name in runs:
-        dt, _ = step(name, 1000 + r)
-        times[name].append(dt)
-        print(name, r, round(dt, 2), flush=True)
-out["median_s"] = {k: round(statistics.median(v), 3) for k, v in times.items()}
-out["samples_per_s"] = {k: round(BATCH / v, 2) for k, v in out["median_s"].items()}
-out["times"] = times
-print(json.dumps(out, indent=1))
+if __name__ == "__main__":
+    steps = {name: training_step_fn("mammoth", BATCH, POINTS, "32-true", seed=0,
+                                    module_hook=compile_encoders if name == "compiled" else None)[0]
+             for name in ("eager", "compiled")}
+    out = {"first_step": {}}
+    for name, step in steps.items():  # first step: compile time for the compiled one; same init, same masks
+        dt, loss = timed(step, 123)
+        out["first_step"][name] = {"s": round(dt, 1), "loss": loss}
+        print(name, "first step", out["first_step"][name], flush=True)
+    times = {k: [] for k in steps}
+    for r in range(REPEATS):
+        for name, step in steps.items():
+            dt, _ = timed(step, 1000 + r)
+            times[name].append(dt)
+            print(name, r, round(dt, 2), flush=True)
+    out["median_s"] = {k: round(statistics.median(v), 3) for k, v in times.items()}
+    out["samples_per_s"] = {k: round(BATCH / v, 2) for k, v in out["median_s"].items()}
+    out["times"] = times
+    print(json.dumps(out, indent=1))
