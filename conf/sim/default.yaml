@@ -144,6 +144,13 @@ expert:
   speed_jitter: 0.1          # relative speed noise
   waypoint_spacing: 0.4
   shortcut: false            # straighten grid paths where a straight segment costs no more (Planner.shortcut)
+  # `planner` = Dijkstra on the privileged maps (above); `reactive` = without a goal, steer by free rays inside
+  # the LiDAR's field of view and range only (Expert.reactive_heading): a driver whose every turn the scan shows
+  driver: planner
+  # border: whether the world's edge (invisible to every sensor) counts as blocked; with true, 18-20% of its
+  # decisions in no-trail worlds had the edge, not an obstacle, block the straight ray. false: it drives out
+  # and is put back (an out-of-bounds intervention), as the recording driver of expert_goals=reactive does
+  reactive: {range: 6.0, step_deg: 5.0, turn_cost: 1.0, side_bonus: 0.5, stop_range: 1.0, border: false}
 
 metrics:
   rate: 20.0                 # terrain / intervention checks per second

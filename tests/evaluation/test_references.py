@@ -16,7 +16,7 @@ SMALL_SIM = {"env.lidar_points": 800, "sensors.rgb.width": 64, "sensors.rgb.heig
              "sensors.thermal.width": 64, "sensors.thermal.height": 48}
 
 
-@pytest.mark.parametrize("name", ["expert", "straight", "untrained"])
+@pytest.mark.parametrize("name", ["expert", "straight", "untrained", "reactive"])
 def test_each_reference_drives_through_evaluate_condition(tmp_path, name):
     model_cfg = compose_config(small_model_overrides()).model
     nav = dict(load_navigation_config())

@@ -13,6 +13,10 @@ differs from a policy only in how it chooses its waypoints:
 * ``untrained``: the policy architecture of the experiment, randomly initialised with a fixed seed
   (:func:`untrained_policy`), no checkpoint. A lower reference: what "knows nothing" achieves.
 * :class:`StraightDriver` (``straight``): waypoints straight ahead at every step, whatever it sees.
+* ``reactive`` (optional, by name only): the expert's reactive driver (``expert.driver=reactive``: free rays
+  inside the LiDAR's field of view and range, no map beyond them) through :class:`ExpertDriver`. It is the
+  recording driver of ``data.prepare.expert_goals=reactive``, so at the policies' 2 Hz it is the ceiling of
+  imitating that data.
 """
 
 from __future__ import annotations
@@ -27,7 +31,11 @@ import torch
 #: names of the reference rows in results and reports
 REFERENCES = ("expert", "untrained", "straight")
 REFERENCE_LABELS = {"expert": "expert (privileged map, reference)", "untrained": "untrained policy (reference)",
-                    "straight": "straight-ahead (reference)"}
+                    "straight": "straight-ahead (reference)",
+                    "reactive": "reactive driver (LiDAR field of view only, reference)"}
+#: references that are driven only when asked for by name (``reactive``: the recording driver of
+#: ``data.prepare.expert_goals=reactive``, at the policies' 2 Hz waypoint rate: what imitating that data can reach)
+OPTIONAL_REFERENCES = ("reactive",)
 
 
 @dataclass
@@ -132,8 +140,10 @@ class ExpertDriver(_RunState):
     modalities: tuple[str, ...] = ()
     uses_sensors = False
 
-    def __init__(self, n_waypoints: int = 8) -> None:
+    def __init__(self, n_waypoints: int = 8, driver: str = "planner") -> None:
         self.n = int(n_waypoints)
+        self.driver = str(driver)
+        self.name = "expert" if self.driver == "planner" else self.driver
         self.expert: Any = None
         self.sim: Any = None
 
@@ -142,7 +152,7 @@ class ExpertDriver(_RunState):
 
         self.sim = env.sim
         goals = [np.asarray(env.goal, float)] if task == "nav" and env.goal is not None else None
-        self.expert = Expert(self.sim, seed=seed, goals=goals)
+        self.expert = Expert(self.sim, seed=seed, goals=goals, driver=self.driver)
 
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> DriverStep:
         if info.get("reset_to_safe_pose"):
@@ -209,8 +219,10 @@ def reference_driver(name: str, model_cfg: Any, nav_cfg: Mapping[str, Any], sim_
     n = int(sim_cfg.env.n_waypoints)
     if name == "expert":
         return ExpertDriver(n)
+    if name == "reactive":
+        return ExpertDriver(n, driver="reactive")
     if name == "straight":
         return StraightDriver(n, float(sim_cfg.expert.waypoint_spacing))
     if name == "untrained":
         return PolicyDriver(untrained_policy(model_cfg, seed), nav_cfg, name="untrained")
-    raise ValueError(f"unknown reference {name!r}; choose from {list(REFERENCES)}")
+    raise ValueError(f"unknown reference {name!r}; choose from {list(REFERENCES + OPTIONAL_REFERENCES)}")

@@ -42,7 +42,7 @@ RECOVERY = {
     "dart": {"recorder.perturbation.enabled": True},        # DART bursts of command noise, clean labels
 }
 
-#: how the recording expert picks goals in worlds without a trail (conf/sim/default.yaml expert.goal_mode)
+#: how the recording expert picks goals in worlds without a trail, or (``reactive``) steers without one (conf/sim/default.yaml expert.goal_mode)
 EXPERT_GOALS = {
     "random": {},                                           # random far goals: detours the sensors cannot explain
     # drive through free space, turn for what is ahead; without the random cost field, whose bends no
@@ -50,6 +50,10 @@ EXPERT_GOALS = {
     # runs free the longer (not a coin flip) on any-angle paths (Planner.shortcut: no grid tie-break bends)
     "ahead": {"expert.goal_mode": "ahead", "expert.noise_cost": 0.0, "expert.ahead_reaim": True,
               "expert.ahead_side": "clearance", "expert.shortcut": True},
+    # no planner: steer by free rays inside the LiDAR's field of view and range (Expert.reactive_heading), so
+    # every turn is one the current scan shows; the world's edge, which no sensor shows, is driven through
+    # (an out-of-bounds reset) rather than turned at
+    "reactive": {"expert.driver": "reactive", "expert.reactive.border": False},
 }
 
 

@@ -165,7 +165,11 @@ class Expert:
     """Drives a :class:`~mammoth.sim.sim.Simulator` towards a sequence of goals with the planner and the
     pure-pursuit controller. Call :meth:`act` at the control rate; it returns the twist command."""
 
-    def __init__(self, sim, seed: int = 0, goals: list[np.ndarray] | None = None) -> None:
+    def __init__(self, sim, seed: int = 0, goals: list[np.ndarray] | None = None, driver: str | None = None) -> None:
+        """``driver`` (``planner`` or ``reactive``) overrides the config's ``expert.driver``."""
+        self.driver = str(driver if driver is not None else sim.cfg.expert.get("driver", "planner"))
+        if self.driver not in ("planner", "reactive"):
+            raise ValueError(f"expert.driver={self.driver!r}; allowed 'planner', 'reactive'")
         self.sim = sim
         self.world = sim.world
         self.cfg = sim.cfg
@@ -179,6 +183,7 @@ class Expert:
         self._speed_f = 1.0
         self.goals_reached = 0
         self._goal_ahead = False  # the current goal is an ahead_goal (moved on half-way, not reached)
+        self._side = 1.0  # expert.driver=reactive: the side (+1 left, -1 right) it turned last
 
     def next_goal(self) -> np.ndarray:
         """Pick the next goal: the given list first, then the trail's far end (trail worlds), else by
@@ -240,6 +245,50 @@ class Expert:
                 return g
         return self.world.start[:2].copy()
 
+    def reactive_heading(self) -> float:
+        """The reactive driver's steering choice (rad, relative to the heading; + = left).
+
+        It looks only where the LiDAR looks: rays every ``expert.reactive.step_deg`` across the scanner's
+        horizontal field of view (``sensors.lidar.fov_h``), each as long as it runs free
+        (:func:`~mammoth.sim.relocate.free_ray_length`) up to ``expert.reactive.range`` m, well inside the
+        scanner's range. It keeps straight while straight ahead is free, else takes the ray that scores best
+        on free length minus ``turn_cost`` m per radian of turn, a bonus of ``side_bonus`` m on the side it
+        turned last (no flip-flopping in front of a trunk). When no ray runs ``stop_range`` m it turns on the
+        spot (+-90 degrees) to the side it turned last. With ``border`` false the world's edge, which no
+        sensor shows, does not count as blocked: the robot drives out and the operator puts it back (an
+        out-of-bounds intervention), instead of turning there for no visible reason. So what it does is a function of what the current
+        scan shows (and of its last side, which the context's velocity history shows), unlike the planner,
+        whose plans use the whole privileged map."""
+        rc = self.cfg.expert.reactive
+        x, y, yaw = self.sim.pose()
+        half = np.deg2rad(float(self.cfg.sensors.lidar.fov_h) / 2)
+        step = np.deg2rad(float(rc.step_deg))
+        k = int(np.floor(half / step + 1e-9))
+        angles = np.arange(-k, k + 1) * step
+        rng_m = float(rc.range)
+        border = bool(rc.get("border", False))
+        free = np.array([free_ray_length(self.world, self.cfg, np.array([x, y]), yaw + a, rng_m, border=border)
+                         for a in angles])
+        if free[k] >= rng_m:  # straight ahead is free
+            choice = 0.0
+        elif free.max() < float(rc.stop_range):
+            choice = self._side * np.pi / 2
+        else:
+            score = np.minimum(free, rng_m) - float(rc.turn_cost) * np.abs(angles)
+            score += float(rc.side_bonus) * (np.sign(angles) == self._side)
+            choice = float(angles[int(np.argmax(score))])
+        if choice != 0.0:
+            self._side = float(np.sign(choice))
+        return choice
+
+    def _reactive_path(self) -> np.ndarray:
+        """A straight path along :meth:`reactive_heading`, sampled at ``expert.waypoint_spacing``."""
+        x, y, yaw = self.sim.pose()
+        heading = yaw + self.reactive_heading()
+        sp = float(self.cfg.expert.waypoint_spacing)
+        s = sp * np.arange(0, int(np.ceil(float(self.cfg.expert.reactive.range) / sp)) + 1)
+        return np.stack([x + s * np.cos(heading), y + s * np.sin(heading)], axis=1)
+
     def replan(self) -> None:
         self._t_plan = -np.inf
 
@@ -255,6 +304,14 @@ class Expert:
     def act(self) -> tuple[float, float]:
         ec = self.cfg.expert
         pose = self.sim.pose()
+        if self.driver == "reactive" and not self.goals and self.goal is None:
+            # no goal to reach (exploration): steer by the scan at every call, with the planner's speed jitter
+            if self.sim.t - self._t_plan >= ec.replan_period:
+                self._t_plan = self.sim.t
+                self._speed_f = float(np.clip(1.0 + ec.speed_jitter * self.rng.standard_normal(), 0.7, 1.3))
+            self.path = self._reactive_path()
+            v, w, _ = pure_pursuit(self.cfg, pose, self.path, speed=self.cfg.controller.speed * self._speed_f)
+            return v, w
         # ahead mode moves its goal on half-way there (a fixed goal per stretch keeps the detour around an
         # obstacle on one side; re-aiming at every replan made the plan flip sides in front of a trunk)
         reach = float(ec.ahead_distance) / 2 if self._goal_ahead else ec.goal_radius

@@ -61,15 +61,17 @@ def relocation_position(world: World, cfg: DictConfig, here: np.ndarray, away_fr
 
 
 def free_ray_length(world: World, cfg: DictConfig, xy: np.ndarray, yaw: float, max_len: float,
-                    step: float | None = None) -> float:
+                    step: float | None = None, border: bool = True) -> float:
     """How far (m, up to ``max_len``) the robot can go straight from ``xy`` along ``yaw`` on drivable
-    ground (clearance above ``expert.inflation``, no ditch, inside the world, on the trail in trail
-    worlds when it starts there)."""
+    ground (clearance above ``expert.inflation``, no ditch, inside the world unless ``border`` is False,
+    on the trail in trail worlds when it starts there)."""
     step = float(step or world.res)
     s = np.arange(step, max_len + 1e-9, step)
     pts = np.stack([xy[0] + s * np.cos(yaw), xy[1] + s * np.sin(yaw)], axis=1)
-    ok = (world.inside(pts, 0.5) & (world.sample(world.clearance, pts) > float(cfg.expert.inflation))
+    ok = ((world.sample(world.clearance, pts) > float(cfg.expert.inflation))
           & ~world.sample(world.ditch, pts).astype(bool))
+    if border:
+        ok &= world.inside(pts, 0.5)
     trail = _on_trail(world)
     if trail is not None and world.sample(trail, np.asarray(xy)[None])[0]:
         half = float(world.cfg.world.trail.width) / 2 + float(world.cfg.world.trail.departure_margin)
