@@ -8,12 +8,9 @@ import json
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_policy import training_step_fn  # noqa: E402  (this folder goes on the path first)
+from bench_policy import training_step_fn  # run as a script, this folder is on the path
 
 BATCH, POINTS, REPEATS = 8, 48_000, int(sys.argv[1]) if len(sys.argv) > 1 else 6
 if REPEATS < 1:
