@@ -107,6 +107,13 @@ def test_scan_features_see_the_nearest_obstacle_in_its_sector_and_nothing_in_the
     assert torch.equal(scan_features(torch.zeros(0, 4), s), empty)
 
 
+def test_canopy_overhead_is_not_an_obstacle():
+    s = GeometrySettings(sectors=6, fov_deg=180.0, max_range_m=12.0)
+    crown = torch.cat([torch.full((30, 1), 2.0), torch.zeros(30, 1), torch.linspace(2.0, 3.0, 30).unsqueeze(1),
+                       torch.zeros(30, 1)], 1)  # 2.7-3.7 m above the ground, 2 m ahead: the robot drives under it
+    assert torch.equal(scan_features(torch.cat([_scan([]), crown]), s), scan_features(_scan([]), s))
+
+
 def test_batch_geometry_orders_frames_oldest_first_with_the_current_scan_last():
     s = GeometrySettings(sectors=4)
     scans = [_scan([(2.0 + k, 0.0)]) for k in range(2)] + [_scan([]), _scan([(5.0, 0.5)])]  # 2 samples x 2 frames

@@ -1,8 +1,9 @@
 """A reference for the context probe: how much of the label's turn the LiDAR scans' plain geometry explains.
 
 For every context frame of a batch the scan is reduced to hand-made features: per azimuth sector of the
-front half-plane, the range of the nearest obstacle point (a point higher than ``obstacle_height_m`` above
-the frame's local ground) and the log of the number of such points. A readout fitted on these features of
+front half-plane, the range of the nearest obstacle point (a point between ``obstacle_height_m`` and
+``obstacle_max_height_m`` above the frame's local ground: lower is terrain, higher the canopy the robot drives
+under) and the log of the number of such points. A readout fitted on these features of
 the training samples and scored on the held-out worlds says what a LiDAR encoder *could* hand the heads,
 with nothing learnt end to end: the current scan alone, and the policy's whole context window (whose
 changes from scan to scan show the robot's motion relative to the obstacles, e.g. a DART perturbation the
@@ -27,6 +28,8 @@ class GeometrySettings:
     fov_deg: float = 180.0
     max_range_m: float = 12.0  # obstacles farther than this count as none (range = max_range_m)
     obstacle_height_m: float = 0.15  # above the local ground, below it is terrain
+    # and below this: higher returns are the canopy (which the LiDAR sees, but the robot drives under)
+    obstacle_max_height_m: float = 1.5
     ground_radius_m: float = 4.0  # the ground height is a low percentile of the points this close
     ground_percentile: float = 20.0
 
@@ -54,7 +57,9 @@ def scan_features(points: torch.Tensor, settings: GeometrySettings) -> torch.Ten
     ground = torch.quantile(z_ground.float(), s.ground_percentile / 100.0)
     half = math.radians(s.fov_deg) / 2
     azimuth = torch.atan2(points[:, 1], points[:, 0])
-    obstacle = (points[:, 2] > ground + s.obstacle_height_m) & (xy_range < s.max_range_m) & (azimuth.abs() < half)
+    height = points[:, 2] - ground
+    obstacle = ((height > s.obstacle_height_m) & (height < s.obstacle_max_height_m) & (xy_range < s.max_range_m)
+                & (azimuth.abs() < half))
     if bool(obstacle.any()):
         sector = ((azimuth[obstacle] + half) / (2 * half) * s.sectors).long().clamp(0, s.sectors - 1)
         ranges = ranges.scatter_reduce(0, sector, xy_range[obstacle].float(), reduce="amin")
