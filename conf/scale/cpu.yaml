@@ -13,7 +13,9 @@
 #           (see sim/embedded.py EXPERT_GOALS); turning samples are drawn up to 4x as often (data.turn_weight=3), so the
 #           anchors where the expert turns for an obstacle are not drowned by straight driving. Both apply
 #           to every row at this scale (the GNM stand-in's driver too); the paper's uniform draw is
-#           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random.
+#           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random. The planner-free
+#           data.prepare.expert_goals=reactive (free rays inside the LiDAR's view only) drives the eval worlds
+#           without a collision at 2 Hz, but a policy trained on its data drove no better (CR 2.49 / 2.24).
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
