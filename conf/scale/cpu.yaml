@@ -15,7 +15,9 @@
 #           to every row at this scale (the GNM stand-in's driver too); the paper's uniform draw is
 #           data.turn_weight=0, the random-goal driver data.prepare.expert_goals=random. The planner-free
 #           data.prepare.expert_goals=reactive (free rays inside the LiDAR's view only) drives the eval worlds
-#           without a collision at 2 Hz, but a policy trained on its data drove no better (CR 2.49 / 2.24).
+#           without a collision at 2 Hz, but a policy trained on its data drove no better than driving straight:
+#           CR 2.49 [1.67, 3.58] day / 2.24 [1.46, 3.28] night vs straight 1.98 [1.25, 2.97], untrained 0.59
+#           [0.24, 1.21], expert 0.17 [0.02, 0.60] (REPRODUCE.md, "A recording driver ...").
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context

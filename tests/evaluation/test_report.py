@@ -99,6 +99,8 @@ def test_report_shows_references_intervals_distance_sites_and_rows_not_run(tmp_p
                   "*straight-ahead (reference)*"):
         assert label in rows, rows.keys()
     assert "12.0 (6) / 12.0 (6)" in rows["*straight-ahead (reference)*"]
+    reactive = "*reactive driver (LiDAR field of view only, reference)*"
+    assert reactive not in rows  # an optional reference appears only where it was driven
     t4 = text.split("## Table IV")[1]
     assert "| ablation_pretrained | not run: no local pretrained EfficientNet-B0 weights at /x.pth |" in t4
     assert "*expert (privileged map, reference)*" in t4
@@ -106,6 +108,10 @@ def test_report_shows_references_intervals_distance_sites_and_rows_not_run(tmp_p
     claims = json.loads((index.parent / "claims.json").read_text())
     assert {c["claim"] for c in claims} == {"a", "b", "c", "d"}
     assert (index.parent / "table1_bars.png").stat().st_size > 0
+    for light in ("day", "night"):
+        _write(res, "references", "reactive", f"explore-{light}-all", _summary(1, 1))
+    text = write_report(res, tmp_path / "runs", tmp_path / "report", scale="cpu").read_text()
+    assert reactive in text.split("## Table I")[1].split("## Table")[0]
 
 
 def test_make_claims_evaluates_every_cell_the_claims_compare():

@@ -33,8 +33,9 @@ REFERENCES = ("expert", "untrained", "straight")
 REFERENCE_LABELS = {"expert": "expert (privileged map, reference)", "untrained": "untrained policy (reference)",
                     "straight": "straight-ahead (reference)",
                     "reactive": "reactive driver (LiDAR field of view only, reference)"}
-#: references that are driven only when asked for by name (``reactive``: the recording driver of
-#: ``data.prepare.expert_goals=reactive``, at the policies' 2 Hz waypoint rate: what imitating that data can reach)
+#: references that are driven only when asked for by name (``run_references(names=...)``; reports show them
+#: where their results exist). ``reactive``: the recording driver of ``data.prepare.expert_goals=reactive``, at
+#: the policies' 2 Hz waypoint rate: what imitating that data can reach
 OPTIONAL_REFERENCES = ("reactive",)
 
 
@@ -133,9 +134,9 @@ class PolicyDriver(_RunState):
 
 
 class ExpertDriver(_RunState):
-    """The map-aware expert, giving waypoints at the policies' rate instead of its own twist commands."""
+    """The simulator's expert (``driver``: the map-aware ``planner``, named ``expert``, or the ``reactive``
+    driver), giving waypoints at the policies' rate instead of its own twist commands."""
 
-    name = "expert"
     _run_state = ("expert", "sim")
     modalities: tuple[str, ...] = ()
     uses_sensors = False

@@ -118,7 +118,7 @@ def _row(label: str, day: dict | None, night: dict | None, ref: tuple, nav: dict
 def table_rows(name: str, summaries: dict, not_run: dict | None = None) -> tuple[list[str], list[list[str]], list[dict]]:
     """Header, Markdown rows and plot records of one table: its rows, the references (same worlds and
     conditions, all sensors), and rows that could not be run here with the reason."""
-    from mammoth.evaluation.references import REFERENCE_LABELS, REFERENCES
+    from mammoth.evaluation.references import OPTIONAL_REFERENCES, REFERENCE_LABELS, REFERENCES
     from mammoth.evaluation.tables import REFERENCE_DIR
 
     spec = table_specs()[name]
@@ -157,7 +157,7 @@ def table_rows(name: str, summaries: dict, not_run: dict | None = None) -> tuple
             rows.append(row)
             plot.append(rec)
     if rows:  # references only beside rows of our own
-        for r in REFERENCES:
+        for r in REFERENCES + OPTIONAL_REFERENCES:  # an optional one only where it was driven
             day, night = refs.get((r, "explore-day-all")), refs.get((r, "explore-night-all"))
             if day is None and night is None:
                 continue

@@ -256,9 +256,9 @@ class Expert:
         turned last (no flip-flopping in front of a trunk). When no ray runs ``stop_range`` m it turns on the
         spot (+-90 degrees) to the side it turned last. With ``border`` false the world's edge, which no
         sensor shows, does not count as blocked: the robot drives out and the operator puts it back (an
-        out-of-bounds intervention), instead of turning there for no visible reason. So what it does is a function of what the current
-        scan shows (and of its last side, which the context's velocity history shows), unlike the planner,
-        whose plans use the whole privileged map."""
+        out-of-bounds intervention), instead of turning there for no visible reason. So what it does is a
+        function of what the current scan shows (and of its last side, which the context's velocity history
+        shows), unlike the planner, whose plans use the whole privileged map."""
         rc = self.cfg.expert.reactive
         x, y, yaw = self.sim.pose()
         half = np.deg2rad(float(self.cfg.sensors.lidar.fov_h) / 2)
@@ -266,7 +266,7 @@ class Expert:
         k = int(np.floor(half / step + 1e-9))
         angles = np.arange(-k, k + 1) * step
         rng_m = float(rc.range)
-        border = bool(rc.get("border", False))
+        border = bool(rc.border)
         free = np.array([free_ray_length(self.world, self.cfg, np.array([x, y]), yaw + a, rng_m, border=border)
                          for a in angles])
         if free[k] >= rng_m:  # straight ahead is free
