@@ -48,6 +48,7 @@ data:
     worlds: 24
     recovery: dart
     expert_goals: ahead
+    labels: odometry        # the driven future; `plan`: the recording driver's intended path (sim/embedded.py LABELS)
     lidar_points: 6000
     rgb_width: 160
     rgb_height: 120

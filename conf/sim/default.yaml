@@ -195,6 +195,10 @@ recorder:
     duration_s: [0.6, 1.4]   # burst length (s); the offset is held constant during a burst
     yaw_rate_std: 0.8        # rad/s: turns the robot well off its path (up to ~60 deg heading error)
     speed_std: 0.1           # m/s
+  plan:                      # the expert's intended path at every decision (Expert.intended_path) on the topic
+    enabled: false           # map's `plan` topic (nav_msgs/Path), the label of preprocess labels.source=plan
+    horizon_s: 3.0           # >= the label horizon (8 waypoints at 4 Hz = 2 s)
+    dt: 0.1                  # rollout step (s); the pipeline interpolates the waypoint times
 
 embedded:
   minutes: 2.0

@@ -22,6 +22,7 @@ val_fraction: 0.2
 split_block_s: 10.0          # the split draws contiguous 10 s blocks
 min_split_blocks: 20         # ... shorter ones when a dataset has fewer than 20 such blocks
 labels:
+  source: odometry           # odometry: the driven future (paper) | plan: the driver's intended path (topic map `plan`)
   num_waypoints: 8
   waypoint_spacing: 1        # frames between waypoints
   max_backward_speed: 0.1    # m/s; faster reversing splits the run (reversing frames are not anchors)

@@ -8,6 +8,7 @@ topics:
   odom: /odom
   depth: /camera/depth/image     # 32FC1 metres from the RGB camera (registered to it), 0 = no return
   perturbation: /expert/perturbation  # TwistStamped: DART noise added to the expert's command (perturbed recordings)
+  plan: /expert/plan                  # nav_msgs/Path: the expert's intended path (recorder.plan.enabled recordings)
 yaw_offset: 0.0
 imu_vertical_axis: z            # the simulator writes gravity on +z (checked against the data like any map)
 thermal:

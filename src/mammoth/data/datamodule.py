@@ -54,7 +54,7 @@ def _as_entries(value: Any) -> list[dict[str, Any]]:
 
 
 #: ``data.prepare`` keys a recipe scale sets for generated (simulator) data
-GENERATION_SETTINGS = frozenset({"minutes", "worlds", "recovery", "expert_goals", "lidar_points", "rgb_width",
+GENERATION_SETTINGS = frozenset({"minutes", "worlds", "recovery", "expert_goals", "labels", "lidar_points", "rgb_width",
                                  "rgb_height", "thermal_width", "thermal_height", "night_share", "biomes", "seed"})
 
 

@@ -18,6 +18,9 @@ from scipy.signal import welch
 class LabelConfig:
     """Settings for waypoint and cost labels (mirrored by ``preprocess.labels`` in the data configs)."""
 
+    #: where waypoints come from: ``odometry`` (the robot's driven future, paper) or ``plan`` (the driver's
+    #: intended path at the sample time, a topic map's ``plan`` topic: :func:`plan_waypoints`)
+    source: str = "odometry"
     #: future waypoints per sample (paper: 8)
     num_waypoints: int = 8
     #: samples between consecutive waypoints (1 = one waypoint per resampled frame, as NoMaD does)
@@ -142,6 +145,48 @@ def local_waypoints(xy: np.ndarray, yaw: np.ndarray, run: np.ndarray, cfg: Label
     local = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
     local[~valid] = 0.0
     return local.astype(np.float32), valid
+
+
+def plan_waypoints(plan_ns: np.ndarray, plans: np.ndarray, sample_ns: np.ndarray, tolerance_ns: int, period_ns: int,
+                   cfg: LabelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Waypoints from a logged intended path (``labels.source: plan``) and whether they exist.
+
+    Sample ``k`` takes the plan message stamped nearest to it (at most ``tolerance_ns`` away); waypoint
+    ``i`` (1-based) is that plan's position ``i * spacing`` sample periods after the plan's own first pose,
+    interpolated over the poses' stamps and expressed in the frame of that first pose (x forward, y left),
+    so that the label is the decision made at the sample time, not where the robot later went.
+
+    Args:
+        plan_ns: sorted stamps of the ``m`` plan messages (ns).
+        plans: ``[m, P, 4]`` poses per message: (stamp ns, x, y, yaw incl. the platform's yaw offset); a
+            message with fewer poses is padded by repeating its last one.
+        sample_ns: the sample grid (ns).
+        tolerance_ns: nearest-message tolerance.
+        period_ns: sample period (ns).
+        cfg: the label settings (waypoint count and spacing).
+    """
+    n, h = len(sample_ns), cfg.num_waypoints
+    if len(plan_ns) == 0 or n == 0:
+        return np.zeros((n, h, 2), np.float32), np.zeros(n, bool)
+    hi = np.clip(np.searchsorted(plan_ns, sample_ns), 0, len(plan_ns) - 1)
+    lo = np.clip(hi - 1, 0, len(plan_ns) - 1)
+    j = np.where(np.abs(plan_ns[hi] - sample_ns) < np.abs(plan_ns[lo] - sample_ns), hi, lo)
+    near = np.abs(plan_ns[j] - sample_ns) <= tolerance_ns
+    p = plans[j]                                                     # [n,P,4]
+    t = (p[:, :, 0] - p[:, :1, 0]) * 1e-9                            # seconds from the plan's start
+    q = (cfg.waypoint_spacing * np.arange(1, h + 1) * period_ns * 1e-9)[None, :]  # [1,h]
+    covered = near & (t[:, -1] >= q[0, -1] - 1e-6)
+    # segment of each query time: the last pose stamped at or before it
+    seg = np.clip((t[:, None, :] <= q[:, :, None] + 1e-9).sum(axis=2) - 1, 0, p.shape[1] - 2)  # [n,h]
+    rows = np.arange(n)[:, None]
+    t0, t1 = t[rows, seg], t[rows, seg + 1]
+    a = np.clip((q - t0) / np.maximum(t1 - t0, 1e-9), 0.0, 1.0)[..., None]
+    xy = p[rows, seg, 1:3] * (1 - a) + p[rows, seg + 1, 1:3] * a      # [n,h,2]
+    d = xy - p[:, :1, 1:3]
+    c, s = np.cos(p[:, 0, 3])[:, None], np.sin(p[:, 0, 3])[:, None]
+    local = np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+    local[~covered] = 0.0
+    return local.astype(np.float32), covered
 
 
 # -------------------------------------------------------------------------------------------- cost

@@ -47,6 +47,7 @@ from mammoth.data.labels import (
     band_power,
     cost_statistics,
     local_waypoints,
+    plan_waypoints,
     psd_plan,
     resample_odometry,
     segment_runs,
@@ -75,8 +76,10 @@ LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "livox_ros_driver/msg/CustomMsg", 
 EXPECTED_TYPES: dict[str, tuple[str, ...]] = {
     "rgb": IMAGE_TYPES, "thermal": IMAGE_TYPES, "depth": IMAGE_TYPES, "lidar": LIDAR_TYPES,
     "imu": ("sensor_msgs/msg/Imu",), "odom": ("nav_msgs/msg/Odometry",),
-    "perturbation": ("geometry_msgs/msg/TwistStamped",),
+    "perturbation": ("geometry_msgs/msg/TwistStamped",), "plan": ("nav_msgs/msg/Path",),
 }
+#: values of ``labels.source``
+LABEL_SOURCES = ("odometry", "plan")
 FRAME_MODALITIES = ("rgb", "thermal", "depth", "lidar")
 
 
@@ -153,6 +156,8 @@ class PreprocessConfig:
             v = getattr(self, key)
             if not 0 < v <= half:
                 raise PreprocessError(f"{key}={v} must lie in (0, {half}] (half the sample period at {self.rate_hz} Hz)")
+        if self.labels.source not in LABEL_SOURCES:
+            raise PreprocessError(f"labels.source={self.labels.source!r}; allowed {list(LABEL_SOURCES)}")
         if self.depth_model is not None and not Path(self.depth_model).is_file():
             raise PreprocessError(f"depth_model {self.depth_model}: file not found")
 
@@ -161,6 +166,8 @@ class PreprocessConfig:
         d = asdict(self)
         for key in ("split_seed", "val_fraction", "split_block_s", "min_split_blocks"):
             d.pop(key)
+        if d["labels"]["source"] == "odometry":  # the default: shards made before the option keep their key
+            d["labels"].pop("source")
         return d
 
 
@@ -368,9 +375,14 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         for modality, topic in source.topics.items():
             if topic is None:
                 continue
+            if modality == "plan" and cfg.labels.source != "plan":
+                continue  # read only when it is the label
             if topic not in present:
                 if modality == "perturbation":  # optional: only perturbed (DART) recordings carry it
                     continue
+                if modality == "plan":
+                    raise BagProblem(f"{bag}: topic {topic} (plan) not found in bag; labels.source=plan takes the "
+                                     f"waypoints from it (topics present: {sorted(present)})")
                 if modality == "odom":
                     raise BagProblem(f"{bag}: topic {topic} (odom) not found in bag; odometry is required "
                                      f"for labels (topics present: {sorted(present)})")
@@ -392,6 +404,8 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         imu_t: list[int] = []
         imu_v: list[np.ndarray] = []
         perturbed_t: list[int] = []  # stamps of non-zero perturbation messages (DART recordings)
+        plan_t: list[int] = []  # labels.source=plan: stamps of the plan messages and their poses
+        plan_v: list[np.ndarray] = []
         problems: dict[str, Counter[str]] = defaultdict(Counter)
         empty_scans: Counter[str] = Counter()
         last_stamp: dict[str, int] = {}
@@ -478,6 +492,16 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                 for k, _s, mt, r in pickers[topic].offer(stamp, msgtype, raw):
                     submit(topic, k, mt, r)
                 continue
+            if modality == "plan":
+                try:
+                    stamp, poses = _decode_plan(reader.deserialize(raw, msgtype), log_t, cfg.use_header_stamps,
+                                                source.yaw_offset)
+                except ValueError as err:
+                    problems[topic][str(err)] += 1
+                    continue
+                plan_t.append(stamp)
+                plan_v.append(poses)
+                continue
             if modality == "perturbation":
                 try:
                     msg = reader.deserialize(raw, msgtype)
@@ -554,11 +578,20 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                             dec.quaternion_yaw)
     run = segment_runs(odo.xy, odo.yaw, odo.valid, 1.0 / cfg.rate_hz, lab, breaks=breaks)
     wps, wp_valid = local_waypoints(odo.xy, odo.yaw, run, lab)
-    num_perturbed = 0
+    hit = np.zeros(n, bool)
     if perturbed_t:
         hit = perturbed_label_windows(np.sort(np.asarray(perturbed_t, np.int64)), sample_t, period,
                                       lab.num_waypoints * lab.waypoint_spacing)
-        num_perturbed = int((hit & wp_valid).sum())
+    num_perturbed = int((hit & wp_valid).sum())
+    if lab.source == "plan":
+        # the driver's intended path replaces the driven one; a sample needs both (the cost label and the
+        # run structure still come from the driving). During a DART burst the plan is still the driver's
+        # label of the state reached, so those samples stay anchors, with the cost unknown (the IMU then
+        # measured the perturbed motion, not the plan's)
+        wps, have_plan = _plan_labels(bag, source, cfg, plan_t, plan_v, sample_t, period, warns)
+        wp_valid = wp_valid & have_plan
+        num_perturbed = 0
+    else:
         wp_valid = wp_valid & ~hit
     # calibration problems are collected so that one run names every fix the topic map needs
     refusals = _heading_and_anchor_problems(bag, source, cfg, odo, n, int(wp_valid.sum()))
@@ -589,6 +622,8 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
         bp = np.full(n, np.nan)
         imu_info = None
     cost_raw = waypoint_band_power(bp, wp_valid, lab)
+    if lab.source == "plan":
+        cost_raw[hit] = np.nan
 
     available = np.zeros((n, 4), bool)
     index_of = {int(k): i for i, k in enumerate(ks)}
@@ -655,6 +690,41 @@ def _build_shard(bag: Path, source: SourceConfig, cfg: PreprocessConfig, tmp: Pa
                          for i, m in enumerate(("rgb", "thermal", "lidar", "velocity"))},
         "warnings": warns,
     }
+
+
+def _decode_plan(msg: Any, log_t: int, use_header_stamps: bool, yaw_offset: float) -> tuple[int, np.ndarray]:
+    """Stamp and ``[P, 4]`` poses (stamp ns, x, y, yaw + ``yaw_offset``) of one ``nav_msgs/Path``."""
+    def ns(st: Any) -> int:
+        return int(st.sec) * 10**9 + int(st.nanosec)
+
+    stamp = (ns(msg.header.stamp) or log_t) if use_header_stamps else log_t
+    if len(msg.poses) < 2:
+        raise ValueError("plan with fewer than 2 poses")
+    rows = np.array([(ns(p.header.stamp), p.pose.position.x, p.pose.position.y,
+                      dec.quaternion_yaw(np.array([[p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z,
+                                                    p.pose.orientation.w]]))[0] + yaw_offset) for p in msg.poses])
+    if np.any(np.diff(rows[:, 0]) <= 0):
+        raise ValueError("plan poses must carry increasing stamps (a timed trajectory)")
+    return stamp, rows
+
+
+def _plan_labels(bag: Path, source: SourceConfig, cfg: PreprocessConfig, plan_t: list[int], plan_v: list[np.ndarray],
+                 sample_t: np.ndarray, period: int, warns: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``labels.source=plan``: the waypoints of :func:`~mammoth.data.labels.plan_waypoints` and their validity."""
+    topic = source.topics.get("plan")
+    if not plan_t:
+        raise BagProblem(f"{bag}: topic {topic} (plan): no usable plan messages; labels.source=plan needs them")
+    order = np.argsort(np.asarray(plan_t, np.int64), kind="stable")
+    width = max(len(v) for v in plan_v)
+    plans = np.stack([np.concatenate([v, np.repeat(v[-1:], width - len(v), axis=0)]) for v in plan_v])[order]
+    wps, have = plan_waypoints(np.asarray(plan_t, np.int64)[order], plans, sample_t, int(cfg.odom_tolerance_s * 1e9),
+                               period, cfg.labels)
+    horizon = cfg.labels.num_waypoints * cfg.labels.waypoint_spacing / cfg.rate_hz
+    short = float(np.median((plans[:, -1, 0] - plans[:, 0, 0]) * 1e-9))
+    if short < horizon - 1e-6:
+        warns.append(f"{bag}: topic {topic} (plan): plans span {short:.2f} s (median), shorter than the label "
+                     f"horizon of {horizon:.2f} s; those samples anchor nothing")
+    return wps, have
 
 
 def _heading_and_anchor_problems(bag: Path, source: SourceConfig, cfg: PreprocessConfig, odo: Any, n: int,

@@ -14,8 +14,10 @@ from mammoth.resources import config_dir
 
 #: modalities a topic map may name; ``imu`` feeds the cost label, ``odom`` waypoints and velocity;
 #: ``perturbation`` (geometry_msgs/TwistStamped, optional) is the noise a data-collection run added to the
-#: driver's command (DART): samples whose label window overlaps a non-zero perturbation anchor no sample
-TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth", "perturbation")
+#: driver's command (DART): samples whose label window overlaps a non-zero perturbation anchor no sample;
+#: ``plan`` (nav_msgs/Path with stamped poses, optional) is the driver's intended path, the waypoint label
+#: when the preprocessing's ``labels.source`` is ``plan``
+TOPIC_KEYS: tuple[str, ...] = ("rgb", "thermal", "lidar", "imu", "odom", "depth", "perturbation", "plan")
 _VERTICAL_AXES = ("x", "y", "z", "-x", "-y", "-z")
 
 #: where the bundled topic maps live (repository ``conf/data/source``)

@@ -21,7 +21,8 @@ log = logging.getLogger(__name__)
 #: 3: resumable layout ``sim-<key>/{bags,dataset}``, perturbation topic in the ``sim`` map;
 #: 4: night worlds cover every biome (plan_dataset), the ahead expert re-aims after a DART burst;
 #: 5: the ahead expert picks its side by clearance and straightens its grid paths;
-#: 6: its clearance rays are relocate.free_ray_length's (ditches and the map margin count too))
+#: 6: its clearance rays are relocate.free_ray_length's (ditches and the map margin count too);
+#: the plan topic and ``labels=plan`` came later without a bump: they enter the key only when used)
 EMBEDDED_VERSION = 6
 
 
@@ -31,7 +32,9 @@ def _source_fingerprint() -> dict[str, Any]:
     from mammoth.data.sources import load_source
 
     src = load_source("sim")
-    return {"topics": dict(sorted(src.topics.items())), "depth_max_m": float(src.depth_max_m),
+    # the plan topic is written only by the labels=plan option, which is in the key itself
+    topics = {m: t for m, t in sorted(src.topics.items()) if m != "plan"}
+    return {"topics": topics, "depth_max_m": float(src.depth_max_m),
             "thermal": [float(src.thermal.min_kelvin), float(src.thermal.max_kelvin),
                         float(src.thermal.counts_per_kelvin)]}
 
@@ -57,6 +60,15 @@ EXPERT_GOALS = {
 }
 
 
+#: where the waypoint labels come from (named data option ``labels``; preprocess ``labels.source``)
+LABELS = {
+    "odometry": {},                                         # the driven future (paper)
+    # the expert's intended path at each sample (Expert.intended_path, recorded as the plan topic): the
+    # decision taken from what it sees then, without the later ones; DART bursts keep their anchors
+    "plan": {"recorder.plan.enabled": True},
+}
+
+
 def expert_goal_overrides(goals: str = "random") -> dict[str, Any]:
     """Sim config overrides of the ``expert_goals`` data option (see :data:`EXPERT_GOALS`)."""
     goals = str(goals)
@@ -71,6 +83,9 @@ def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dic
     if recovery not in RECOVERY:
         raise ValueError(f"data.prepare.recovery={recovery!r}; allowed {list(RECOVERY)}")
     goal_overrides = expert_goal_overrides(kw.get("expert_goals", "random"))
+    labels = str(kw.get("labels", "odometry"))
+    if labels not in LABELS:
+        raise ValueError(f"data.prepare.labels={labels!r}; allowed {list(LABELS)}")
     s = {
         "version": EMBEDDED_VERSION,
         "source": _source_fingerprint(),
@@ -87,6 +102,8 @@ def _settings(minutes: float, worlds: int, seed: int, kw: dict[str, Any]) -> dic
     }
     if recovery != "none":  # only then, so that plain datasets keep their cache key
         s["recovery"] = recovery
+    if labels != "odometry":  # likewise
+        s["labels"] = labels
     return s
 
 
@@ -118,7 +135,8 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
         worlds: number of worlds (default ``embedded.worlds``); one bag each.
         seed: dataset seed (selects other training worlds and noise).
         **kw: ``recovery`` (``none`` | ``dart``: see :data:`RECOVERY`), ``expert_goals`` (``random`` |
-            ``ahead``: see :data:`EXPERT_GOALS`), ``fmt`` (ros1|mcap), ``night_share``,
+            ``ahead`` | ``reactive``: see :data:`EXPERT_GOALS`), ``labels`` (``odometry`` | ``plan``: see
+            :data:`LABELS`), ``fmt`` (ros1|mcap), ``night_share``,
             ``biomes``, ``lidar_points``, ``rgb_width``, ``rgb_height``, ``thermal_width``, ``thermal_height``,
             ``overrides`` (sim config overrides), ``workers`` (parallel recording processes; default
             min(worlds, cpus)), ``progress``.
@@ -139,15 +157,18 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
         t0 = time.time()
         ov = {"sensors.lidar.points_per_scan": s["lidar_points"], "sensors.rgb.width": s["rgb"][0],
               "sensors.rgb.height": s["rgb"][1], "sensors.thermal.width": s["thermal"][0],
-              "sensors.thermal.height": s["thermal"][1], **RECOVERY[s.get("recovery", "none")], **s["overrides"]}
+              "sensors.thermal.height": s["thermal"][1], **RECOVERY[s.get("recovery", "none")],
+              **LABELS[s.get("labels", "odometry")], **s["overrides"]}
         workers = int(kw.get("workers", min(worlds, cpu_count())))
         results = record_dataset(final / "bags", minutes, worlds, fmt=s["format"], source="sim", seed=seed,
                                  split="train", night_share=s["night_share"], overrides=ov, workers=workers,
                                  progress=bool(kw.get("progress", True)), biomes=s["biomes"])
         t_rec = time.time() - t0
-        from mammoth.data.preprocess import preprocess_bags
+        from mammoth.data.labels import LabelConfig
+        from mammoth.data.preprocess import PreprocessConfig, preprocess_bags
 
-        preprocess_bags([r.path for r in results], "sim", final / "dataset")  # resumes per shard
+        pre = PreprocessConfig(labels=LabelConfig(source=s.get("labels", "odometry")))
+        preprocess_bags([r.path for r in results], "sim", final / "dataset", cfg=pre)  # resumes per shard
         size = sum(f.stat().st_size for f in (final / "dataset").rglob("*") if f.is_file())
         manifest = json.loads((final / "dataset" / "manifest.json").read_text())
         meta = {"settings": s, "record_seconds_this_call": t_rec, "total_seconds_this_call": time.time() - t0,

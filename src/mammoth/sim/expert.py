@@ -289,6 +289,29 @@ class Expert:
         s = sp * np.arange(0, int(np.ceil(float(self.cfg.expert.reactive.range) / sp)) + 1)
         return np.stack([x + s * np.cos(heading), y + s * np.sin(heading)], axis=1)
 
+    def intended_path(self, horizon_s: float, dt: float) -> np.ndarray:
+        """What the expert means to drive next: ``[K+1, 4]`` rows of (time offset s, x, y, yaw), from the
+        current pose (row 0) for ``horizon_s`` in steps of ``dt``.
+
+        A kinematic rollout of the pure-pursuit controller along the current :attr:`path` at the current
+        speed, with no new sensing or replanning: the plan behind the command :meth:`act` just returned.
+        Recorded as the ``plan`` topic (``recorder.plan``), it is the label of ``preprocess labels.source:
+        plan``: unlike the odometry that follows, it holds none of the decisions taken later from scans the
+        robot has not yet seen, and it is the expert's label of the state reached even during a DART burst."""
+        x, y, yaw = (float(v) for v in self.sim.pose())
+        steps = int(round(float(horizon_s) / float(dt)))
+        out = np.zeros((steps + 1, 4))
+        out[0] = (0.0, x, y, yaw)
+        speed = self.cfg.controller.speed * self._speed_f
+        for k in range(1, steps + 1):
+            v, w = (0.0, 0.0) if self.path is None else pure_pursuit(self.cfg, np.array([x, y, yaw]), self.path,
+                                                                     speed=speed)[:2]
+            # midpoint rule: exact on straight lines, second-order on arcs
+            mid = yaw + 0.5 * w * dt
+            x, y, yaw = x + v * dt * np.cos(mid), y + v * dt * np.sin(mid), yaw + w * dt
+            out[k] = (k * dt, x, y, yaw)
+        return out
+
     def replan(self) -> None:
         self._t_plan = -np.inf
 

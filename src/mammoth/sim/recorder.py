@@ -96,7 +96,9 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     Collisions and interventions (rare for the expert) reset the vehicle to a safe pose, as in the
     evaluation; the odometry then jumps, which the data pipeline splits into separate runs. With
     ``recorder.perturbation.enabled`` the executed command gets DART bursts (:class:`CommandPerturbation`),
-    written to the topic map's ``perturbation`` topic so that the pipeline labels only clean driving.
+    written to the topic map's ``perturbation`` topic so that the pipeline labels only clean driving. With
+    ``recorder.plan.enabled`` every decision also writes the expert's intended path
+    (:meth:`~mammoth.sim.expert.Expert.intended_path`) to the ``plan`` topic, as ``nav_msgs/Path``.
     ``progress(sim_seconds)`` is called about once per simulated second."""
     from mammoth.data.bags.writer import BagWriter
     from mammoth.data.sources import load_source
@@ -111,6 +113,10 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     if perturb and not src.topic("perturbation"):
         raise ValueError(f"recorder.perturbation.enabled needs a 'perturbation' topic in the {source!r} topic map "
                          "(conf/data/source/): without it the pipeline would label the perturbed driving")
+    plan_cfg = cfg.recorder.get("plan") or {}
+    plan_topic = src.topic("plan") if bool(plan_cfg.get("enabled", False)) else None
+    if plan_cfg.get("enabled", False) and not plan_topic:
+        raise ValueError(f"recorder.plan.enabled needs a 'plan' topic in the {source!r} topic map (conf/data/source/)")
     sensors = [m for m in wanted if m in ("rgb", "thermal", "lidar", "depth")] + ["imu", "odom"]
     rc = cfg.recorder
     counts = {m: 0 for m in wanted}
@@ -157,6 +163,11 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         last_p = t0
         for _ in range(round(total / tick)):
             v, w = expert.act()
+            if plan_topic:  # the plan behind this command (before any DART noise): labels.source=plan
+                plan = expert.intended_path(float(plan_cfg["horizon_s"]), float(plan_cfg["dt"]))
+                plan[:, 0] = EPOCH_NS + np.round((sim.t + plan[:, 0]) * 1e9)
+                plan[:, 3] -= src.yaw_offset  # as the odometry: the pipeline adds yaw_offset back
+                bag.write_path(plan_topic, EPOCH_NS + round(sim.t * 1e9), plan, frame_id="odom")
             if noise is not None:
                 was_perturbed = noise.offset != (0.0, 0.0)
                 dv, dw = noise(sim.t - t0)

@@ -14,6 +14,7 @@ other ``path`` gives a standard rosbag2 directory (``metadata.yaml`` plus the st
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import struct
@@ -456,6 +457,20 @@ class BagWriter:
             twist=twist,
         )
         self.write_message(topic, "nav_msgs/msg/Odometry", msg, stamp_ns if log_ns is None else log_ns)
+
+    def write_path(self, topic: str, stamp_ns: int, poses: np.ndarray, frame_id: str = "odom") -> None:
+        """Write a ``nav_msgs/Path``; ``poses`` is ``[K, 4]`` rows of (stamp ns, x, y, yaw): each pose's
+        header carries its own (future) stamp, as a planner's timed trajectory does."""
+        t = self.typestore.types
+        items = []
+        for st, x, y, yaw in np.asarray(poses, float):
+            q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+            items.append(t["geometry_msgs/msg/PoseStamped"](
+                header=self.header(topic, int(st), frame_id),
+                pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+                                                 orientation=self._quat(q))))
+        msg = self.make("nav_msgs/msg/Path", header=self.header(topic, stamp_ns, frame_id), poses=items)
+        self.write_message(topic, "nav_msgs/msg/Path", msg, stamp_ns)
 
     def _vec3(self, v: Sequence[float]) -> Any:
         return self.typestore.types["geometry_msgs/msg/Vector3"](x=float(v[0]), y=float(v[1]), z=float(v[2]))
