@@ -85,7 +85,7 @@ class Condition:
         return spec
 
 
-def _waypoints_for_env(chosen: np.ndarray, n: int) -> np.ndarray:
+def waypoints_for_env(chosen: np.ndarray, n: int) -> np.ndarray:
     """The env tracks ``n`` waypoints; pad by repeating the last one (a policy horizon may differ)."""
     if chosen.shape[0] >= n:
         return chosen[:n].astype(np.float32)
@@ -189,7 +189,7 @@ def drive(
             steps += 1
             safe_stops += int(result.safe_stop)
             masked_steps += int(result.masked)
-            action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else _waypoints_for_env(result.waypoints, n_wp)
+            action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else waypoints_for_env(result.waypoints, n_wp)
             nonfinite += int(not (np.isfinite(action).all() and np.isfinite(result.trajectories).all()))
             if strip_frames and steps % frame_every == 1:
                 image = draw_trajectories(obs["rgb"], result.trajectories, result.chosen_index, camera, result.costs,

@@ -5,6 +5,8 @@ Examples::
     mammoth-sim record --minutes 10 --worlds 5 --out data/sim --format ros1 --source sim --seed 0
     mammoth-sim record --minutes 2 --worlds 2 --out data/td2 --format mcap --source tartandrive2
     mammoth-sim render --seed 3 --biome clear_trail --out previews/
+    mammoth-sim dagger --learner runs/x/checkpoints/last.ckpt --minutes 20 --worlds 12 --out data/dagger1 \
+        --set expert.driver=reactive --set expert.reactive.border=false
 """
 
 from __future__ import annotations
@@ -44,6 +46,17 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--workers", type=int, default=1)
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="sim config override, e.g. sensors.lidar.points_per_scan=8000")
+    d = sub.add_parser("dagger", help="let a learner drive, record it with the expert's plans as labels, preprocess")
+    d.add_argument("--learner", required=True, help="a mammoth checkpoint, or straight / expert / reactive")
+    d.add_argument("--minutes", type=float, required=True, help="total simulated minutes")
+    d.add_argument("--worlds", type=int, default=1)
+    d.add_argument("--out", type=Path, required=True, help="bags go to OUT/bags, the dataset to OUT/dataset")
+    d.add_argument("--seed", type=int, default=1, help="dataset seed (other worlds than the expert data's seed 0)")
+    d.add_argument("--night-share", type=float, default=0.0)
+    d.add_argument("--biome", action="append", help="restrict to these biomes (repeatable)")
+    d.add_argument("--workers", type=int, default=1)
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="sim config override (the riding expert's too), e.g. expert.driver=reactive")
     v = sub.add_parser("render", help="save a map and a camera strip (day/night, RGB/thermal) of a world")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--biome", default="cluttered_forest")
@@ -63,6 +76,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{x.path}  {x.biome} seed={x.seed} {'night' if x.night else 'day'} {x.seconds:.0f}s "
                   f"counts={x.counts} CR={x.metrics['CR']:.2f} UB={x.metrics['UB']}")
         print(f"recorded {sum(x.seconds for x in res) / 60:.1f} min in {time.time() - t0:.0f} s wall")
+        return 0
+    if a.cmd == "dagger":
+        from mammoth.sim.dagger import record_dagger_dataset
+
+        t0 = time.time()
+        dataset, res = record_dagger_dataset(a.out, a.learner, a.minutes, a.worlds, seed=a.seed,
+                                             night_share=a.night_share, biomes=a.biome,
+                                             overrides=_parse_override(a.set), workers=a.workers)
+        for x in res:
+            m = x.metrics
+            print(f"{x.path}  {x.biome} seed={x.seed} {'night' if x.night else 'day'} {x.seconds:.0f}s "
+                  f"learner: {m['collisions']} collisions, {m['interventions']} interventions, CR={m['CR']:.2f}")
+        minutes = sum(x.seconds for x in res) / 60
+        print(f"recorded {minutes:.1f} min of {a.learner} in {time.time() - t0:.0f} s wall; dataset {dataset} "
+              f"(mix it in with data.datasets=[{{path: {dataset}, weight: W}}])")
         return 0
     from mammoth.sim.preview import render_preview
 

@@ -143,6 +143,10 @@ class OffRoadEnv(gym.Env):
         self._episode = 0
         self._chase: mujoco.Renderer | None = None
         self._last_goal_dist = 0.0
+        #: optional recording of the driving (DAgger, :mod:`mammoth.sim.dagger`): an object with ``modalities``
+        #: (sensors to sample at their own rates), ``write(modality, stamp, data)`` (each sample) and
+        #: ``tick()`` (each control tick, before the command is applied)
+        self.recording: Any | None = None
 
     # ------------------------------------------------------------------ helpers
     def _ensure_sim(self, world_seed: int, biome: str) -> Simulator:
@@ -234,9 +238,14 @@ class OffRoadEnv(gym.Env):
         events = []
         imu: list[np.ndarray] = []
 
+        rec = self.recording
+        sample = tuple(dict.fromkeys(("imu", *(rec.modalities if rec is not None else ()))))
+
         def on_sample(m: str, stamp: float, data: Any) -> None:
             if m == "imu":
                 imu.append(np.concatenate([data[0], data[1]]).astype(np.float32))
+            if rec is not None:
+                rec.write(m, stamp, data)
 
         path_w = None
         if self.action_mode == "waypoint":
@@ -247,12 +256,14 @@ class OffRoadEnv(gym.Env):
         t_end = sim.t + period - 1e-9
         reset_happened = False
         while sim.t < t_end:
+            if rec is not None:
+                rec.tick()
             if path_w is not None:
                 v, w, _ = pure_pursuit(self.cfg, sim.pose(), path_w, speed=float(self.cfg.controller.speed))
             else:
                 v, w = float(np.clip(a[0], -0.5, ec.max_speed)), float(np.clip(a[1], -ec.max_yaw_rate, ec.max_yaw_rate))
             sim.set_command(v, w)
-            evs = sim.advance(min(tick, t_end - sim.t + 1e-9), callback=on_sample, sample=("imu",))
+            evs = sim.advance(min(tick, t_end - sim.t + 1e-9), callback=on_sample, sample=sample)
             events.extend(evs)
             reason = reset_reason(evs, bool(ec.reset_on_collision))
             if reason is not None:

@@ -57,6 +57,66 @@ def imu_to_axis(v: np.ndarray, axis: str) -> np.ndarray:
             "-y": np.array([x, -z, y]), "x": np.array([z, y, -x]), "-x": np.array([-z, y, x])}[axis]
 
 
+class SensorBag:
+    """Writes a simulator's sensor samples (the ``callback`` of :meth:`Simulator.advance`) and the expert's
+    intended path into an open :class:`~mammoth.data.bags.writer.BagWriter`, on a topic map's topics and with
+    its conventions (yaw offset, IMU axis, thermal counts). ``counts`` tallies the messages per modality."""
+
+    def __init__(self, bag: Any, src: Any, sim: Simulator, rc: Any) -> None:
+        self.bag, self.src, self.sim, self.rc = bag, src, sim, rc
+        self.topics = {m: src.topic(m) for m in ("rgb", "thermal", "lidar", "imu", "odom", "depth")}
+        self.wanted = [m for m, t in self.topics.items() if t]
+        self.counts = {m: 0 for m in self.wanted}
+        self._yaw_fix = _yaw_quat_xyzw(-src.yaw_offset)  # the pipeline adds yaw_offset back
+        self._cpk = float(src.thermal.counts_per_kelvin)
+        self._axis = src.imu_vertical_axis
+
+    def write(self, m: str, stamp: float, data: Any) -> None:
+        """One sensor sample ``data`` of modality ``m`` at simulated time ``stamp`` (s)."""
+        bag, rc, t = self.bag, self.rc, self.topics.get(m)
+        ns = EPOCH_NS + round(stamp * 1e9)
+        if not t:
+            return
+        self.counts[m] += 1
+        if m == "rgb":
+            if rc.jpeg:
+                bag.write_compressed_image(t, ns, data, fmt="jpeg", frame_id="camera")
+            else:
+                bag.write_image(t, ns, data, "rgb8", frame_id="camera")
+        elif m == "thermal":
+            k = self.sim.cameras.last_kelvin if self.sim.cameras.last_kelvin is not None else data / 100.0
+            bag.write_image(t, ns, np.clip(np.rint(k * self._cpk), 0, 65535).astype(np.uint16), "mono16",
+                            frame_id="thermal")
+        elif m == "depth":
+            bag.write_image(t, ns, data.astype(np.float32), "32FC1", frame_id="camera")
+        elif m == "lidar":
+            bag.write_pointcloud(t, ns, data, frame_id="lidar", layout=str(rc.lidar_layout))
+        elif m == "imu":
+            acc, gyr, q = data
+            bag.write_imu(t, ns, imu_to_axis(acc, self._axis), imu_to_axis(gyr, self._axis), orientation_xyzw=q,
+                          frame_id="imu")
+        elif m == "odom":
+            q = _quat_mul_xyzw(self._yaw_fix, data["orientation_xyzw"])
+            bag.write_odometry(t, ns, data["position"], q, data["linear_velocity"], data["angular_velocity"],
+                               frame_id="odom", child_frame_id="base_link")
+
+    def write_plan(self, expert: Expert, plan_cfg: Any) -> None:
+        """The expert's intended path now (:meth:`Expert.intended_path`) on the ``plan`` topic."""
+        topic = self.src.topic("plan")
+        plan = expert.intended_path(float(plan_cfg["horizon_s"]), float(plan_cfg["dt"]))
+        plan[:, 0] = EPOCH_NS + np.round((self.sim.t + plan[:, 0]) * 1e9)
+        plan[:, 3] -= self.src.yaw_offset  # as the odometry: the pipeline adds yaw_offset back
+        self.bag.write_path(topic, EPOCH_NS + round(self.sim.t * 1e9), plan, frame_id="odom")
+
+
+def write_sidecar(out_path: Path, meta: Mapping[str, Any]) -> None:
+    """Write a recording's ``.json`` sidecar atomically; written last, its presence marks a finished bag."""
+    sidecar = Path(str(out_path) + ".json")
+    tmp = sidecar.with_name(f".{sidecar.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(meta, indent=2, default=float))
+    os.replace(tmp, sidecar)
+
+
 class CommandPerturbation:
     """DART-style bursts of noise on the executed command (``recorder.perturbation`` in the sim config).
 
@@ -106,8 +166,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
     src = load_source(source)
     cfg = load_config(biome, overrides)
     world = generate_world(seed, cfg=cfg)
-    topics = {m: src.topic(m) for m in ("rgb", "thermal", "lidar", "imu", "odom", "depth")}
-    wanted = [m for m, t in topics.items() if t]
+    wanted = [m for m in ("rgb", "thermal", "lidar", "imu", "odom", "depth") if src.topic(m)]
     pcfg = cfg.recorder.get("perturbation") or {}
     perturb = bool(pcfg.get("enabled", False))
     if perturb and not src.topic("perturbation"):
@@ -119,43 +178,13 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         raise ValueError(f"recorder.plan.enabled needs a 'plan' topic in the {source!r} topic map (conf/data/source/)")
     sensors = [m for m in wanted if m in ("rgb", "thermal", "lidar", "depth")] + ["imu", "odom"]
     rc = cfg.recorder
-    counts = {m: 0 for m in wanted}
-    yaw_fix = _yaw_quat_xyzw(-src.yaw_offset)  # the pipeline adds yaw_offset back
-    cpk = float(src.thermal.counts_per_kelvin)
-    axis = src.imu_vertical_axis
     with Simulator(world, night=night, sensors=sensors, seed=sensor_seed) as sim, \
             BagWriter(Path(out_path), fmt, compression=rc.get("compression")) as bag:  # type: ignore[arg-type]
         expert = Expert(sim, seed=sensor_seed + seed)
         noise = CommandPerturbation(OmegaConf.to_container(pcfg), sensor_seed + seed) if perturb else None
         perturbed_s = 0.0
-
-        def write(m: str, stamp: float, data: Any) -> None:
-            ns = EPOCH_NS + round(stamp * 1e9)
-            t = topics.get(m)
-            if not t:
-                return
-            counts[m] += 1
-            if m == "rgb":
-                if rc.jpeg:
-                    bag.write_compressed_image(t, ns, data, fmt="jpeg", frame_id="camera")
-                else:
-                    bag.write_image(t, ns, data, "rgb8", frame_id="camera")
-            elif m == "thermal":
-                k = sim.cameras.last_kelvin if sim.cameras.last_kelvin is not None else data / 100.0
-                bag.write_image(t, ns, np.clip(np.rint(k * cpk), 0, 65535).astype(np.uint16), "mono16",
-                                frame_id="thermal")
-            elif m == "depth":
-                bag.write_image(t, ns, data.astype(np.float32), "32FC1", frame_id="camera")
-            elif m == "lidar":
-                bag.write_pointcloud(t, ns, data, frame_id="lidar", layout=str(rc.lidar_layout))
-            elif m == "imu":
-                acc, gyr, q = data
-                bag.write_imu(t, ns, imu_to_axis(acc, axis), imu_to_axis(gyr, axis), orientation_xyzw=q,
-                              frame_id="imu")
-            elif m == "odom":
-                q = _quat_mul_xyzw(yaw_fix, data["orientation_xyzw"])
-                bag.write_odometry(t, ns, data["position"], q, data["linear_velocity"], data["angular_velocity"],
-                                   frame_id="odom", child_frame_id="base_link")
+        sink = SensorBag(bag, src, sim, rc)
+        write = sink.write
 
         total = float(minutes) * 60.0
         tick = 1.0 / float(rc.control_rate)
@@ -164,10 +193,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         for _ in range(round(total / tick)):
             v, w = expert.act()
             if plan_topic:  # the plan behind this command (before any DART noise): labels.source=plan
-                plan = expert.intended_path(float(plan_cfg["horizon_s"]), float(plan_cfg["dt"]))
-                plan[:, 0] = EPOCH_NS + np.round((sim.t + plan[:, 0]) * 1e9)
-                plan[:, 3] -= src.yaw_offset  # as the odometry: the pipeline adds yaw_offset back
-                bag.write_path(plan_topic, EPOCH_NS + round(sim.t * 1e9), plan, frame_id="odom")
+                sink.write_plan(expert, plan_cfg)
             if noise is not None:
                 was_perturbed = noise.offset != (0.0, 0.0)
                 dv, dw = noise(sim.t - t0)
@@ -193,14 +219,10 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         metrics = sim.tracker.summary()
         metrics["perturbed_seconds"] = perturbed_s
         seconds = sim.t - t0
-    res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), float(seconds), counts, metrics)
-    meta = {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds, "counts": counts,
-            "source": source, "format": fmt, "expert_metrics": metrics, "world": world.summary()}
-    # the sidecar is written last (atomically): its presence marks a finished recording for resuming
-    sidecar = Path(str(out_path) + ".json")
-    tmp = sidecar.with_name(f".{sidecar.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(meta, indent=2, default=float))
-    os.replace(tmp, sidecar)
+    res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), float(seconds), sink.counts, metrics)
+    write_sidecar(out_path, {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds,
+                             "counts": sink.counts, "source": source, "format": fmt, "expert_metrics": metrics,
+                             "world": world.summary()})
     return res
 
 
@@ -221,10 +243,15 @@ def finished_recording(out_path: Path) -> RecordResult | None:
                         float(meta["seconds"]), dict(meta["counts"]), dict(meta["expert_metrics"]))
 
 
-def _record_job(args: dict[str, Any], queue: Any = None) -> RecordResult:
-    if queue is None:
-        return record_world(**args)
-    return record_world(**args, progress=queue.put)
+def _record_job(args: dict[str, Any], queue: Any = None, progress: Callable[[float], None] | None = None) -> RecordResult:
+    """One job of :func:`_record_jobs`: the expert's recording, or (``record: learner``) a DAgger one."""
+    args = dict(args)
+    fn = record_world
+    if args.pop("record", "expert") == "learner":
+        from mammoth.sim.dagger import record_learner_world
+
+        fn = record_learner_world
+    return fn(**args, progress=queue.put if queue is not None else progress)
 
 
 def plan_dataset(minutes: float, worlds: int, seed: int = 0, split: str = "train",
@@ -280,7 +307,7 @@ def _record_jobs(jobs: list[dict[str, Any]], workers: int, bar: Any) -> list[Rec
         return results
     if workers <= 1 or len(jobs) == 1:
         for j in jobs:
-            results.append(record_world(**j, progress=lambda s: bar.update(round(s))))
+            results.append(_record_job(j, progress=lambda s: bar.update(round(s))))
     else:
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, wait
