@@ -49,6 +49,9 @@ model:
                              # decode scale the checkpoint carries (sim: env.max_speed 1.2 m/s x 0.25 s).
                              # Used for every dataset when from_data is false
     clip_warning: 0.001      # warn when more than this share of label steps exceeds +-1 (clipped)
+    standardise: false       # true: standardise the (x, y) displacements per axis with the training labels' mean and
+                             # std (center/spread, set at train start, carried by the checkpoint); false = NoMaD's
+                             # [-1, 1] scaling, in which a turn is a faint signal against the diffusion noise
 
 loss:
   alpha: 1.0e-4              # distance-loss weight (NoMaD's)

@@ -175,3 +175,52 @@ def test_points_dropped_by_the_cap_are_logged(dataset_dir: Path, caplog) -> None
         dm.setup("fit")
     # every synthetic scan keeps all 200 points in range; a cap of 50 drops three quarters
     assert "up to 200 points" in caplog.text and "data.max_points=50 drops 75.0% of points" in caplog.text
+
+
+def test_standardised_codec_round_trips_and_bounds_its_samples() -> None:
+    codec = ActionCodec(0.3, heuristic=True, center=(0.8, 0.0), spread=(0.1, 0.1))
+    t = torch.arange(1, 9, dtype=torch.float32)
+    wp = torch.stack([0.24 * t, 0.01 * t ** 2], dim=-1)[None]  # a left turn at 0.8 of the top speed
+    cost = torch.full((1, 8), 0.25)
+    z = codec.encode(wp, cost)
+    # each axis now varies by units: the forward step at the center is 0, the lateral one 0.01 m (2t-1)/0.03
+    torch.testing.assert_close(z[0, :, 0], torch.zeros(8), atol=1e-5, rtol=0)
+    torch.testing.assert_close(z[0, :, 1], 0.01 * (2 * t - 1) / 0.03, atol=1e-4, rtol=0)
+    back, c = codec.decode(z)
+    torch.testing.assert_close(back, wp, atol=1e-5, rtol=0)
+    torch.testing.assert_close(c, cost)
+    lo, hi = codec.z_bounds
+    assert lo == pytest.approx([-18.0, -10.0, -1.0]) and hi == pytest.approx([2.0, 10.0, 1.0])
+    # a sample beyond the bounds decodes to at most the top speed per step, as unstandardised ones do
+    far, _ = codec.decode(torch.full((1, 8, 3), 50.0))
+    torch.testing.assert_close(far[0, -1], torch.tensor([2.4, 2.4]))
+    assert not ActionCodec(0.3, heuristic=False).standardised and codec.standardised
+    with pytest.raises(ValueError, match="spread"):
+        ActionCodec(0.3, heuristic=False, spread=(0.1, 0.0))
+
+
+def test_heads_clip_samples_to_the_codecs_per_channel_range() -> None:
+    from mammoth.models.heads.generative import DDPMHead, FlowMatchingHead
+
+    lo, hi = [-18.0, -10.0, -1.0], [2.0, 10.0, 1.0]
+    for head in (DDPMHead(3, 8, 16, down_dims=(16, 32, 64), step_embed_dim=16),
+                 FlowMatchingHead(3, 8, 16, down_dims=(16, 32, 64), step_embed_dim=16)):
+        x = torch.tensor([[-30.0, -30.0, -30.0], [30.0, 30.0, 30.0], [0.5, 5.0, 0.5]])
+        torch.testing.assert_close(head.clip(x)[2], torch.tensor([0.5, 1.0, 0.5]))  # default: [-1, 1]
+        head.set_sample_range(lo, hi)
+        torch.testing.assert_close(head.clip(x), torch.tensor([lo, hi, [0.5, 5.0, 0.5]]))
+        with pytest.raises(ValueError, match="3 values"):
+            head.set_sample_range([-1.0], [1.0])
+
+
+def test_displacement_statistics_are_the_training_labels_moments(dataset_dir: Path) -> None:
+    dm = MammothDataModule([str(dataset_dir)], batch_size=4, num_workers=0, context=4, horizon=8, val_fraction=0.25)
+    stats = dm.displacement_statistics()
+    ds = dm.train_set.datasets[0]
+    d = []
+    for i in range(len(ds)):
+        w = np.asarray(ds[i]["waypoints"], np.float64)
+        d.append(np.clip(np.diff(w, axis=0, prepend=np.zeros((1, 2))) / float(ds.action_scale), -1, 1))
+    d = np.concatenate(d)
+    np.testing.assert_allclose(stats["center"], d.mean(axis=0), atol=1e-4)
+    np.testing.assert_allclose(stats["spread"], np.maximum(d.std(axis=0), 1e-3), atol=1e-4)

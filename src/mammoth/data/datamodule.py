@@ -288,6 +288,21 @@ class MammothDataModule(L.LightningDataModule):
         self.setup("fit")
         return [dict(a) for a in self._action]
 
+    def displacement_statistics(self) -> dict[str, list[float]]:
+        """Mean (``center``) and standard deviation (``spread``) per axis of the normalised label displacements
+        over every training anchor (``model.action.standardise``). Opens the datasets on first use."""
+        self.setup("fit")
+        assert self.train_set is not None
+        total, squares, count = np.zeros(2), np.zeros(2), 0
+        for ds in self.train_set.datasets:
+            t, q, n = ds.displacement_moments()
+            total, squares, count = total + t, squares + q, count + n
+        if count == 0:
+            raise ValueError("MammothDataModule: no training label to standardise the displacements with")
+        mean = total / count
+        std = np.sqrt(np.maximum(squares / count - mean ** 2, 0.0))
+        return {"center": [float(v) for v in mean], "spread": [float(max(v, 1e-3)) for v in std]}
+
     # ------------------------------------------------------------------------------------ loaders
     def _loader(self, dataset: Any, sampler: Any = None, drop_last: bool = False, resumable: bool = False) -> DataLoader:
         cls = ResumableDataLoader if resumable else DataLoader

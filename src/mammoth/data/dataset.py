@@ -134,6 +134,22 @@ class MammothDataset(Dataset):
     def __len__(self) -> int:
         return len(self.anchors)
 
+    def displacement_moments(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """Sum and sum of squares per axis (x, y) of the label displacements of this split's anchors, divided
+        by the platform step and clipped to +-1 as :class:`~mammoth.models.actions.ActionCodec` encodes them,
+        and their count (for ``model.action.standardise``)."""
+        total, squares, count = np.zeros(2), np.zeros(2), 0
+        for si, shard in enumerate(self.stored.shards):
+            idx = self.anchors[self.anchors[:, 0] == si, 1]
+            if not len(idx):
+                continue
+            w = np.asarray(shard.array("waypoints"))[idx, : self.horizon].astype(np.float64)
+            d = np.clip(np.diff(w, axis=1, prepend=np.zeros_like(w[:, :1])) / float(self.action_scale), -1.0, 1.0)
+            total += d.sum(axis=(0, 1))
+            squares += (d ** 2).sum(axis=(0, 1))
+            count += d.shape[0] * d.shape[1]
+        return total, squares, count
+
     # ------------------------------------------------------------------------------------------ helpers
     def _rng(self, index: int) -> np.random.Generator:
         if self.split == "val":

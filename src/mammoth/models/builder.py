@@ -107,8 +107,12 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
             dim, int(f["depth"]), int(f["heads"]), "moe" if f["type"] == "moe" else "dense",
             int(f["hidden"]), float(f["dropout"]), num_routers, pooling=str(f.get("pooling", "mean")), **moe,
         )
-    codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]))
+    action = cfg.get("action") or {}
+    codec = ActionCodec(action_step_m(cfg), bool(cfg["heuristic"]), tuple(action.get("center", (0.0, 0.0))),
+                        tuple(action.get("spread", (1.0, 1.0))))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
+    if codec.standardised and hasattr(head, "set_sample_range"):
+        head.set_sample_range(*codec.z_bounds)
     return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids,
                          readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)))
 

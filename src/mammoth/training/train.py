@@ -119,6 +119,14 @@ def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
         cfg.model.action.platforms = {str(a["name"]): float(a["step_m"]) for a in stats}
     log.info("waypoint normalisation: %.3f m per step (%s); checkpoint decodes with it. Per platform: %s",
              cfg.model.action.step_m, stats[0]["name"], dict(cfg.model.action.platforms))
+    if action.get("standardise", False):
+        moments = datamodule.displacement_statistics()
+        with open_dict(cfg.model.action):
+            cfg.model.action.center = moments["center"]
+            cfg.model.action.spread = moments["spread"]
+        log.info("waypoint displacements standardised per axis (model.action.standardise): center %s, spread %s "
+                 "(normalised steps); the checkpoint carries them", [round(v, 4) for v in moments["center"]],
+                 [round(v, 4) for v in moments["spread"]])
 
 
 def _as_sigterm(signum: int, frame) -> None:

@@ -46,6 +46,20 @@ class IterativeHead(nn.Module):
     horizon: int
     action_dim: int
 
+    def set_sample_range(self, low: list[float], high: list[float]) -> None:
+        """Per channel, the range samples are clipped to (default [-1, 1]: the codec's unstandardised range;
+        see :attr:`~mammoth.models.actions.ActionCodec.z_bounds`)."""
+        if len(low) != self.action_dim or len(high) != self.action_dim:
+            raise ValueError(f"sample range needs {self.action_dim} values per bound, got {low} / {high}")
+        self.register_buffer("sample_low", torch.tensor(low, dtype=torch.float32), persistent=False)
+        self.register_buffer("sample_high", torch.tensor(high, dtype=torch.float32), persistent=False)
+
+    def clip(self, x: torch.Tensor) -> torch.Tensor:
+        """``x [..., C]`` clipped to the sample range."""
+        if not hasattr(self, "sample_low"):
+            return x.clamp(-1.0, 1.0)
+        return torch.maximum(torch.minimum(x, self.sample_high.to(x.dtype)), self.sample_low.to(x.dtype))
+
     def sample(
         self,
         cond: torch.Tensor,
@@ -131,7 +145,7 @@ class DDPMHead(IterativeHead):
         alpha_step = a_t / a_prev
         x0 = (x - beta_t.sqrt() * eps) / a_t.sqrt()
         if self.clip_sample:
-            x0 = x0.clamp(-1.0, 1.0)
+            x0 = self.clip(x0)
         mean = (a_prev.sqrt() * (1 - alpha_step) / beta_t) * x0 + (alpha_step.sqrt() * (1 - a_prev) / beta_t) * x
         if t == 0:
             return mean
@@ -188,4 +202,4 @@ class FlowMatchingHead(IterativeHead):
 
     def finish(self, x: torch.Tensor) -> torch.Tensor:
         """Clip the integrated sample to the normalised action range."""
-        return x.clamp(-1.0, 1.0)
+        return self.clip(x)
