@@ -52,6 +52,9 @@ model:
     standardise: false       # true: standardise the (x, y) displacements per axis with the training labels' mean and
                              # std (center/spread, set at train start, carried by the checkpoint); false = NoMaD's
                              # [-1, 1] scaling, in which a turn is a faint signal against the diffusion noise
+    sample_clip: 4.0         # standardised: samples are clipped at this many standard deviations per axis (within the
+                             # label bounds); 4 keeps 98.9% of the lateral and 99.1% of the forward label steps of the
+                             # reactive plan data (the slowest: 0.44 m/s)
 
 loss:
   alpha: 1.0e-4              # distance-loss weight (NoMaD's)

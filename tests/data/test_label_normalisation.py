@@ -224,3 +224,4 @@ def test_displacement_statistics_are_the_training_labels_moments(dataset_dir: Pa
     d = np.concatenate(d)
     np.testing.assert_allclose(stats["center"], d.mean(axis=0), atol=1e-4)
     np.testing.assert_allclose(stats["spread"], np.maximum(d.std(axis=0), 1e-3), atol=1e-4)
+

@@ -112,7 +112,13 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
                         tuple(action.get("spread", (1.0, 1.0))))
     head = instantiate(cfg["head"], action_dim=codec.dim, horizon=int(cfg["horizon"]), cond_dim=dim)
     if codec.standardised and hasattr(head, "set_sample_range"):
-        head.set_sample_range(*codec.z_bounds)
+        # standardised channels are clipped at +-sample_clip standard deviations too: the label bounds alone
+        # (e.g. -16.6 for a forward step of 0.81 +- 0.11) let the first, noisiest x0 estimates run so far that
+        # 10 denoising steps did not bring them back (held-out ADE 0.97 m, at +-3 sd 0.27 m, same weights).
+        # A checkpoint whose config lacks the key takes conf/config.yaml's default
+        clip = float(action.get("sample_clip", 4.0))
+        lo, hi = codec.z_bounds
+        head.set_sample_range([max(v, -clip) for v in lo[:2]] + lo[2:], [min(v, clip) for v in hi[:2]] + hi[2:])
     return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids,
                          readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)))
 
