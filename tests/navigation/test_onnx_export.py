@@ -161,6 +161,24 @@ def test_export_cli_writes_a_folder_every_loader_runs(tiny, onnx_folder, tmp_pat
         export.main(["model.ckpt", str(tmp_path / "x"), "--format", "onnx", "--mixed-bf16"])
 
 
+@pytest.mark.parametrize("standardise", [False, True], ids=["unit_range", "standardised"])
+def test_dense_sampler_clips_like_the_head(standardise):
+    """The dense sampler runs the head's update on a channel-major layout: a standardised head's
+    per-channel sample range must apply there too, giving the head's own samples."""
+    from mammoth.models.heads.dense_sampler import DenseSampler
+
+    policy = small_policy([])[0]
+    if standardise:
+        policy.head.set_sample_range([-4.0, -4.0, -1.0], [2.0, 4.0, 1.0])
+    g = torch.Generator().manual_seed(0)
+    ctx = torch.randn(2, policy.embed_dim, generator=g)
+    noise = 3.0 * torch.randn(policy.head.noise_shape_steps, 2 * 8, policy.horizon, policy.codec.dim, generator=g)
+    with torch.no_grad():
+        dense = DenseSampler(policy.head, policy.horizon)(ctx, noise)
+        own = policy.head.sample(ctx, 8, noise=noise)
+    assert (dense - own).abs().max() <= 1e-4
+
+
 @pytest.mark.parametrize("extra", [[], ["experiment=nomad"], ["experiment=flownav"]],
                          ids=["ddpm_film_scale", "nomad_film_bias_only", "flow_matching"])
 def test_flat_sampler_equals_the_dense_sampler(extra):

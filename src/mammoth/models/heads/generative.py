@@ -55,10 +55,17 @@ class IterativeHead(nn.Module):
         self.register_buffer("sample_high", torch.tensor(high, dtype=torch.float32), persistent=False)
 
     def clip(self, x: torch.Tensor) -> torch.Tensor:
-        """``x [..., C]`` clipped to the sample range."""
+        """``x`` clipped to the sample range: ``[..., C]`` (this head's layout) or channel-major ``[..., C*T]``
+        (the dense and ONNX samplers' flat layout, which run :meth:`update` and :meth:`finish` as is)."""
         if not hasattr(self, "sample_low"):
             return x.clamp(-1.0, 1.0)
-        return torch.maximum(torch.minimum(x, self.sample_high.to(x.dtype)), self.sample_low.to(x.dtype))
+        low, high = self.sample_low.to(x.dtype), self.sample_high.to(x.dtype)
+        if x.shape[-1] != self.action_dim:
+            if x.shape[-1] != self.action_dim * self.horizon:
+                raise ValueError(f"clip: last axis {x.shape[-1]} is neither C={self.action_dim} nor C*T="
+                                 f"{self.action_dim * self.horizon}")
+            low, high = low.repeat_interleave(self.horizon), high.repeat_interleave(self.horizon)
+        return torch.maximum(torch.minimum(x, high), low)
 
     def sample(
         self,
