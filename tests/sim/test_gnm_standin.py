@@ -70,7 +70,8 @@ def test_a_scale_sizes_the_stand_in_like_the_robot_data(scale):
     gnm, sim = _prepare(_compose(["experiment=nomad", f"scale={scale}"])), _prepare(_compose([f"scale={scale}"]))
     assert (gnm["minutes"], gnm["worlds"]) == (sim["minutes"], sim["worlds"])
     kw = {k: v for k, v in gnm.items() if k not in ("_target_", "_partial_", "cache_dir")}
-    plain = {k: v for k, v in kw.items() if k not in ("recovery", "lidar_points", "thermal_width", "thermal_height")}
+    plain = {k: v for k, v in kw.items() if k not in ("recovery", "labels", "lidar_points", "thermal_width",
+                                                     "thermal_height")}
     assert gnm_standin_key(**kw) == gnm_standin_key(**plain)
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "rgb_width": 64})
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "depth": True})

@@ -86,7 +86,7 @@ def record_learner_world(out_path: Path, learner: str, seed: int, biome: str, mi
                          "labels are written there")
     ov = dict(overrides or {})
     # torch and torchvision (the driver, closed_loop) are imported before the simulator: importing them after
-    # an EGL context exists crashed the process
+    # an EGL context exists crashed the process (record_dagger_dataset runs each world in a fresh one)
     driver = learner_driver(learner, load_config(biome, ov))
     env = OffRoadEnv(biome=biome, split="train", world_seed=int(seed), night=night, task="explore", action="waypoint",
                      overrides=ov, episode_seconds=float(minutes) * 60.0, depth=bool(src.topic("depth")))
@@ -154,7 +154,9 @@ def record_dagger_dataset(out_dir: Path, learner: str, minutes: float, worlds: i
     t0 = time.time()
     bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim dagger", disable=not progress,
                initial=int(sum(j["minutes"] * 60 for j in jobs if str(j["out_path"]) in done)))
-    new = {str(r.path): r for r in _record_jobs(todo, workers, bar)}
+    # each world in a fresh process: the learner imports torch's compiler stack (triton, with its own LLVM),
+    # which crashed a process that already held an EGL context (Mesa's llvmpipe), e.g. after another recording
+    new = {str(r.path): r for r in _record_jobs(todo, workers, bar, isolate=True)}
     bar.close()
     results = [done.get(str(j["out_path"])) or new[str(j["out_path"])] for j in jobs]
     dataset = preprocess_bags([r.path for r in results], "sim", out_dir / "dataset",

@@ -58,7 +58,7 @@ GNM_RATE_HZ = 4.0
 SOURCES = {False: "gnm_standin", True: "gnm_standin_depth"}
 #: settings of the robot data's recipe that a scale may set under ``data.prepare`` and that do not apply to a
 #: camera-and-odometry corpus of ordinary driving: accepted, logged, left out of the cache key
-ROBOT_ONLY = ("recovery", "lidar_points", "thermal_width", "thermal_height")
+ROBOT_ONLY = ("recovery", "labels", "lidar_points", "thermal_width", "thermal_height")  # GNM labels are positions
 #: a trajectory folder needs at least this many frames
 MIN_FRAMES = 2
 
@@ -149,9 +149,9 @@ def ensure_gnm_standin(cache_dir: str | Path, minutes: float, worlds: int, seed:
             ``image_size`` (96, the policy's), ``rgb_width`` / ``rgb_height`` (camera, default the embedded
             dataset's, ``embedded.rgb``), ``night_share`` (0: daytime, as the GNM datasets), ``biomes``
             (default the split's), ``overrides`` (sim config overrides), ``expert_goals`` (the driver's goal
-            choice, as for the robot data). The robot data's ``recovery``,
-            ``lidar_points``, ``thermal_width`` and ``thermal_height`` (which a scale sets for both) are
-            accepted and do not apply.
+            choice, as for the robot data). The robot data's ``recovery``, ``labels`` (GNM trajectories are
+            positions), ``lidar_points``, ``thermal_width`` and ``thermal_height`` (which a scale sets for
+            both) are accepted and do not apply.
     """
 
     from mammoth.data.gnm_import import import_gnm

@@ -74,9 +74,9 @@ class SensorBag:
     def write(self, m: str, stamp: float, data: Any) -> None:
         """One sensor sample ``data`` of modality ``m`` at simulated time ``stamp`` (s)."""
         bag, rc, t = self.bag, self.rc, self.topics.get(m)
-        ns = EPOCH_NS + round(stamp * 1e9)
         if not t:
             return
+        ns = EPOCH_NS + round(stamp * 1e9)
         self.counts[m] += 1
         if m == "rgb":
             if rc.jpeg:
@@ -173,8 +173,8 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         raise ValueError(f"recorder.perturbation.enabled needs a 'perturbation' topic in the {source!r} topic map "
                          "(conf/data/source/): without it the pipeline would label the perturbed driving")
     plan_cfg = cfg.recorder.get("plan") or {}
-    plan_topic = src.topic("plan") if bool(plan_cfg.get("enabled", False)) else None
-    if plan_cfg.get("enabled", False) and not plan_topic:
+    plan_on = bool(plan_cfg.get("enabled", False))
+    if plan_on and not src.topic("plan"):
         raise ValueError(f"recorder.plan.enabled needs a 'plan' topic in the {source!r} topic map (conf/data/source/)")
     sensors = [m for m in wanted if m in ("rgb", "thermal", "lidar", "depth")] + ["imu", "odom"]
     rc = cfg.recorder
@@ -192,7 +192,7 @@ def record_world(out_path: Path, seed: int, biome: str, minutes: float, fmt: str
         last_p = t0
         for _ in range(round(total / tick)):
             v, w = expert.act()
-            if plan_topic:  # the plan behind this command (before any DART noise): labels.source=plan
+            if plan_on:  # the plan behind this command (before any DART noise): labels.source=plan
                 sink.write_plan(expert, plan_cfg)
             if noise is not None:
                 was_perturbed = noise.offset != (0.0, 0.0)
@@ -300,12 +300,13 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
     return [done.get(str(j["out_path"])) or new[str(j["out_path"])] for j in jobs]
 
 
-def _record_jobs(jobs: list[dict[str, Any]], workers: int, bar: Any) -> list[RecordResult]:
-    """Record ``jobs`` (in parallel processes when ``workers > 1``), advancing the progress ``bar``."""
+def _record_jobs(jobs: list[dict[str, Any]], workers: int, bar: Any, isolate: bool = False) -> list[RecordResult]:
+    """Record ``jobs`` (in parallel processes when ``workers > 1``), advancing the progress ``bar``. With
+    ``isolate`` every job runs in a fresh process, even one at a time."""
     results: list[RecordResult] = []
     if not jobs:
         return results
-    if workers <= 1 or len(jobs) == 1:
+    if not isolate and (workers <= 1 or len(jobs) == 1):
         for j in jobs:
             results.append(_record_job(j, progress=lambda s: bar.update(round(s))))
     else:
@@ -313,7 +314,7 @@ def _record_jobs(jobs: list[dict[str, Any]], workers: int, bar: Any) -> list[Rec
         from concurrent.futures import FIRST_COMPLETED, wait
 
         ctx = mp.get_context("spawn")  # fresh processes: no forked GL contexts
-        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+        with ctx.Manager() as manager, ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as ex:
             queue = manager.Queue()
             futures = [ex.submit(_record_job, j, queue) for j in jobs]
             pending = set(futures)
