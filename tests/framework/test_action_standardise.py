@@ -1,8 +1,10 @@
 """``model.action.standardise``: a standardised policy's samples stay within +-sample_clip deviations."""
 
+import pytest
 import torch
 
-from mammoth.models.builder import build_policy
+from mammoth.models.builder import ConfigError, build_policy
+from mammoth.training.train import resolve_action_normalisation
 
 from .helpers import compose_config, small_model_overrides
 
@@ -17,3 +19,9 @@ def test_a_standardised_policy_clips_its_samples_at_sample_clip_deviations():
     torch.testing.assert_close(policy.head.sample_high, torch.tensor([2.0, 4.0, 1.0]))
     plain = build_policy(compose_config(["experiment=mammoth", *small_model_overrides()]).model)
     assert not plain.codec.standardised and not hasattr(plain.head, "sample_low")  # NoMaD's [-1, 1]
+
+
+def test_standardise_needs_the_per_dataset_step():
+    cfg = compose_config(["experiment=mammoth", "model.action.standardise=true", "model.action.from_data=false"])
+    with pytest.raises(ConfigError, match="from_data=true"):
+        resolve_action_normalisation(cfg, datamodule=None)

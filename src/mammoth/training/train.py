@@ -106,6 +106,9 @@ def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
     and the runtime decode with the training normalisation. ``model.action.platforms`` records every one.
     """
     action = cfg.model.get("action")
+    if action is not None and action.get("standardise", False) and not action.get("from_data", False):
+        raise ConfigError("model.action.standardise=true needs model.action.from_data=true: the displacement "
+                          "statistics are measured in each training dataset's own step units")
     if action is None or not action.get("from_data", False):
         return
     if not hasattr(datamodule, "action_normalisation"):
