@@ -19,8 +19,9 @@
 #           CR 2.49 [1.67, 3.58] day / 2.24 [1.46, 3.28] night vs straight 1.98 [1.25, 2.97], untrained 0.59
 #           [0.24, 1.21], expert 0.17 [0.02, 0.60] (REPRODUCE.md, "A recording driver ..."). Its plans as labels
 #           (data.prepare.labels=plan) with standardised displacements (model.action.standardise=true) drove no
-#           better: CR 2.85 [1.96, 4.00] day / 2.94 [2.03, 4.11] night; the plan head predicted no turn on the
-#           training data either (REPRODUCE.md, "Labels from the driver's plan ...").
+#           better: CR 2.85 [1.96, 4.00] day / 2.94 [2.03, 4.11] night against the same references (straight 1.98,
+#           untrained 0.59, expert 0.17); the plan head predicted no turn on the training data either
+#           (REPRODUCE.md, "Labels from the driver's plan ...").
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context

@@ -20,15 +20,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from mammoth.sim.config import load_config
-from mammoth.sim.recorder import (
-    EXT,
-    RecordResult,
-    SensorBag,
-    _record_jobs,
-    finished_recording,
-    plan_dataset,
-    write_sidecar,
-)
+from mammoth.sim.recorder import RecordResult, SensorBag, record_dataset, write_sidecar
 
 #: learners given by name instead of a checkpoint (reference drivers that need no model config)
 NAMED_LEARNERS = ("straight", "expert", "reactive")
@@ -122,6 +114,7 @@ def record_learner_world(out_path: Path, learner: str, seed: int, biome: str, mi
         driver.end()
         env.close()
     res = RecordResult(Path(out_path), int(seed), str(world.biome), bool(night), seconds, counts, metrics)
+    # the driver's metrics under the recorder's key, which finished_recording reads back on resume
     write_sidecar(out_path, {"seed": res.seed, "biome": res.biome, "night": res.night, "seconds": res.seconds,
                              "counts": counts, "source": source, "format": fmt, "learner": str(learner),
                              "expert_metrics": metrics, "world": world.summary()})
@@ -132,37 +125,23 @@ def record_dagger_dataset(out_dir: Path, learner: str, minutes: float, worlds: i
                           night_share: float = 0.0, biomes: list[str] | None = None,
                           overrides: Mapping[str, Any] | None = None, fmt: str = "ros1", workers: int = 1,
                           progress: bool = True) -> tuple[Path, list[RecordResult]]:
-    """Record ``minutes`` of ``learner`` driving over ``worlds`` training worlds into ``out_dir/bags`` (one bag
-    per world, in parallel processes, resumable like :func:`~mammoth.sim.recorder.record_dataset`) and
-    preprocess them with the expert's plans as labels into ``out_dir/dataset``, which is returned with the
-    recordings. Use a dataset seed other than the expert data's so that the worlds' sensor noise differs."""
-    from tqdm import tqdm
-
+    """Record ``minutes`` of ``learner`` driving over ``worlds`` training worlds into ``out_dir/bags``
+    (:func:`~mammoth.sim.recorder.record_dataset` with a learner: one bag per world, in parallel processes,
+    resumable) and preprocess them with the expert's plans as labels into ``out_dir/dataset``, which is
+    returned with the recordings. Use a dataset seed other than the expert data's so that the worlds' sensor
+    noise differs."""
     from mammoth.data.labels import LabelConfig
     from mammoth.data.preprocess import PreprocessConfig, preprocess_bags
 
     out_dir = Path(out_dir)
-    (out_dir / "bags").mkdir(parents=True, exist_ok=True)
-    ov = OmegaConf.to_container(OmegaConf.create(dict(overrides or {})))
-    jobs = []
-    for j in plan_dataset(minutes, worlds, seed, "train", night_share, biomes):
-        name = f"dagger_{j['biome']}_s{j['seed']}_{'night' if j['night'] else 'day'}{EXT[fmt]}"
-        jobs.append({**j, "out_path": out_dir / "bags" / name, "learner": str(learner), "fmt": fmt, "source": "sim",
-                     "overrides": ov, "sensor_seed": int(seed), "record": "learner"})
-    done = {str(j["out_path"]): r for j in jobs if (r := finished_recording(j["out_path"])) is not None}
-    todo = [j for j in jobs if str(j["out_path"]) not in done]
     t0 = time.time()
-    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim dagger", disable=not progress,
-               initial=int(sum(j["minutes"] * 60 for j in jobs if str(j["out_path"]) in done)))
-    # each world in a fresh process: the learner imports torch's compiler stack (triton, with its own LLVM),
-    # which crashed a process that already held an EGL context (Mesa's llvmpipe), e.g. after another recording
-    new = {str(r.path): r for r in _record_jobs(todo, workers, bar, isolate=True)}
-    bar.close()
-    results = [done.get(str(j["out_path"])) or new[str(j["out_path"])] for j in jobs]
+    results = record_dataset(out_dir / "bags", minutes, worlds, fmt=fmt, source="sim", seed=seed, split="train",
+                             night_share=night_share, overrides=overrides, workers=workers, progress=progress,
+                             biomes=biomes, learner=str(learner))
     dataset = preprocess_bags([r.path for r in results], "sim", out_dir / "dataset",
                               cfg=PreprocessConfig(labels=LabelConfig(source="plan")), progress=progress)
     write_sidecar(out_dir / "dagger", {"learner": str(learner), "minutes": float(minutes), "worlds": int(worlds),
-                                       "seed": int(seed), "record_wall_s_this_call": time.time() - t0,
+                                       "seed": int(seed), "wall_s_this_call": time.time() - t0,
                                        "bags": [r.path.name for r in results],
                                        "learner_metrics": [r.metrics for r in results]})
     return dataset, results

@@ -274,11 +274,13 @@ def plan_dataset(minutes: float, worlds: int, seed: int = 0, split: str = "train
 def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1", source: str = "sim",
                    seed: int = 0, split: str = "train", night_share: float = 0.0,
                    overrides: Mapping[str, Any] | None = None, workers: int = 1, progress: bool = True,
-                   biomes: list[str] | None = None) -> list[RecordResult]:
+                   biomes: list[str] | None = None, learner: str | None = None) -> list[RecordResult]:
     """Record ``minutes`` of expert driving spread over ``worlds`` worlds, one bag per world, into
     ``out_dir``. With ``workers > 1`` worlds record in parallel processes. Shows a tqdm bar of
     simulated seconds when ``progress``. Bags finished by an earlier, interrupted call are kept, not
-    recorded again (:func:`finished_recording`), so a killed generation resumes where it stopped."""
+    recorded again (:func:`finished_recording`), so a killed generation resumes where it stopped.
+    With ``learner`` that learner drives instead and the expert only labels
+    (:func:`mammoth.sim.dagger.record_learner_world`), each world in a fresh process."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
@@ -288,12 +290,14 @@ def record_dataset(out_dir: Path, minutes: float, worlds: int, fmt: str = "ros1"
     for j in plan_dataset(minutes, worlds, seed, split, night_share, biomes):
         name = f"{source}_{split}_{j['biome']}_s{j['seed']}_{'night' if j['night'] else 'day'}{EXT[fmt]}"
         jobs.append({**j, "out_path": out_dir / name, "fmt": fmt, "source": source, "overrides": ov,
-                     "sensor_seed": int(seed)})
+                     "sensor_seed": int(seed), **({"learner": str(learner), "record": "learner"} if learner else {})})
     done = {str(j["out_path"]): r for j in jobs if (r := finished_recording(j["out_path"])) is not None}
     todo = [j for j in jobs if str(j["out_path"]) not in done]
-    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim record", disable=not progress,
-               initial=int(sum(j["minutes"] * 60 for j in jobs if str(j["out_path"]) in done)))
-    results = _record_jobs(todo, workers, bar)
+    bar = tqdm(total=int(minutes * 60), unit="sim s", desc="mammoth-sim " + ("dagger" if learner else "record"),
+               disable=not progress, initial=int(sum(j["minutes"] * 60 for j in jobs if str(j["out_path"]) in done)))
+    # a learner in a fresh process per world: it imports torch's compiler stack (triton, with its own LLVM),
+    # which crashed a process that already held an EGL context (Mesa's llvmpipe), e.g. after another recording
+    results = _record_jobs(todo, workers, bar, isolate=learner is not None)
     bar.update(max(bar.total - bar.n, 0))
     bar.close()
     new = {str(r.path): r for r in results}
