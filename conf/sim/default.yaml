@@ -150,7 +150,8 @@ expert:
   # border: whether the world's edge (invisible to every sensor) counts as blocked; with true, 18-20% of its
   # decisions in no-trail worlds had the edge, not an obstacle, block the straight ray. false: it drives out
   # and is put back (an out-of-bounds intervention), as the recording driver of expert_goals=reactive does
-  reactive: {range: 6.0, step_deg: 5.0, turn_cost: 1.0, side_bonus: 0.5, stop_range: 1.0, border: false}
+  reactive: {range: 6.0, step_deg: 5.0, turn_cost: 1.0, side_bonus: 0.5, stop_range: 1.0, border: false,
+             side: last}      # preferred turning side: last (the side it turned last) | left | right (Expert.reactive_heading)
 
 metrics:
   rate: 20.0                 # terrain / intervention checks per second

@@ -54,6 +54,38 @@ def test_turns_by_the_smallest_free_angle_and_keeps_its_side(fast_cfg, monkeypat
         assert np.sign(second) == -np.sign(first)
 
 
+@pytest.mark.parametrize("rule, sign", [("left", 1.0), ("right", -1.0)])
+def test_a_fixed_side_rule_turns_to_that_side_whatever_it_did_before(fast_cfg, monkeypatch, rule, sign):
+    cfg = fast_cfg("leafy_no_trail", **expert_goal_overrides("reactive"), **{"expert.reactive.side": rule})
+    with Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"]) as sim:
+        expert = Expert(sim, seed=0)
+        expert._side = -sign  # its last turn went the other way
+        _rays(monkeypatch, sim, lambda a: 2.0 if abs(a) < 9.0 else 100.0)  # a trunk dead ahead, both sides free
+        assert np.rad2deg(expert.reactive_heading()) == pytest.approx(10.0 * sign)
+        # the other side much freer than the preferred one (by more than side_bonus): it goes there, and
+        # its next tie still goes to the preferred side
+        _rays(monkeypatch, sim, lambda a: 100.0 if np.sign(a) == -sign and abs(a) > 9.0 else 2.0)
+        assert np.sign(expert.reactive_heading()) == -sign
+        _rays(monkeypatch, sim, lambda a: 2.0 if abs(a) < 9.0 else 100.0)
+        assert np.sign(expert.reactive_heading()) == sign
+        _rays(monkeypatch, sim, lambda a: 0.3)  # nothing free: it turns on the spot to the preferred side
+        assert expert.reactive_heading() == pytest.approx(sign * np.pi / 2)
+
+
+def test_an_unknown_side_rule_is_refused(fast_cfg):
+    cfg = fast_cfg("leafy_no_trail", **expert_goal_overrides("reactive"), **{"expert.reactive.side": "centre"})
+    with Simulator(generate_world(3, cfg=cfg), cfg=cfg, sensors=["odom"]) as sim:
+        with pytest.raises(ValueError, match="expert.reactive.side"):
+            Expert(sim, seed=0).reactive_heading()
+
+
+def test_the_left_driver_is_its_own_data_option():
+    from mammoth.sim.embedded import embedded_key
+
+    assert expert_goal_overrides("reactive_left")["expert.reactive.side"] == "left"
+    assert embedded_key(2.0, 2, expert_goals="reactive_left") != embedded_key(2.0, 2, expert_goals="reactive")
+
+
 def test_turns_on_the_spot_when_nothing_in_view_is_free(fast_cfg, monkeypatch):
     sim, expert = _reactive(fast_cfg)
     with sim:

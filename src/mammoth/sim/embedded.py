@@ -57,6 +57,9 @@ EXPERT_GOALS = {
     # every turn is one the current scan shows; the world's edge, which no sensor shows, is driven through
     # (an out-of-bounds reset) rather than turned at
     "reactive": {"expert.driver": "reactive", "expert.reactive.border": False},
+    # the same, preferring to turn left (within expert.reactive.side_bonus of the right's score) instead of to
+    # the side it turned last: the side of every turn is then a function of the current scan as well
+    "reactive_left": {"expert.driver": "reactive", "expert.reactive.border": False, "expert.reactive.side": "left"},
 }
 
 

@@ -16,6 +16,11 @@ from mammoth.sim.vehicle import pure_pursuit
 from mammoth.sim.world import World, _smooth_noise
 
 
+#: ``expert.reactive.side``: the reactive driver's preferred turning side (+1 left, -1 right; None: the side it
+#: turned last)
+REACTIVE_SIDES: dict[str, float | None] = {"last": None, "left": 1.0, "right": -1.0}
+
+
 class Planner:
     """Shortest paths on an 8-connected grid whose edge weights are length x mean cell cost."""
 
@@ -252,14 +257,22 @@ class Expert:
         horizontal field of view (``sensors.lidar.fov_h``), each as long as it runs free
         (:func:`~mammoth.sim.relocate.free_ray_length`) up to ``expert.reactive.range`` m, well inside the
         scanner's range. It keeps straight while straight ahead is free, else takes the ray that scores best
-        on free length minus ``turn_cost`` m per radian of turn, a bonus of ``side_bonus`` m on the side it
-        turned last (no flip-flopping in front of a trunk). When no ray runs ``stop_range`` m it turns on the
-        spot (+-90 degrees) to the side it turned last. With ``border`` false the world's edge, which no
+        on free length minus ``turn_cost`` m per radian of turn, a bonus of ``side_bonus`` m on its preferred
+        side (no flip-flopping in front of a trunk). When no ray runs ``stop_range`` m it turns on the spot
+        (+-90 degrees) to that side. The preferred side (``expert.reactive.side``) is the side it turned last
+        (``last``) or a fixed convention (``left`` / ``right``, like keeping to one side of the road). With
+        ``last`` the side of a turn for an obstacle dead ahead depends on the driver's history, which no input
+        of the policy shows (velocity is the speed alone): a regression of the turn's side from the scan then
+        did not generalise to new worlds (held-out r 0.1-0.17) while its magnitude did (0.45-0.49). With ``border`` false the world's edge, which no
         sensor shows, does not count as blocked: the robot drives out and the operator puts it back (an
         out-of-bounds intervention), instead of turning there for no visible reason. So what it does is a
         function of what the current scan shows (and of its last side, which the context's velocity history
         shows), unlike the planner, whose plans use the whole privileged map."""
         rc = self.cfg.expert.reactive
+        rule = str(rc.get("side", "last"))
+        if rule not in REACTIVE_SIDES:
+            raise ValueError(f"expert.reactive.side={rule!r}; allowed {list(REACTIVE_SIDES)}")
+        side = REACTIVE_SIDES[rule] or self._side
         x, y, yaw = self.sim.pose()
         half = np.deg2rad(float(self.cfg.sensors.lidar.fov_h) / 2)
         step = np.deg2rad(float(rc.step_deg))
@@ -272,10 +285,10 @@ class Expert:
         if free[k] >= rng_m:  # straight ahead is free
             choice = 0.0
         elif free.max() < float(rc.stop_range):
-            choice = self._side * np.pi / 2
+            choice = side * np.pi / 2
         else:
             score = np.minimum(free, rng_m) - float(rc.turn_cost) * np.abs(angles)
-            score += float(rc.side_bonus) * (np.sign(angles) == self._side)
+            score += float(rc.side_bonus) * (np.sign(angles) == side)
             choice = float(angles[int(np.argmax(score))])
         if choice != 0.0:
             self._side = float(np.sign(choice))
