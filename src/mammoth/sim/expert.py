@@ -15,7 +15,6 @@ from mammoth.sim.relocate import free_ray_length
 from mammoth.sim.vehicle import pure_pursuit
 from mammoth.sim.world import World, _smooth_noise
 
-
 #: ``expert.reactive.side``: the reactive driver's preferred turning side (+1 left, -1 right; None: the side it
 #: turned last)
 REACTIVE_SIDES: dict[str, float | None] = {"last": None, "left": 1.0, "right": -1.0}
