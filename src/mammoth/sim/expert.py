@@ -262,11 +262,11 @@ class Expert:
         (``last``) or a fixed convention (``left`` / ``right``, like keeping to one side of the road). With
         ``last`` the side of a turn for an obstacle dead ahead depends on the driver's history, which no input
         of the policy shows (velocity is the speed alone): a regression of the turn's side from the scan then
-        did not generalise to new worlds (held-out r 0.1-0.17) while its magnitude did (0.45-0.49). With ``border`` false the world's edge, which no
-        sensor shows, does not count as blocked: the robot drives out and the operator puts it back (an
-        out-of-bounds intervention), instead of turning there for no visible reason. So what it does is a
-        function of what the current scan shows (and of its last side, which the context's velocity history
-        shows), unlike the planner, whose plans use the whole privileged map."""
+        did not generalise to new worlds (held-out r 0.10, ``mammoth-scan-ceiling``) while its magnitude did
+        (0.45). With ``border`` false the world's edge, which no sensor shows, does not count as blocked: the
+        robot drives out and the operator puts it back (an out-of-bounds intervention), instead of turning
+        there for no visible reason. So with a fixed side what it does is a function of what the current scan
+        shows, unlike the planner, whose plans use the whole privileged map."""
         rc = self.cfg.expert.reactive
         rule = str(rc.get("side", "last"))
         if rule not in REACTIVE_SIDES:
