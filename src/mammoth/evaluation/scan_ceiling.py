@@ -13,8 +13,9 @@ validates on). It does so twice:
 A magnitude r well above the signed r means the scans show when the driver turns but not to which side:
 the side comes from something no input shows (the reactive driver's ``expert.reactive.side=last`` is such
 a thing), and a policy fitted to such labels averages left and right into straight ahead. Measured on the
-40-minute cpu-recipe data with plan labels: side ``last`` signed 0.09-0.17, magnitude 0.45-0.49;
-``reactive_left`` signed 0.47-0.50. Nothing here is part of a policy.
+40-minute cpu-recipe data with plan labels, after 1,000 steps: side ``last`` signed 0.103, magnitude
+0.449; ``reactive_left`` signed 0.471, magnitude 0.568 (report/cpu/left_run). Nothing here is part of a
+policy.
 """
 
 from __future__ import annotations
