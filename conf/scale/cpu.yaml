@@ -24,7 +24,8 @@
 #           (REPRODUCE.md, "Labels from the driver's plan ..."). That driver prefers the side it turned last, which
 #           no input shows: a CNN on the scan learnt when it turns, not to which side (mammoth-scan-ceiling).
 #           expert_goals=reactive_left fixes the side; trained on it: CR 2.42 [1.61, 3.50] day / 2.67 [1.82, 3.80]
-#           night, still no better than straight (REPRODUCE.md, "The side of a turn ...").
+#           night against the same references (straight 1.98, untrained 0.59, expert 0.17), still no better
+#           than straight (REPRODUCE.md, "The side of a turn ...").
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context

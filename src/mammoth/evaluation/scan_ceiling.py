@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+
+from mammoth.evaluation.scan_geometry import GeometrySettings, height_above_ground
 
 #: The two readouts :func:`scan_ceiling` trains (see the module docstring)
 TARGETS = ("signed", "magnitude")
@@ -35,15 +37,13 @@ TARGETS = ("signed", "magnitude")
 
 @dataclass(frozen=True)
 class GridSettings:
-    """The bird's-eye grid of one scan (robot frame: x forward, y left, z up; metres)."""
+    """The bird's-eye grid of one scan (robot frame: x forward, y left, z up; metres). The local ground and
+    the obstacle height band are the scan-geometry reference's (``heights``)."""
 
     forward_m: float = 12.0         # x in [0, forward_m)
     half_width_m: float = 8.0       # y in [-half_width_m, half_width_m)
     cell_m: float = 0.25
-    obstacle_height_m: float = 0.15  # above the local ground: lower returns are terrain
-    obstacle_max_height_m: float = 1.5  # and higher ones the canopy the robot drives under
-    ground_radius_m: float = 4.0    # the local ground is a low percentile of the returns this close
-    ground_percentile: float = 20.0
+    heights: GeometrySettings = field(default_factory=GeometrySettings)
 
     def __post_init__(self) -> None:
         if self.cell_m <= 0 or self.forward_m < self.cell_m or self.half_width_m * 2 < self.cell_m:
@@ -77,16 +77,14 @@ def bev_grid(points: np.ndarray, s: GridSettings) -> np.ndarray:
     if len(points) == 0:
         return grid
     p = np.asarray(points, np.float32)
-    near = np.hypot(p[:, 0], p[:, 1]) < s.ground_radius_m
-    ground = np.percentile(p[near, 2] if near.sum() >= 20 else p[:, 2], s.ground_percentile)
-    height = p[:, 2] - ground
+    height = height_above_ground(torch.tensor(p), s.heights).numpy()  # a copy: scans may be read-only memmaps
     ix = np.floor(p[:, 0] / s.cell_m).astype(np.int64)
     iy = np.floor((p[:, 1] + s.half_width_m) / s.cell_m).astype(np.int64)
     inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
     bands = (
-        (height > s.obstacle_height_m) & (height < s.obstacle_max_height_m),
-        height <= s.obstacle_height_m,
-        height >= s.obstacle_max_height_m,
+        (height > s.heights.obstacle_height_m) & (height < s.heights.obstacle_max_height_m),
+        height <= s.heights.obstacle_height_m,
+        height >= s.heights.obstacle_max_height_m,
     )
     for c, band in enumerate(bands):
         sel = inside & band

@@ -43,6 +43,14 @@ class GeometrySettings:
         return 2 * self.sectors
 
 
+def height_above_ground(points: torch.Tensor, settings: GeometrySettings) -> torch.Tensor:
+    """Each return's height ``[P]`` above the scan's local ground: the ``ground_percentile`` of the returns
+    within ``ground_radius_m`` (of all returns when fewer than 20 are that close). ``points`` is ``[P >= 1, >=3]``."""
+    near = torch.hypot(points[:, 0], points[:, 1]) < settings.ground_radius_m
+    z_ground = points[near, 2] if int(near.sum()) >= 20 else points[:, 2]
+    return points[:, 2] - torch.quantile(z_ground.float(), settings.ground_percentile / 100.0)
+
+
 def scan_features(points: torch.Tensor, settings: GeometrySettings) -> torch.Tensor:
     """One scan ``[P, >=3]`` (x forward, y left, z up; robot frame) -> ``[2 * sectors]``: the nearest
     obstacle's range per sector (``max_range_m`` where there is none), then ``log1p`` of its point count."""
@@ -52,12 +60,9 @@ def scan_features(points: torch.Tensor, settings: GeometrySettings) -> torch.Ten
     if points.shape[0] == 0:
         return torch.cat([ranges, counts])
     xy_range = torch.hypot(points[:, 0], points[:, 1])
-    near = xy_range < s.ground_radius_m
-    z_ground = points[near, 2] if int(near.sum()) >= 20 else points[:, 2]
-    ground = torch.quantile(z_ground.float(), s.ground_percentile / 100.0)
     half = math.radians(s.fov_deg) / 2
     azimuth = torch.atan2(points[:, 1], points[:, 0])
-    height = points[:, 2] - ground
+    height = height_above_ground(points, s)
     obstacle = ((height > s.obstacle_height_m) & (height < s.obstacle_max_height_m) & (xy_range < s.max_range_m)
                 & (azimuth.abs() < half))
     if bool(obstacle.any()):
