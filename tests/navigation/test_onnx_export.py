@@ -199,3 +199,15 @@ def test_mish_without_softplus_is_mish():
     x = torch.cat([torch.linspace(-100.0, 100.0, 200_001), torch.tensor([-1e30, -88.0, 19.999, 20.0, 20.001, 1e30])])
     assert (ob.mish(x) - torch.nn.functional.mish(x)).abs().max() <= 2e-6
     assert torch.isfinite(ob.mish(x)).all()
+
+
+def test_onnx_consensus_ranking_chooses_as_the_policy(nav_cfg, tmp_path):
+    """model.ranking=consensus is part of the exported graph: ONNX Runtime chooses the policy's candidate."""
+    policy = small_policy(["model.head.num_train_timesteps=3", "model.modalities=[rgb,lidar,velocity]",
+                           "model.fusion.num_experts=6", "model.fusion.top_k=2", "model.ranking=consensus"])[0]
+    assert policy.ranking == "consensus"
+    models, manifest = ob.onnx_models(policy, num_samples=8)
+    for name, blob in models.items():
+        (tmp_path / f"{name}.onnx").write_bytes(blob)
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    _round_trip(policy, ob.OnnxBackend.load(tmp_path, dict(nav_cfg.inference)), nav_cfg, steps=2)

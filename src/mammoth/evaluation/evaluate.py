@@ -3,6 +3,9 @@
     mammoth-eval checkpoint=outputs/mammoth/.../checkpoints/last.ckpt lighting=night 'missing=[rgb]'
     mammoth-eval -m checkpoint=... lighting=day,night task=explore,nav
 
+A ``.pt`` checkpoint is a scan readout (``mammoth-scan-ceiling DATASET --save-model FILE.pt``), driven by
+:class:`~mammoth.evaluation.scan_ceiling.ScanReadoutDriver` under the same protocol.
+
 Results: ``<results_dir>/<table>/<experiment>/<condition>/world###/{run.json,map.png,strip.png}`` and a
 ``summary.json`` per condition, which ``mammoth-report`` turns into the paper's tables.
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Any
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
@@ -23,7 +27,10 @@ log = logging.getLogger(__name__)
 
 
 def experiment_of(checkpoint: str) -> str:
-    """The experiment name recorded by train.py beside the checkpoint (else the run folder's name)."""
+    """The experiment name recorded by train.py beside the checkpoint (else the run folder's name); a scan
+    readout's file name."""
+    if Path(checkpoint).suffix == ".pt":
+        return Path(checkpoint).stem
     run_dir = Path(checkpoint).resolve().parents[1]
     saved = run_dir / "config.yaml"
     if saved.is_file():
@@ -31,6 +38,23 @@ def experiment_of(checkpoint: str) -> str:
         if name:
             return str(name)
     return run_dir.name
+
+
+def load_driver(checkpoint: str | Path, ranking: str | None = None) -> Any:
+    """What ``checkpoint`` drives: a scan readout (``.pt``) or a trained policy (a Lightning ``.ckpt``),
+    the latter choosing its candidate by ``ranking`` when given (else by the checkpoint's ``model.ranking``)."""
+    from mammoth.evaluation.scan_ceiling import ScanReadout, ScanReadoutDriver, is_scan_readout
+    from mammoth.models.ranking import check_ranking
+
+    if is_scan_readout(checkpoint):
+        if ranking is not None:
+            raise ValueError(f"ranking={ranking!r}: {checkpoint} is a scan readout, which has one trajectory")
+        return ScanReadoutDriver(ScanReadout.load(checkpoint))
+    policy = load_eval_policy(checkpoint)
+    if ranking is not None:
+        check_ranking(str(ranking), policy.codec.heuristic)
+        policy.ranking = str(ranking)
+    return policy
 
 
 def condition_from_config(cfg: DictConfig) -> Condition:
@@ -44,7 +68,7 @@ def condition_from_config(cfg: DictConfig) -> Condition:
 def run(cfg: DictConfig) -> dict:
     """Evaluate one checkpoint under one condition; returns the condition summary."""
     condition = condition_from_config(cfg)
-    policy = load_eval_policy(cfg.checkpoint)
+    policy = load_driver(cfg.checkpoint, cfg.get("ranking"))
     experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
     out = Path(cfg.results_dir) / (cfg.table or "adhoc") / experiment / condition.key
     nav_cfg = OmegaConf.to_container(cfg.navigation, resolve=True)

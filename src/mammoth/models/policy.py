@@ -25,6 +25,7 @@ from torch import nn
 from mammoth.data.batch import MODALITIES
 from mammoth.models.actions import ActionCodec
 from mammoth.models.fusion.transformer import FusionOutput
+from mammoth.models.ranking import check_ranking, choose
 
 #: Modalities a policy may use: the dataset's four plus FlowNav's depth prior (present iff ``depth`` is in the batch).
 POLICY_MODALITIES: tuple[str, ...] = (*MODALITIES, "depth")
@@ -85,10 +86,7 @@ class MammothPolicy(nn.Module):
         unknown = [m for m in modalities if m not in POLICY_MODALITIES]
         if unknown:
             raise ValueError(f"model.modalities has unknown modality {unknown}; allowed: {list(POLICY_MODALITIES)}")
-        if ranking not in ("cost", "first"):
-            raise ValueError(f"model.ranking must be 'cost' or 'first', got {ranking!r}")
-        if ranking == "cost" and not codec.heuristic:
-            raise ValueError("model.ranking=cost needs the traversability heuristic: set heuristic=on or model.ranking=first")
+        check_ranking(ranking, codec.heuristic)
         self.modalities = list(modalities)
         self.encoders = nn.ModuleDict({m: encoders[m] for m in modalities})
         self.goal_encoder = goal_encoder
@@ -233,11 +231,9 @@ class MammothPolicy(nn.Module):
         return self.fusion(*self._with_goal(batch, frame_tokens, keep, goal_keep), self.router_ids)
 
     # ---------------------------------------------------------------------------------------- heads
-    def rank(self, costs: torch.Tensor | None, num_samples: int, batch_size: int, device) -> torch.Tensor:
-        """Index of the chosen sample: lowest mean predicted cost; sample 0 (a random draw) without heuristic."""
-        if self.ranking == "cost" and costs is not None:
-            return costs.mean(-1).argmin(-1)
-        return torch.zeros(batch_size, dtype=torch.long, device=device)
+    def rank(self, waypoints: torch.Tensor, costs: torch.Tensor | None) -> torch.Tensor:
+        """Index ``[B]`` of the chosen candidate under ``model.ranking`` (:func:`mammoth.models.ranking.choose`)."""
+        return choose(self.ranking, waypoints, costs)
 
     @torch.no_grad()
     def predict(
@@ -262,7 +258,7 @@ class MammothPolicy(nn.Module):
         z = self.head.sample(fused.context, num_samples, noise=noise, generator=generator)
         waypoints, costs = self.codec.decode(z, action_scale)
         b = z.shape[0]
-        chosen_index = self.rank(costs, num_samples, b, z.device)
+        chosen_index = self.rank(waypoints, costs)
         chosen = waypoints[torch.arange(b, device=z.device), chosen_index]
         distance = self.distance_head(fused.context).squeeze(-1)
         return Prediction(waypoints, costs, chosen_index, chosen, distance, fused.expert_counts)

@@ -118,11 +118,9 @@ class _Sampler(nn.Module):
         p = self.policy
         z = self.sampler(context, noise)
         waypoints, costs = p.codec.decode(z)
+        idx = p.rank(waypoints, costs)
         if costs is None:
             costs = torch.zeros_like(waypoints[..., 0])
-            idx = torch.zeros(1, dtype=torch.long)
-        else:
-            idx = costs.mean(-1).argmin(-1) if p.ranking == "cost" else torch.zeros(1, dtype=torch.long)
         return waypoints, costs, idx
 
 

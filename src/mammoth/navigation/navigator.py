@@ -162,7 +162,7 @@ class EagerBackend:
         if self.sampler is not None:
             z = self.sampler(context, noise.to(self.device))
             waypoints, costs = p.codec.decode(z)
-            return waypoints, costs, p.rank(costs, z.shape[1], z.shape[0], z.device)
+            return waypoints, costs, p.rank(waypoints, costs)
         pred = p.predict_from_context(FusionOutput(context, context.new_zeros(()), None), noise.shape[1] // context.shape[0],
                                       noise.to(self.device))
         return pred.trajectories, pred.costs, pred.chosen_index
