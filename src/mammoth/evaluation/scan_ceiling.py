@@ -14,16 +14,21 @@ A magnitude r well above the signed r means the scans show when the driver turns
 the side comes from something no input shows (the reactive driver's ``expert.reactive.side=last`` is such
 a thing), and a policy fitted to such labels averages left and right into straight ahead. Measured on the
 40-minute cpu-recipe data with plan labels, after 1,000 steps: side ``last`` signed 0.103, magnitude
-0.449; ``reactive_left`` signed 0.471, magnitude 0.568 (report/cpu/left_run). Nothing here is part of a
-policy.
+0.449; ``reactive_left`` signed 0.471, magnitude 0.568 (report/cpu/left_run).
+
+``--save-model FILE`` keeps the signed readout; ``mammoth-eval checkpoint=FILE`` then drives it in closed loop
+like any policy (:class:`ScanReadoutDriver`): whether the best single-scan imitation of the data drives at
+all, measured in minutes instead of an hour of policy training. Nothing here is part of a policy.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -158,17 +163,107 @@ class ScanNet(nn.Module):
         return self.head(torch.cat([self.features(grid), speed[:, None]], 1))
 
 
+#: the ``format`` key of a saved readout (``--save-model``), which :func:`is_scan_readout` looks for
+READOUT_FORMAT = "mammoth-scan-readout/1"
+
+
+@dataclass
+class ScanReadout:
+    """A fitted :class:`ScanNet` with the label standardisation it was trained on: grid + speed -> waypoints."""
+
+    net: ScanNet
+    mean: torch.Tensor     # [T * 2] label mean (metres)
+    std: torch.Tensor      # [T * 2] label std
+    grid: GridSettings
+    horizon: int
+    target: str = "signed"
+
+    @torch.no_grad()
+    def predict(self, grids: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """``[B, 3, X, Y]`` grids and ``[B]`` speeds -> ``[B, T, 2]`` waypoints in metres (eval mode)."""
+        self.net.eval()
+        return (self.net(grids, speed) * self.std + self.mean).view(-1, self.horizon, 2)
+
+    def save(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> Path:
+        """Write the readout to ``path`` (a temporary name, then renamed: no half-written file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save({"format": READOUT_FORMAT, "state_dict": self.net.state_dict(), "outputs": int(self.mean.numel()),
+                    "mean": self.mean, "std": self.std, "grid": asdict(self.grid), "horizon": self.horizon,
+                    "target": self.target, "meta": dict(meta or {})}, tmp)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> ScanReadout:
+        """A readout written by :meth:`save`; a clear error for any other file."""
+        path = Path(path)
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:
+            raise ValueError(f"{path}: not a scan readout written by mammoth-scan-ceiling --save-model ({e})") from e
+        if not isinstance(blob, dict) or blob.get("format") != READOUT_FORMAT:
+            raise ValueError(f"{path}: not a scan readout (format {READOUT_FORMAT!r} expected)")
+        grid = dict(blob["grid"])
+        grid["heights"] = GeometrySettings(**grid["heights"])
+        net = ScanNet(int(blob["outputs"]))
+        net.load_state_dict(blob["state_dict"])
+        return cls(net.eval(), blob["mean"], blob["std"], GridSettings(**grid), int(blob["horizon"]),
+                   str(blob.get("target", "signed")))
+
+
+def is_scan_readout(path: str | Path) -> bool:
+    """Whether ``path`` names a file written by ``--save-model`` (by its suffix: Lightning checkpoints end in
+    ``.ckpt``, readouts are saved as ``.pt``)."""
+    return Path(path).suffix == ".pt"
+
+
+class ScanReadoutDriver:
+    """A :class:`ScanReadout` as a closed-loop driver (the :class:`~mammoth.evaluation.references.Driver`
+    interface): at each control step the current scan's grid and the speed give the waypoints to track.
+    Without a scan (LiDAR missing) it sees an empty grid, as the fit saw anchors without one."""
+
+    modalities: tuple[str, ...] = ("lidar", "velocity")
+    uses_sensors = True
+
+    def __init__(self, readout: ScanReadout, name: str = "scan_readout") -> None:
+        if readout.target != "signed":
+            raise ValueError(f"only a signed readout gives waypoints to drive, got target {readout.target!r}")
+        self.readout, self.name = readout, name
+
+    def begin(self, env: Any, task: str, seed: int) -> None:
+        if task != "explore":
+            raise ValueError("a scan readout has no goal input: it drives the explore task only")
+
+    def end(self) -> None:
+        pass
+
+    def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> Any:
+        from mammoth.evaluation.references import DriverStep
+
+        mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
+        scan = np.asarray(obs["lidar"], np.float32) if mask["lidar"] else np.zeros((0, 4), np.float32)
+        scan = scan[np.linalg.norm(scan[:, :3], axis=1) > 0]  # rows without a return are all zeros
+        speed = float(obs["velocity"][0]) if mask["velocity"] else 0.0
+        grid = torch.from_numpy(bev_grid(scan, self.readout.grid))[None]
+        wp = self.readout.predict(grid, torch.tensor([speed], dtype=torch.float32))[0].numpy()
+        return DriverStep(wp, wp[None].copy())
+
+
 def _pearson(a: np.ndarray, b: np.ndarray) -> float:
     if a.std() < 1e-9 or b.std() < 1e-9:  # a constant readout or label correlates with nothing
         return 0.0
     return float(np.corrcoef(a, b)[0, 1])
 
 
-def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, progress: bool = False) -> dict:
+def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridSettings | None = None,
+                progress: bool = False) -> tuple[dict, ScanReadout]:
     """Train one :class:`ScanNet` on the training anchors for ``target`` (:data:`TARGETS`) and score it on
     both splits every ``fit.eval_every`` steps: r of the last waypoint's lateral offset (signed, or its
     size), the spread of that prediction against the label's, and (signed) the share of held-out turns
-    whose side it gets right. The summary is the last evaluation: nothing is chosen on held-out rows."""
+    whose side it gets right. The summary is the last evaluation: nothing is chosen on held-out rows.
+    Returns the summary and the readout as it ended (``grid``: the settings the samples were gridded with)."""
     if target not in TARGETS:
         raise ValueError(f"target={target!r}; allowed {list(TARGETS)}")
     g = torch.Generator().manual_seed(fit.seed)
@@ -215,13 +310,17 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, progress: b
         if step % fit.eval_every == 0 or step == fit.steps:
             curve.append(evaluate(step))
             bar.set_postfix(val_r=round(curve[-1]["val_r"], 3))
-    return {"target": target, "final": curve[-1], "curve": curve}
+    readout = ScanReadout(net.eval(), mean, std, grid or GridSettings(), samples.waypoints.shape[1], target)
+    return {"target": target, "final": curve[-1], "curve": curve}, readout
 
 
-def scan_ceiling(samples: ScanSamples, fit: FitSettings, progress: bool = False) -> dict:
-    """Both readouts of :data:`TARGETS` and the samples they were fitted on."""
-    return {"samples": {"train": int((~samples.val).sum()), "val": int(samples.val.sum())},
-            "fit": asdict(fit), **{t: fit_readout(samples, t, fit, progress) for t in TARGETS}}
+def scan_ceiling(samples: ScanSamples, fit: FitSettings, grid: GridSettings | None = None,
+                 progress: bool = False) -> tuple[dict, dict[str, ScanReadout]]:
+    """Both readouts of :data:`TARGETS` and the samples they were fitted on, and the fitted readouts."""
+    fitted = {t: fit_readout(samples, t, fit, grid, progress) for t in TARGETS}
+    summary = {"samples": {"train": int((~samples.val).sum()), "val": int(samples.val.sum())},
+               "fit": asdict(fit), **{t: f[0] for t, f in fitted.items()}}
+    return summary, {t: f[1] for t, f in fitted.items()}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -236,17 +335,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--val-fraction", type=float, default=0.15, help="data.val_fraction")
     parser.add_argument("--split-unit", default="shard", help="data.split_unit (shard: whole worlds held out)")
     parser.add_argument("--out", default=None, help="default: DATASET/scan_ceiling.json")
+    parser.add_argument("--save-model", default=None, metavar="FILE.pt",
+                        help="keep the signed readout; `mammoth-eval checkpoint=FILE.pt` drives it")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps {args.steps} must be >= 1")
+    if args.save_model is not None and not is_scan_readout(args.save_model):
+        parser.error(f"--save-model {args.save_model}: the file name must end in .pt (mammoth-eval reads .ckpt as a policy)")
     t0 = time.time()
     grid = GridSettings()
     samples = load_scan_samples(args.dataset, grid, args.horizon, args.seed, args.val_fraction, args.split_unit)
     fit = FitSettings(steps=args.steps, seed=args.seed, eval_every=min(FitSettings.eval_every, args.steps))
-    result = {"dataset": str(args.dataset), "grid": asdict(grid), **scan_ceiling(samples, fit, progress=True)}
+    summary, readouts = scan_ceiling(samples, fit, grid, progress=True)
+    result = {"dataset": str(args.dataset), "grid": asdict(grid), **summary}
     result["wall_s"] = round(time.time() - t0, 1)
     out = Path(args.out) if args.out else Path(args.dataset) / "scan_ceiling.json"
     atomic_write_json(out, result)
+    if args.save_model is not None:
+        saved = readouts["signed"].save(args.save_model, meta={"dataset": str(args.dataset), "steps": args.steps,
+                                                               "val_r": result["signed"]["final"]["val_r"]})
+        print(f"wrote the signed readout to {saved}")
     for t in TARGETS:
         f = result[t]["final"]
         print(f"{t:9s} held-out r {f['val_r']:.3f} (train {f['train_r']:.3f}) after {f['step']} steps"
