@@ -2,6 +2,7 @@
 tells a turn whose side the scan does not show (only its size) apart from one it does."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -38,11 +39,12 @@ def _samples(n: int, side_visible: bool, seed: int) -> ScanSamples:
     """Each scan shows one obstacle ahead at a random lateral offset; the driver turns away from it by more
     the closer it is to the centre line. With ``side_visible`` false the side is a coin flip instead."""
     rng = np.random.default_rng(seed)
-    grids, waypoints = [], []
+    grids, waypoints, scans = [], [], []
     for _ in range(n):
         y = rng.uniform(-1.8, 1.8)
         pts = np.array([[2.0 + 0.1 * k, y, 0.8, 0.0] for k in range(6)], np.float32)
         grids.append(bev_grid(pts, SMALL))
+        scans.append(pts)
         size = 1.0 - abs(y) / 1.8
         side = -np.sign(y) if side_visible else rng.choice([-1.0, 1.0])
         wp = np.zeros((4, 2), np.float32)
@@ -51,10 +53,13 @@ def _samples(n: int, side_visible: bool, seed: int) -> ScanSamples:
         waypoints.append(wp)
     val = np.zeros(n, bool)
     val[: n // 4] = True
-    return ScanSamples(np.stack(grids), np.full(n, 1.0, np.float32), np.stack(waypoints), val)
+    return ScanSamples(np.stack(grids), np.full(n, 1.0, np.float32), np.stack(waypoints), val, scans)
 
 
 FAST = FitSettings(steps=300, batch_size=32, eval_every=300, turn_m=0.3)
+#: the policy's PointPillars encoder, shrunk to the toy scans' 4 x 4 m (0.25 m pillars, thin backbone)
+TINY_PILLARS = {"embed_dim": 32, "voxel_size": [0.25, 0.25, 4.0], "x_range": [0.0, 4.0], "y_range": [-2.0, 2.0],
+                "z_range": [-2.0, 2.0], "pillar_channels": 16, "backbone_channels": [16, 16], "pool_channels": 8}
 
 
 def test_a_turn_the_scan_shows_is_learnt_signed():
@@ -67,6 +72,35 @@ def test_a_turn_whose_side_is_hidden_is_learnt_in_size_only():
     signed = fit_readout(samples, "signed", FAST)[0]["final"]
     size = fit_readout(samples, "magnitude", FAST)[0]["final"]
     assert abs(signed["val_r"]) < 0.4 < 0.8 < size["val_r"]
+
+
+def test_the_policy_lidar_encoder_learns_the_turn_as_a_readout(monkeypatch):
+    """net=pointpillars trains the policy's own encoder on the same samples (here shrunk to the toy scans)
+    and round-trips through disk with its settings."""
+    import mammoth.evaluation.scan_ceiling as sc
+
+    monkeypatch.setattr(sc, "lidar_encoder_config", lambda: dict(TINY_PILLARS))
+    samples = _samples(320, side_visible=True, seed=0)
+    summary, readout = fit_readout(samples, "signed", replace(FAST, net="pointpillars"), SMALL)
+    assert readout.net.kind == "pointpillars"
+    assert summary["final"]["val_r"] > 0.7 and summary["final"]["val_side_agreement"] > 0.8
+    with pytest.raises(ValueError, match="scans"):
+        fit_readout(replace(samples, scans=None), "signed", replace(FAST, net="pointpillars", steps=1))
+    with pytest.raises(ValueError, match="net="):
+        fit_readout(samples, "signed", replace(FAST, net="mlp"))
+
+
+def test_a_saved_pillar_readout_drives_as_it_predicts(monkeypatch, tmp_path):
+    import mammoth.evaluation.scan_ceiling as sc
+
+    monkeypatch.setattr(sc, "lidar_encoder_config", lambda: dict(TINY_PILLARS))
+    readout = fit_readout(_samples(64, True, 0), "signed", replace(FAST, net="pointpillars", steps=20), SMALL)[1]
+    loaded = ScanReadout.load(readout.save(tmp_path / "pillars.pt"))
+    assert loaded.net.kind == "pointpillars" and loaded.net.encoder_config == TINY_PILLARS
+    scan = _obs(0.6)["lidar"][:6]
+    want = readout.predict_scans([scan], torch.ones(1))[0].numpy()
+    driver = ScanReadoutDriver(loaded)
+    assert np.allclose(driver.act(_obs(0.6), 0.0, {}).waypoints, want, atol=1e-5)
 
 
 def _obs(obstacle_y: float | None, lidar: bool = True) -> dict:
@@ -128,7 +162,10 @@ def test_cli_on_a_preprocessed_dataset(dataset_dir, tmp_path, capsys):
     assert {"signed", "magnitude"} <= set(result) and result["signed"]["final"]["step"] == 4
     assert "held-out r" in capsys.readouterr().out
     assert ScanReadout.load(model).horizon == 4
-    for bad in (["--steps", "0"], ["--save-model", str(tmp_path / "readout.ckpt")]):
+    main([str(dataset_dir), "--steps", "2", "--horizon", "4", "--out", str(out), "--targets", "signed"])
+    assert "signed" in json.loads(out.read_text()) and "magnitude" not in json.loads(out.read_text())
+    for bad in (["--steps", "0"], ["--save-model", str(tmp_path / "readout.ckpt")],
+                ["--targets", "magnitude", "--save-model", str(model)]):
         with pytest.raises(SystemExit):
             main([str(dataset_dir), *bad])
 
@@ -149,3 +186,26 @@ def test_mammoth_eval_drives_a_saved_readout_in_the_simulator(dataset_dir, tmp_p
     assert summary["autonomous_minutes"] > 0 and "CR" in summary
     bad = subprocess.run([*cmd, "ranking=consensus"], capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "scan readout" in bad.stderr
+
+
+def test_the_policy_lidar_encoder_starts_from_a_pillar_readout(monkeypatch, tmp_path):
+    """model.encoders.lidar.pretrained_path: the readout's encoder weights, exactly; other settings or other
+    readouts are refused by name."""
+    import mammoth.evaluation.scan_ceiling as sc
+    from mammoth.models.encoders.pointpillars import PointPillarsEncoder
+
+    monkeypatch.setattr(sc, "lidar_encoder_config", lambda: dict(TINY_PILLARS))
+    readout = fit_readout(_samples(64, True, 0), "signed", replace(FAST, net="pointpillars", steps=5), SMALL)[1]
+    path = readout.save(tmp_path / "pillars.pt")
+    enc = PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(path)).eval()
+    points, frame, n = readout.net.scan_inputs([_obs(0.6)["lidar"][:6]])
+    assert torch.equal(enc(points, frame, n), readout.net.encoder.eval()(points, frame, n))
+    torch.save(enc.state_dict(), tmp_path / "state.pt")  # a plain state dict of the encoder loads too
+    assert torch.equal(PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(tmp_path / "state.pt")).pfn.weight, enc.pfn.weight)
+    with pytest.raises(ValueError, match="pillar_channels"):
+        PointPillarsEncoder(**{**TINY_PILLARS, "pillar_channels": 8}, pretrained_path=str(path))
+    bev = fit_readout(_samples(16, True, 0), "signed", FitSettings(steps=1, eval_every=1), SMALL)[1]
+    with pytest.raises(ValueError, match="'bev'"):
+        PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(bev.save(tmp_path / "bev.pt")))
+    with pytest.raises(FileNotFoundError, match="pretrained_path"):
+        PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(tmp_path / "none.pt"))

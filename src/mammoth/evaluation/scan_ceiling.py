@@ -72,6 +72,7 @@ class FitSettings:
     eval_rows: int = 1500          # rows of each split scored at an evaluation (all when fewer)
     turn_m: float = 0.5            # |last lateral offset| above this counts as a turn (side agreement)
     seed: int = 0
+    net: str = "bev"               # bev: ScanNet on the grid | pointpillars: the policy's LiDAR encoder (PillarNet)
 
 
 def bev_grid(points: np.ndarray, s: GridSettings) -> np.ndarray:
@@ -105,10 +106,12 @@ class ScanSamples:
     speed: np.ndarray      # [N] float32, m/s
     waypoints: np.ndarray  # [N, T, 2] float32, metres, robot frame
     val: np.ndarray        # [N] bool
+    scans: list[np.ndarray] | None = None   # each anchor's returns [P, 4] (for ``net=pointpillars``)
 
     def __post_init__(self) -> None:
         n = len(self.grids)
-        if not (len(self.speed) == len(self.waypoints) == len(self.val) == n):
+        if not (len(self.speed) == len(self.waypoints) == len(self.val) == n) or (
+                self.scans is not None and len(self.scans) != n):
             raise ValueError(f"scan samples disagree in length: grids {n}, speed {len(self.speed)}, waypoints "
                              f"{len(self.waypoints)}, val {len(self.val)}")
         for split, rows in (("training", ~self.val), ("held-out", self.val)):
@@ -117,9 +120,10 @@ class ScanSamples:
 
 
 def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, seed: int = 0,
-                      val_fraction: float = 0.15, split_unit: str = "shard") -> ScanSamples:
+                      val_fraction: float = 0.15, split_unit: str = "shard", keep_scans: bool = False) -> ScanSamples:
     """The anchors of the preprocessed dataset at ``root`` with the split a training run with these
-    ``data.*`` settings uses (:func:`~mammoth.data.storage.load_or_make_split`)."""
+    ``data.*`` settings uses (:func:`~mammoth.data.storage.load_or_make_split`); ``keep_scans`` keeps each
+    anchor's returns too (what ``net=pointpillars`` reads)."""
     from mammoth.data.batch import MODALITIES
     from mammoth.data.storage import load_or_make_split, open_dataset, split_masks
 
@@ -128,7 +132,7 @@ def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, se
         raise ValueError(f"{root}: stores {ds.manifest['num_waypoints']} waypoints, horizon {horizon} requested")
     blocks = load_or_make_split(ds, seed, val_fraction, split_unit)
     masks = split_masks(ds, blocks, int((ds.manifest.get("split") or {}).get("block_frames", 40)))
-    grids, speed, waypoints, val = [], [], [], []
+    grids, speed, waypoints, val, scans = [], [], [], [], []
     for shard, held_out in zip(ds.shards, masks):
         valid = np.asarray(shard.array("waypoint_valid"))
         wp, vel = np.asarray(shard.array("waypoints")), np.asarray(shard.array("velocity"))
@@ -137,13 +141,15 @@ def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, se
         for i in np.nonzero(valid)[0]:
             scan = np.asarray(points[offsets[i]:offsets[i + 1]]) if lidar[i] else np.zeros((0, 4), np.float32)
             grids.append(bev_grid(scan, grid))
+            if keep_scans:
+                scans.append(scan[np.linalg.norm(scan[:, :3], axis=1) > 0].astype(np.float32))
             speed.append(float(vel[i]))
             waypoints.append(wp[i, :horizon, :2])
             val.append(bool(held_out[i]))
     if not grids:
         raise ValueError(f"{root}: no anchor has a waypoint label")
     return ScanSamples(np.stack(grids), np.asarray(speed, np.float32), np.stack(waypoints).astype(np.float32),
-                       np.asarray(val, bool))
+                       np.asarray(val, bool), scans if keep_scans else None)
 
 
 class ScanNet(nn.Module):
@@ -159,8 +165,76 @@ class ScanNet(nn.Module):
                                       nn.AdaptiveAvgPool2d((3, 4)), nn.Flatten())
         self.head = nn.Sequential(nn.Linear(width * 12 + 1, 256), nn.ReLU(), nn.Linear(256, outputs))
 
+    kind = "bev"
+
     def forward(self, grid: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         return self.head(torch.cat([self.features(grid), speed[:, None]], 1))
+
+    def inputs(self, samples: ScanSamples, rows: torch.Tensor) -> torch.Tensor:
+        """The network input of ``rows`` of the samples: their grids."""
+        return torch.from_numpy(samples.grids[rows.numpy()])
+
+    def scan_inputs(self, scans: list[np.ndarray], grid: GridSettings) -> torch.Tensor:
+        """The network input of raw scans ``[P, 4]`` (returns only): their grids."""
+        return torch.from_numpy(np.stack([bev_grid(s, grid) for s in scans]))
+
+
+def lidar_encoder_config() -> dict[str, Any]:
+    """The policy's LiDAR encoder settings (``conf/encoder/lidar/pointpillars.yaml``) without its target or
+    warm start, with the paper's 256-d token."""
+    from omegaconf import OmegaConf
+
+    from mammoth.resources import config_dir
+
+    cfg = OmegaConf.to_container(OmegaConf.load(Path(config_dir()) / "encoder" / "lidar" / "pointpillars.yaml"))
+    cfg.pop("_target_", None)
+    cfg.pop("pretrained_path", None)
+    cfg["embed_dim"] = 256
+    return cfg
+
+
+class PillarNet(nn.Module):
+    """The policy's LiDAR encoder (:class:`~mammoth.models.encoders.pointpillars.PointPillarsEncoder`, one
+    token per scan) and the :class:`ScanNet` head: whether that encoder learns from a single scan what the
+    grid CNN learns."""
+
+    kind = "pointpillars"
+
+    def __init__(self, outputs: int, encoder: Mapping[str, Any]) -> None:
+        super().__init__()
+        from mammoth.models.encoders.pointpillars import PointPillarsEncoder
+
+        self.encoder_config = dict(encoder)
+        self.encoder = PointPillarsEncoder(**self.encoder_config)
+        dim = int(self.encoder_config.get("embed_dim", 256))
+        self.head = nn.Sequential(nn.Linear(dim + 1, 256), nn.ReLU(), nn.Linear(256, outputs))
+
+    def forward(self, scans: tuple[torch.Tensor, torch.Tensor, int], speed: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([self.encoder(*scans), speed[:, None]], 1))
+
+    def scan_inputs(self, scans: list[np.ndarray], grid: GridSettings | None = None) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Flattened points ``[P, 4]``, their scan index ``[P]`` and the scan count."""
+        points = torch.from_numpy(np.concatenate(scans)) if scans else torch.zeros((0, 4))
+        frame = torch.repeat_interleave(torch.arange(len(scans)), torch.tensor([len(s) for s in scans], dtype=torch.long))
+        return points, frame, len(scans)
+
+    def inputs(self, samples: ScanSamples, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        if samples.scans is None:
+            raise ValueError("net=pointpillars needs the samples' scans (load_scan_samples(keep_scans=True))")
+        return self.scan_inputs([samples.scans[int(i)] for i in rows])
+
+
+#: the readout networks (``FitSettings.net``)
+NETS = ("bev", "pointpillars")
+
+
+def make_net(kind: str, outputs: int, encoder: Mapping[str, Any] | None = None) -> nn.Module:
+    """A fresh readout network of ``kind`` (:data:`NETS`)."""
+    if kind == "bev":
+        return ScanNet(outputs)
+    if kind == "pointpillars":
+        return PillarNet(outputs, encoder or lidar_encoder_config())
+    raise ValueError(f"net={kind!r}; allowed {list(NETS)}")
 
 
 #: the ``format`` key of a saved readout (``--save-model``), which :func:`is_scan_readout` looks for
@@ -171,7 +245,7 @@ READOUT_FORMAT = "mammoth-scan-readout/1"
 class ScanReadout:
     """A fitted :class:`ScanNet` with the label standardisation it was trained on: grid + speed -> waypoints."""
 
-    net: ScanNet
+    net: nn.Module         # ScanNet or PillarNet
     mean: torch.Tensor     # [T * 2] label mean (metres)
     std: torch.Tensor      # [T * 2] label std
     grid: GridSettings
@@ -179,10 +253,15 @@ class ScanReadout:
     target: str = "signed"
 
     @torch.no_grad()
-    def predict(self, grids: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-        """``[B, 3, X, Y]`` grids and ``[B]`` speeds -> ``[B, T, 2]`` waypoints in metres (eval mode)."""
+    def predict(self, grids: Any, speed: torch.Tensor) -> torch.Tensor:
+        """The network's input (``[B, 3, X, Y]`` grids for ScanNet) and ``[B]`` speeds -> ``[B, T, 2]``
+        waypoints in metres (eval mode)."""
         self.net.eval()
         return (self.net(grids, speed) * self.std + self.mean).view(-1, self.horizon, 2)
+
+    def predict_scans(self, scans: list[np.ndarray], speed: torch.Tensor) -> torch.Tensor:
+        """Raw scans (returns only, ``[P, 4]`` each) and ``[B]`` speeds -> ``[B, T, 2]`` waypoints."""
+        return self.predict(self.net.scan_inputs(scans, self.grid), speed)
 
     def save(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> Path:
         """Write the readout to ``path`` (a temporary name, then renamed: no half-written file)."""
@@ -191,7 +270,8 @@ class ScanReadout:
         tmp = path.with_name(path.name + ".tmp")
         torch.save({"format": READOUT_FORMAT, "state_dict": self.net.state_dict(), "outputs": int(self.mean.numel()),
                     "mean": self.mean, "std": self.std, "grid": asdict(self.grid), "horizon": self.horizon,
-                    "target": self.target, "meta": dict(meta or {})}, tmp)
+                    "target": self.target, "net": self.net.kind,
+                    "encoder": getattr(self.net, "encoder_config", None), "meta": dict(meta or {})}, tmp)
         tmp.replace(path)
         return path
 
@@ -207,7 +287,7 @@ class ScanReadout:
             raise ValueError(f"{path}: not a scan readout (format {READOUT_FORMAT!r} expected)")
         grid = dict(blob["grid"])
         grid["heights"] = GeometrySettings(**grid["heights"])
-        net = ScanNet(int(blob["outputs"]))
+        net = make_net(str(blob.get("net", "bev")), int(blob["outputs"]), blob.get("encoder"))
         net.load_state_dict(blob["state_dict"])
         return cls(net.eval(), blob["mean"], blob["std"], GridSettings(**grid), int(blob["horizon"]),
                    str(blob.get("target", "signed")))
@@ -246,8 +326,7 @@ class ScanReadoutDriver:
         scan = np.asarray(obs["lidar"], np.float32) if mask["lidar"] else np.zeros((0, 4), np.float32)
         scan = scan[np.linalg.norm(scan[:, :3], axis=1) > 0]  # rows without a return are all zeros
         speed = float(obs["velocity"][0]) if mask["velocity"] else 0.0
-        grid = torch.from_numpy(bev_grid(scan, self.readout.grid))[None]
-        wp = self.readout.predict(grid, torch.tensor([speed], dtype=torch.float32))[0].numpy()
+        wp = self.readout.predict_scans([scan], torch.tensor([speed], dtype=torch.float32))[0].numpy()
         return DriverStep(wp, wp[None].copy())
 
 
@@ -271,10 +350,10 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridS
     labels = torch.from_numpy(samples.waypoints.reshape(len(samples.waypoints), -1))
     if target == "magnitude":
         labels = labels.abs()
-    grids, speed = torch.from_numpy(samples.grids), torch.from_numpy(samples.speed)
+    speed = torch.from_numpy(samples.speed)
     train = torch.from_numpy(np.nonzero(~samples.val)[0])
     mean, std = labels[train].mean(0), labels[train].std(0).clamp_min(1e-6)
-    net = ScanNet(labels.shape[1])
+    net = make_net(fit.net, labels.shape[1])
     opt = torch.optim.AdamW(net.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
     lateral = labels.shape[1] - 1  # the last waypoint's y
     rows = {split: torch.from_numpy(np.nonzero(mask)[0][: fit.eval_rows]) for split, mask in
@@ -285,7 +364,8 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridS
         out: dict = {"step": step}
         with torch.no_grad():
             for split, idx in rows.items():
-                pred = (net(grids[idx], speed[idx]) * std + mean)[:, lateral].numpy()
+                pred = torch.cat([net(net.inputs(samples, chunk), speed[chunk]) for chunk in idx.split(256)])
+                pred = (pred * std + mean)[:, lateral].numpy()
                 true = labels[idx, lateral].numpy()
                 out[f"{split}_r"] = _pearson(pred, true)
                 out[f"{split}_pred_std_m"], out[f"{split}_label_std_m"] = float(pred.std()), float(true.std())
@@ -303,7 +383,7 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridS
     bar = tqdm(range(1, fit.steps + 1), desc=f"scan ceiling ({target})", disable=not progress)
     for step in bar:
         pick = train[torch.randint(0, len(train), (fit.batch_size,), generator=g)]
-        loss = ((net(grids[pick], speed[pick]) - (labels[pick] - mean) / std) ** 2).mean()
+        loss = ((net(net.inputs(samples, pick), speed[pick]) - (labels[pick] - mean) / std) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -315,9 +395,9 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridS
 
 
 def scan_ceiling(samples: ScanSamples, fit: FitSettings, grid: GridSettings | None = None,
-                 progress: bool = False) -> tuple[dict, dict[str, ScanReadout]]:
-    """Both readouts of :data:`TARGETS` and the samples they were fitted on, and the fitted readouts."""
-    fitted = {t: fit_readout(samples, t, fit, grid, progress) for t in TARGETS}
+                 progress: bool = False, targets: tuple[str, ...] = TARGETS) -> tuple[dict, dict[str, ScanReadout]]:
+    """The readouts ``targets`` (of :data:`TARGETS`), the samples they were fitted on, and the fitted readouts."""
+    fitted = {t: fit_readout(samples, t, fit, grid, progress) for t in targets}
     summary = {"samples": {"train": int((~samples.val).sum()), "val": int(samples.val.sum())},
                "fit": asdict(fit), **{t: f[0] for t, f in fitted.items()}}
     return summary, {t: f[1] for t, f in fitted.items()}
@@ -335,18 +415,25 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--val-fraction", type=float, default=0.15, help="data.val_fraction")
     parser.add_argument("--split-unit", default="shard", help="data.split_unit (shard: whole worlds held out)")
     parser.add_argument("--out", default=None, help="default: DATASET/scan_ceiling.json")
+    parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS,
+                        help="which readouts to fit (signed: the one --save-model keeps and mammoth-eval drives)")
+    parser.add_argument("--net", default=FitSettings.net, choices=NETS,
+                        help="bev: a small CNN on the scan's grid; pointpillars: the policy's LiDAR encoder")
     parser.add_argument("--save-model", default=None, metavar="FILE.pt",
                         help="keep the signed readout; `mammoth-eval checkpoint=FILE.pt` drives it")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps {args.steps} must be >= 1")
+    if args.save_model is not None and "signed" not in args.targets:
+        parser.error("--save-model keeps the signed readout: add signed to --targets")
     if args.save_model is not None and not is_scan_readout(args.save_model):
         parser.error(f"--save-model {args.save_model}: the file name must end in .pt (mammoth-eval reads .ckpt as a policy)")
     t0 = time.time()
     grid = GridSettings()
-    samples = load_scan_samples(args.dataset, grid, args.horizon, args.seed, args.val_fraction, args.split_unit)
-    fit = FitSettings(steps=args.steps, seed=args.seed, eval_every=min(FitSettings.eval_every, args.steps))
-    summary, readouts = scan_ceiling(samples, fit, grid, progress=True)
+    samples = load_scan_samples(args.dataset, grid, args.horizon, args.seed, args.val_fraction, args.split_unit,
+                                keep_scans=args.net == "pointpillars")
+    fit = FitSettings(steps=args.steps, seed=args.seed, eval_every=min(FitSettings.eval_every, args.steps), net=args.net)
+    summary, readouts = scan_ceiling(samples, fit, grid, progress=True, targets=tuple(dict.fromkeys(args.targets)))
     result = {"dataset": str(args.dataset), "grid": asdict(grid), **summary}
     result["wall_s"] = round(time.time() - t0, 1)
     out = Path(args.out) if args.out else Path(args.dataset) / "scan_ceiling.json"
@@ -355,7 +442,7 @@ def main(argv: list[str] | None = None) -> None:
         saved = readouts["signed"].save(args.save_model, meta={"dataset": str(args.dataset), "steps": args.steps,
                                                                "val_r": result["signed"]["final"]["val_r"]})
         print(f"wrote the signed readout to {saved}")
-    for t in TARGETS:
+    for t in readouts:
         f = result[t]["final"]
         print(f"{t:9s} held-out r {f['val_r']:.3f} (train {f['train_r']:.3f}) after {f['step']} steps"
               + (f", turn side agreement {f['val_side_agreement']:.2f} over {f['val_turns']} turns"

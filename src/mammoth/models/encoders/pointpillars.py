@@ -16,7 +16,8 @@ backward of the ``[points, 64]`` scatter-max was over half of a MAMMOTH training
 
 from __future__ import annotations
 
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Sequence
 
 import torch
 from torch import nn
@@ -80,6 +81,7 @@ class PointPillarsEncoder(nn.Module):
         train_pillars: str = "folded",
         pool: str = "spatial",
         pool_channels: int = 32,
+        pretrained_path: str | None = None,
     ) -> None:
         super().__init__()
         if train_pillars not in TRAIN_PILLAR_PATHS:
@@ -117,6 +119,33 @@ class PointPillarsEncoder(nn.Module):
         else:
             self.reduce = None
             self.proj = nn.Linear(2 * c_in, embed_dim)
+        self.settings = dict(embed_dim=int(embed_dim), voxel_size=[float(v) for v in voxel_size],
+                             x_range=[float(v) for v in x_range], y_range=[float(v) for v in y_range],
+                             z_range=[float(v) for v in z_range], pillar_channels=int(pillar_channels),
+                             backbone_channels=[int(c) for c in backbone_channels], pool=pool,
+                             pool_channels=int(pool_channels))
+        if pretrained_path:
+            self.load_pretrained(pretrained_path)
+
+    def load_pretrained(self, path: str | Path) -> None:
+        """Start from the encoder of a scan readout (``mammoth-scan-ceiling DATASET --net pointpillars
+        --save-model FILE.pt``: this encoder trained on single scans to the labels) or from a plain state dict
+        of this class. A readout whose grid, channels or token differ is refused by name."""
+        path = Path(path).expanduser()
+        if not path.is_file():
+            raise FileNotFoundError(f"LiDAR encoder weights {path} do not exist (model.encoders.lidar.pretrained_path)")
+        blob: Any = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(blob, dict) and str(blob.get("format", "")).startswith("mammoth-scan-readout"):
+            if blob.get("net") != "pointpillars":
+                raise ValueError(f"{path}: a scan readout of net {blob.get('net')!r}, not of the PointPillars encoder")
+            theirs = {k: blob["encoder"].get(k) for k in self.settings}
+            differ = {k: (theirs[k], v) for k, v in self.settings.items() if theirs[k] is not None and theirs[k] != v}
+            if differ:
+                raise ValueError(f"{path}: the readout's encoder settings differ (theirs, ours): {differ}")
+            blob = {k[len("encoder."):]: v for k, v in blob["state_dict"].items() if k.startswith("encoder.")}
+        missing, unexpected = self.load_state_dict(blob, strict=False)
+        if missing or unexpected:
+            raise ValueError(f"{path} does not fit this PointPillars encoder: missing {missing[:3]}, unexpected {unexpected[:3]}")
 
     @property
     def grid_shape(self) -> tuple[int, int]:
