@@ -26,6 +26,10 @@
 #           expert_goals=reactive_left fixes the side; trained on it: CR 2.42 [1.61, 3.50] day / 2.67 [1.82, 3.80]
 #           night against the same references (straight 1.98, untrained 0.59, expert 0.17), still no better
 #           than straight (REPRODUCE.md, "The side of a turn ...").
+#           On the same data a single-scan readout (mammoth-scan-ceiling --net pointpillars --save-model,
+#           the policy's LiDAR encoder + an MLP, 11 min) drives: CR 0.34 [0.09, 0.87] at 57 m/min against
+#           straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] (15 m/min), expert 0.17 [0.02, 0.60]
+#           (REPRODUCE.md, "A learned policy that drives"): the data teaches driving, MAMMOTH's training loses it.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context

@@ -14,11 +14,14 @@ A magnitude r well above the signed r means the scans show when the driver turns
 the side comes from something no input shows (the reactive driver's ``expert.reactive.side=last`` is such
 a thing), and a policy fitted to such labels averages left and right into straight ahead. Measured on the
 40-minute cpu-recipe data with plan labels, after 1,000 steps: side ``last`` signed 0.103, magnitude
-0.449; ``reactive_left`` signed 0.471, magnitude 0.568 (report/cpu/left_run).
+0.449; ``reactive_left`` signed 0.471, magnitude 0.568 (report/cpu/left_run). ``--net pointpillars`` fits
+the policy's own LiDAR encoder (:class:`PillarNet`) instead of the grid CNN: signed 0.501 after 500 steps.
 
 ``--save-model FILE`` keeps the signed readout; ``mammoth-eval checkpoint=FILE`` then drives it in closed loop
 like any policy (:class:`ScanReadoutDriver`): whether the best single-scan imitation of the data drives at
-all, measured in minutes instead of an hour of policy training. Nothing here is part of a policy.
+all, measured in minutes instead of an hour of policy training. On ``reactive_left`` it does: CR 0.34/min
+(PointPillars) and 0.59/min (grid CNN) against the straight driver's 1.98 (report/cpu/scan_readout).
+Nothing here is part of a MAMMOTH policy.
 """
 
 from __future__ import annotations
