@@ -29,7 +29,10 @@
 #           On the same data a single-scan readout (mammoth-scan-ceiling --net pointpillars --save-model,
 #           the policy's LiDAR encoder + an MLP, 11 min) drives: CR 0.34 [0.09, 0.87] at 57 m/min against
 #           straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] (15 m/min), expert 0.17 [0.02, 0.60]
-#           (REPRODUCE.md, "A learned policy that drives"): the data teaches driving, MAMMOTH's training loses it.
+#           (REPRODUCE.md, "A learned policy that drives"). MAMMOTH with its LiDAR encoder started from that
+#           readout (model.encoders.lidar.pretrained_path) and a head stage drove better than straight: CR 0.86
+#           [0.41, 1.57] day / 0.68 [0.29, 1.34] night at 56 m/min. Not yet this recipe's default: the
+#           readout needs the data first (see REPRODUCE.md for the five commands).
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
