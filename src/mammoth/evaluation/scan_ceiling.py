@@ -116,7 +116,8 @@ class ScanSamples:
         if not (len(self.speed) == len(self.waypoints) == len(self.val) == n) or (
                 self.scans is not None and len(self.scans) != n):
             raise ValueError(f"scan samples disagree in length: grids {n}, speed {len(self.speed)}, waypoints "
-                             f"{len(self.waypoints)}, val {len(self.val)}")
+                             f"{len(self.waypoints)}, val {len(self.val)}, scans "
+                             f"{'none' if self.scans is None else len(self.scans)}")
         for split, rows in (("training", ~self.val), ("held-out", self.val)):
             if int(rows.sum()) < 2:
                 raise ValueError(f"scan ceiling needs at least 2 {split} anchors, got {int(rows.sum())}")
@@ -246,7 +247,8 @@ READOUT_FORMAT = "mammoth-scan-readout/1"
 
 @dataclass
 class ScanReadout:
-    """A fitted :class:`ScanNet` with the label standardisation it was trained on: grid + speed -> waypoints."""
+    """A fitted readout network (:class:`ScanNet` on the grid or :class:`PillarNet` on the points) with the
+    label standardisation it was trained on: scan + speed -> waypoints."""
 
     net: nn.Module         # ScanNet or PillarNet
     mean: torch.Tensor     # [T * 2] label mean (metres)
@@ -341,7 +343,7 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
 
 def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridSettings | None = None,
                 progress: bool = False) -> tuple[dict, ScanReadout]:
-    """Train one :class:`ScanNet` on the training anchors for ``target`` (:data:`TARGETS`) and score it on
+    """Train one readout network (``fit.net``) on the training anchors for ``target`` (:data:`TARGETS`) and score it on
     both splits every ``fit.eval_every`` steps: r of the last waypoint's lateral offset (signed, or its
     size), the spread of that prediction against the label's, and (signed) the share of held-out turns
     whose side it gets right. The summary is the last evaluation: nothing is chosen on held-out rows.
