@@ -31,7 +31,8 @@
 #           straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] (15 m/min), expert 0.17 [0.02, 0.60]
 #           (REPRODUCE.md, "A learned policy that drives"). MAMMOTH with its LiDAR encoder started from that
 #           readout (model.encoders.lidar.pretrained_path) and a head stage drove better than straight: CR 0.86
-#           [0.41, 1.57] day / 0.68 [0.29, 1.34] night at 56 m/min. Not yet this recipe's default: the
+#           [0.41, 1.57] day / 0.68 [0.29, 1.34] night at 56 m/min against the same references (straight
+#           1.98, untrained 0.59 at 15 m/min, expert 0.17). Not yet this recipe's default: the
 #           readout needs the data first (see REPRODUCE.md for the five commands).
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see

@@ -29,7 +29,9 @@ log = logging.getLogger(__name__)
 def experiment_of(checkpoint: str) -> str:
     """The experiment name recorded by train.py beside the checkpoint (else the run folder's name); a scan
     readout's file name."""
-    if Path(checkpoint).suffix == ".pt":
+    from mammoth.evaluation.scan_ceiling import is_scan_readout
+
+    if is_scan_readout(checkpoint):
         return Path(checkpoint).stem
     run_dir = Path(checkpoint).resolve().parents[1]
     saved = run_dir / "config.yaml"

@@ -68,9 +68,16 @@ class Driver(Protocol):
         """Release what the run held (threads, the simulator)."""
 
 
+def observation_mask(obs: Mapping[str, np.ndarray]) -> dict[str, int]:
+    """Which sensors produced something this step: ``{modality: 0 | 1}`` from the env's ``mask``."""
+    from mammoth.sim.env import OBS_MODALITIES  # the env's order of the flags (imported with the simulator)
+
+    return dict(zip(OBS_MODALITIES, obs["mask"].tolist()))
+
+
 def _feed(navigator: Any, obs: Mapping[str, np.ndarray], now: float) -> None:
     """Hand the env's observation to the Navigator; a sensor that produced nothing is simply not fed."""
-    mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
+    mask = observation_mask(obs)
     for m in navigator.modalities:
         if m == "depth":  # rendered from the RGB camera; it has no availability flag of its own
             if mask["rgb"] and "depth" in obs:

@@ -19,8 +19,10 @@ the policy's own LiDAR encoder (:class:`PillarNet`) instead of the grid CNN: sig
 
 ``--save-model FILE`` keeps the signed readout; ``mammoth-eval checkpoint=FILE`` then drives it in closed loop
 like any policy (:class:`ScanReadoutDriver`): whether the best single-scan imitation of the data drives at
-all, measured in minutes instead of an hour of policy training. On ``reactive_left`` it does: CR 0.34/min
-(PointPillars) and 0.59/min (grid CNN) against the straight driver's 1.98 (report/cpu/scan_readout).
+all, measured in minutes instead of an hour of policy training. On ``reactive_left`` it does (6 held-out
+worlds x 2 min): CR 0.34 [0.09, 0.87] (PointPillars) and 0.59 [0.24, 1.22] (grid CNN) per minute at 57 m/min,
+against straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] at 15 m/min and expert 0.17 [0.02, 0.60]
+(report/cpu/scan_readout).
 Nothing here is part of a MAMMOTH policy.
 """
 
@@ -76,6 +78,11 @@ class FitSettings:
     turn_m: float = 0.5            # |last lateral offset| above this counts as a turn (side agreement)
     seed: int = 0
     net: str = "bev"               # bev: ScanNet on the grid | pointpillars: the policy's LiDAR encoder (PillarNet)
+
+
+def returns_only(scan: np.ndarray) -> np.ndarray:
+    """The rows of a scan that are returns: the env and the stored scans mark rays without one by all-zero rows."""
+    return scan[np.linalg.norm(scan[:, :3], axis=1) > 0]
 
 
 def bev_grid(points: np.ndarray, s: GridSettings) -> np.ndarray:
@@ -146,7 +153,7 @@ def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, se
             scan = np.asarray(points[offsets[i]:offsets[i + 1]]) if lidar[i] else np.zeros((0, 4), np.float32)
             grids.append(bev_grid(scan, grid))
             if keep_scans:
-                scans.append(scan[np.linalg.norm(scan[:, :3], axis=1) > 0].astype(np.float32))
+                scans.append(returns_only(scan).astype(np.float32))
             speed.append(float(vel[i]))
             waypoints.append(wp[i, :horizon, :2])
             val.append(bool(held_out[i]))
@@ -325,11 +332,10 @@ class ScanReadoutDriver:
         pass
 
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> Any:
-        from mammoth.evaluation.references import DriverStep
+        from mammoth.evaluation.references import DriverStep, observation_mask
 
-        mask = dict(zip(("rgb", "thermal", "lidar", "imu", "velocity", "pose"), obs["mask"].tolist()))
-        scan = np.asarray(obs["lidar"], np.float32) if mask["lidar"] else np.zeros((0, 4), np.float32)
-        scan = scan[np.linalg.norm(scan[:, :3], axis=1) > 0]  # rows without a return are all zeros
+        mask = observation_mask(obs)
+        scan = returns_only(np.asarray(obs["lidar"], np.float32)) if mask["lidar"] else np.zeros((0, 4), np.float32)
         speed = float(obs["velocity"][0]) if mask["velocity"] else 0.0
         wp = self.readout.predict_scans([scan], torch.tensor([speed], dtype=torch.float32))[0].numpy()
         return DriverStep(wp, wp[None].copy())

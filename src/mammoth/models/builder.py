@@ -12,7 +12,7 @@ from mammoth.models.actions import ActionCodec
 from mammoth.models.fusion.transformer import POOLING_TYPES, ConcatFusion, FusionTransformer
 from mammoth.models.nomad import NoMaDFusion
 from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy
-from mammoth.models.ranking import RANKINGS
+from mammoth.models.ranking import check_ranking
 
 FUSION_TYPES = ("moe", "transformer", "concat", "nomad")
 ROUTER_TYPES = ("per_modality", "joint")
@@ -52,10 +52,10 @@ def validate_model_config(cfg: Mapping[str, Any]) -> None:
         raise ConfigError(f"model.fusion.pooling={f['pooling']!r}; allowed {list(POOLING_TYPES)}")
     if f["type"] != "concat" and cfg["embed_dim"] % f["heads"]:
         raise ConfigError(f"model.embed_dim={cfg['embed_dim']} must be divisible by model.fusion.heads={f['heads']}")
-    if cfg["ranking"] not in RANKINGS:
-        raise ConfigError(f"model.ranking={cfg['ranking']!r}; allowed {list(RANKINGS)}")
-    if cfg["ranking"] == "cost" and not cfg["heuristic"]:
-        raise ConfigError("model.ranking=cost needs model.heuristic=true (heuristic=on); use model.ranking=first with heuristic=off")
+    try:
+        check_ranking(cfg["ranking"], bool(cfg["heuristic"]))
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     levels = len(cfg["head"].get("down_dims", (64, 128, 256))) - 1
     if cfg["horizon"] % (2**levels):
         raise ConfigError(f"model.horizon={cfg['horizon']} must be divisible by {2**levels} (the U-Net downsamples it {levels}x)")
