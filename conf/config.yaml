@@ -96,6 +96,16 @@ ema:
   enabled: true
   decay: 0.999
 
+lidar_warm_start:            # fit the PointPillars encoder on single scans before training (mammoth.training.warm_start)
+  enabled: false             # the paper trains every encoder end to end from the start; scale=cpu turns this on
+  steps: 250
+  batch_size: 64
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+  eval_every: 250
+  dataset: null              # null: the run's only training dataset
+  cache_dir: null            # null: <dataset>/../readouts, keyed by the dataset, the encoder and these settings
+
 hydra:
   run:
     dir: ${paths.root_dir}/outputs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}

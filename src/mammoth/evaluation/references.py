@@ -202,14 +202,14 @@ class StraightDriver:
 
 
 def untrained_policy(model_cfg: Any, seed: int = 0) -> Any:
-    """The experiment's policy architecture with a seeded random initialisation (no checkpoint), in eval
-    mode: the "knows nothing" reference."""
-    from mammoth.models.builder import build_policy
+    """The experiment's policy architecture with a seeded random initialisation (no checkpoint and no encoder
+    weights file, even where the experiment's config names one), in eval mode: the "knows nothing" reference."""
+    from mammoth.models.builder import build_policy, without_pretrained_weights
 
     state = torch.random.get_rng_state()
     try:
         torch.manual_seed(int(seed))
-        return build_policy(model_cfg).eval()
+        return build_policy(without_pretrained_weights(model_cfg)).eval()  # no warm start: it knows nothing
     finally:
         torch.random.set_rng_state(state)
 

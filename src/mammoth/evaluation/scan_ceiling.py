@@ -348,12 +348,13 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridSettings | None = None,
-                progress: bool = False) -> tuple[dict, ScanReadout]:
+                progress: bool = False, encoder: Mapping[str, Any] | None = None) -> tuple[dict, ScanReadout]:
     """Train one readout network (``fit.net``) on the training anchors for ``target`` (:data:`TARGETS`) and score it on
     both splits every ``fit.eval_every`` steps: r of the last waypoint's lateral offset (signed, or its
     size), the spread of that prediction against the label's, and (signed) the share of held-out turns
     whose side it gets right. The summary is the last evaluation: nothing is chosen on held-out rows.
-    Returns the summary and the readout as it ended (``grid``: the settings the samples were gridded with)."""
+    Returns the summary and the readout as it ended (``grid``: the settings the samples were gridded with;
+    ``encoder``: the PointPillars settings of ``net=pointpillars``, default :func:`lidar_encoder_config`)."""
     if target not in TARGETS:
         raise ValueError(f"target={target!r}; allowed {list(TARGETS)}")
     g = torch.Generator().manual_seed(fit.seed)
@@ -364,7 +365,7 @@ def fit_readout(samples: ScanSamples, target: str, fit: FitSettings, grid: GridS
     speed = torch.from_numpy(samples.speed)
     train = torch.from_numpy(np.nonzero(~samples.val)[0])
     mean, std = labels[train].mean(0), labels[train].std(0).clamp_min(1e-6)
-    net = make_net(fit.net, labels.shape[1])
+    net = make_net(fit.net, labels.shape[1], encoder)
     opt = torch.optim.AdamW(net.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
     lateral = labels.shape[1] - 1  # the last waypoint's y
     rows = {split: torch.from_numpy(np.nonzero(mask)[0][: fit.eval_rows]) for split, mask in

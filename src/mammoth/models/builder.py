@@ -124,6 +124,19 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
                          readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)))
 
 
+def without_pretrained_weights(model_cfg: Mapping[str, Any] | DictConfig) -> dict:
+    """``model_cfg`` as a plain dict with every encoder's ``pretrained_path`` cleared.
+
+    A weights file is read once, when a policy is first built for training; afterwards the weights live in the
+    policy's state dict. So a checkpoint's config must not name the file (a checkpoint copied to a robot, or a
+    deleted readout cache, would otherwise fail to load), and the untrained reference must not read it (it would
+    no longer be untrained)."""
+    cfg = _as_dict(model_cfg)
+    cfg["encoders"] = {m: ({**enc, "pretrained_path": None} if isinstance(enc, Mapping) and enc.get("pretrained_path")
+                           else enc) for m, enc in (cfg.get("encoders") or {}).items()}
+    return cfg
+
+
 def count_parameters(module: torch.nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)

@@ -26,7 +26,7 @@ from torch import nn
 
 from mammoth.data.batch import validate_batch
 from mammoth.evaluation.scan_geometry import GeometrySettings, batch_geometry
-from mammoth.models.builder import build_policy
+from mammoth.models.builder import build_policy, without_pretrained_weights
 from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
@@ -166,7 +166,8 @@ class MammothModule(L.LightningModule):
     ) -> None:
         super().__init__()
         model, loss, optim, ema, validation = (_plain(x) for x in (model, loss, optim, ema, validation or {}))
-        self.save_hyperparameters({"model": model, "loss": loss, "optim": optim, "ema": ema, "validation": validation,
+        # the checkpoint's config names no weights file: the state dict carries the weights (without_pretrained_weights)
+        self.save_hyperparameters({"model": without_pretrained_weights(model), "loss": loss, "optim": optim, "ema": ema, "validation": validation,
                                    "max_nonfinite_steps": max_nonfinite_steps})
         for key in ("alpha", "beta"):
             if not 0.0 <= float(loss[key]) <= 1.0:

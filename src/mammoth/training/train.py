@@ -22,6 +22,7 @@ from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.config_checks import validate_config
 from mammoth.training.module import MammothModule
 from mammoth.training.wandb_run import WandbRunId, saved_run_id, wandb_logger_kwargs
+from mammoth.training.warm_start import resolve_lidar_warm_start
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +163,7 @@ def run(cfg: DictConfig) -> dict:
     output_dir.mkdir(parents=True, exist_ok=True)
     datamodule = instantiate(cfg.data)
     resolve_action_normalisation(cfg, datamodule)
+    resolve_lidar_warm_start(cfg, datamodule)  # before the policy is built: its LiDAR encoder loads the readout
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
     if cfg.get("init_from"):
