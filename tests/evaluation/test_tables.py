@@ -7,7 +7,7 @@ import pytest
 
 from framework.helpers import small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, aggregate
-from mammoth.evaluation.tables import run_table, table_specs
+from mammoth.evaluation.tables import run_table, table_rows, table_specs
 
 
 def test_table_specs_cover_the_papers_rows():
@@ -17,6 +17,14 @@ def test_table_specs_cover_the_papers_rows():
     assert t2 == {"rgb", "thermal", "lidar", "velocity", "none"}
     t3 = {label: c.missing for label, c in specs["table3"].conditions if not c.night}
     assert t3["rgb"] == ["lidar", "thermal", "velocity"] and t3["all"] == []
+
+
+def test_rows_pick_a_tables_experiments_in_its_order():
+    spec = table_rows("table1", ["mammoth", "nomad"])
+    assert spec.experiments == ["nomad", "mammoth"] and spec.conditions == table_specs()["table1"].conditions
+    assert table_rows("table1", None).experiments == table_specs()["table1"].experiments
+    with pytest.raises(SystemExit, match="not a row of table2.*mammoth"):
+        table_rows("table2", ["nomad"])
 
 
 def test_condition_validation_and_keys():

@@ -6,9 +6,11 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from .helpers import REPO, compose_config
 
@@ -26,7 +28,12 @@ def test_recipe_config_is_the_recipe(scale):
     assert cfg.trainer.max_steps > 0 and cfg.trainer.max_time is not None
     assert cfg.model.fusion.type == "moe" and cfg.model.fusion.num_experts == 16  # the paper's architecture
     assert cfg.data.max_points == cfg.data.prepare.lidar_points  # scans are not cut further
-    assert cfg.data.prepare.expert_goals == "ahead" and cfg.data.turn_weight > 0  # labels the sensors can explain
+    assert cfg.data.turn_weight > 0
+    if scale == "cpu":  # labels the current scan explains, and the LiDAR encoder fitted to them before training
+        assert cfg.data.prepare.expert_goals == "reactive_left" and cfg.data.prepare.labels == "plan"
+        assert cfg.model.action.standardise and cfg.lidar_warm_start.enabled and cfg.callbacks.head_stage.enabled
+    else:  # the demo keeps the settings its 30-minute budget was measured with
+        assert cfg.data.prepare.expert_goals == "ahead" and not cfg.lidar_warm_start.enabled
 
 
 @pytest.mark.slow
@@ -34,7 +41,8 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     env = dict(os.environ, MAMMOTH_ROOT=str(tmp_path), OMP_NUM_THREADS="1", MUJOCO_GL="egl")
     out = tmp_path / "run"
     args = ["scale=cpu", *TINY_DATA, "trainer.max_steps=3", "trainer.val_check_interval=3",
-            "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}", "callbacks.head_stage.enabled=true", "callbacks.head_stage.steps=5"]
+            "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}", "callbacks.head_stage.enabled=true", "callbacks.head_stage.steps=5",
+            "lidar_warm_start.steps=3", "lidar_warm_start.batch_size=4"]
     r = subprocess.run([sys.executable, str(REPO / "train.py"), *args], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -67,7 +75,10 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
     meta = json.loads(data[0].read_text())
     assert meta["settings"]["recovery"] == "dart" and meta["anchors"] > 0
-    assert meta["settings"]["overrides"]["expert.goal_mode"] == "ahead"
+    assert meta["settings"]["overrides"]["expert.reactive.side"] == "left"
+    # the LiDAR encoder started from a readout fitted on this data, which the run's config names
+    readout = OmegaConf.load(out / "config.yaml").model.encoders.lidar.pretrained_path
+    assert readout and Path(readout).is_file() and Path(readout).parent.parent == data[0].parent
     split = list((tmp_path / ".cache" / "mammoth").glob("sim-*/dataset/splits/*_shard.json"))
     assert split, "validation did not hold out whole worlds"
 

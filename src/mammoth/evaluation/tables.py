@@ -2,6 +2,7 @@
 closed loop (reusing finished runs), then write the report.
 
     python -m mammoth.evaluation.tables table2 --scale smoke
+    python -m mammoth.evaluation.tables table1 --scale cpu --rows mammoth   # one row and the references
     make table2 SCALE=paper          # same code path, the paper's schedule (GPU)
 
 Layout: ``<root>/runs/<scale>/<experiment>/`` (training outputs, checkpoints/last.ckpt, tables_train.json with
@@ -299,6 +300,18 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
     return write_report(results, root / "runs" / scale, root / "report" / scale, scale=scale)
 
 
+def table_rows(name: str, rows: list[str] | None) -> TableSpec:
+    """Table ``name`` restricted to ``rows`` (its experiments, in the table's order; None: all of them); a row
+    the table does not have is refused with the table's rows named."""
+    spec = table_specs()[name]
+    if not rows:
+        return spec
+    unknown = [r for r in rows if r not in spec.experiments]
+    if unknown:
+        raise SystemExit(f"--rows {' '.join(unknown)}: not a row of {name}; its rows are {spec.experiments}")
+    return TableSpec([e for e in spec.experiments if e in rows], spec.conditions)
+
+
 def add_run_arguments(p: argparse.ArgumentParser, default_scale: str) -> None:
     """The options every train-and-evaluate command shares (tables, claims): scale, root, overrides."""
     p.add_argument("--scale", default=os.environ.get("SCALE", default_scale), choices=list(SCALES))
@@ -317,6 +330,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("tables", nargs="+", choices=[*table_specs(), "all"])
     add_run_arguments(p, "smoke")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (also MAMMOTH_PROGRESS=0)")
+    p.add_argument("--rows", nargs="+", metavar="EXPERIMENT",
+                   help="train and evaluate only these rows of each table (with the references), e.g. --rows mammoth")
     a = p.parse_args(argv)
     from tqdm.contrib.logging import logging_redirect_tqdm
 
@@ -328,7 +343,7 @@ def main(argv: list[str] | None = None) -> None:
     root = a.root.resolve()
     with logging_redirect_tqdm():  # log lines go above the bars instead of through them
         for name in names:
-            report = run_table(name, root, a.scale, a.train_override, ev)
+            report = run_table(name, root, a.scale, a.train_override, ev, spec=table_rows(name, a.rows))
     print(f"report: {report}")
 
 
