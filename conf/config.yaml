@@ -83,6 +83,8 @@ optim:
   implementation: fused      # AdamW: fused | foreach | for_loop (same update to fp32 rounding; fused is fewest kernels)
   warmup_fraction: 0.05      # linear warm-up over this share of all steps, then cosine decay
   min_lr_ratio: 0.0
+  schedule_clock: steps      # steps: the schedule spans trainer.max_steps (the paper) | steps_or_time: or the share of
+                             # trainer.max_time spent, where further (a slower machine still ends at the floor)
 
 validation:
   explore: true              # a second, goal-masked pass per validation batch: val/explore_ade, the turn agreement

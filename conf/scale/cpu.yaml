@@ -40,7 +40,10 @@
 #           ~3.5 min), which last.ckpt then holds. On the readout-started run it took the chosen sample's
 #           held-out r from 0.14 to 0.33 and the day CR from 2.67 to 0.86; on a random-start run it gained
 #           nothing (REPRODUCE.md, "Head stage").
-#   budget  warm start + training + head stage <= 60 min: trainer.max_time 51 min, max_steps 800.
+#   budget  warm start + training + head stage <= 60 min on the host max_steps was sized on: trainer.max_time
+#           51 min, max_steps 800. On a slower host max_time stops training first and the schedule follows the
+#           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
+#           2-core AMD EPYC host the readout ran at 3.4 s/step, 2.5x the 1.3 s of the host above).
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
 #           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").
@@ -79,6 +82,9 @@ loss:
   diffusion_context_grad: 1.0
 optim:
   lr: 1.0e-3
+  schedule_clock: steps_or_time   # on a host slower than the one max_steps was sized on, max_time stops the run
+                                  # first (earlier runs stopped at 853 and 750 of their steps, mid-decay); the
+                                  # schedule then follows the clock and still ends at its floor
 finetune_share: 0.1667     # *_ft rows fine-tune for 1/6 of the budget: the paper's 5 epochs after 30 on GNM data
 trainer:
   max_epochs: -1

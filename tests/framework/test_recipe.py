@@ -32,6 +32,7 @@ def test_recipe_config_is_the_recipe(scale):
     if scale == "cpu":  # labels the current scan explains, and the LiDAR encoder fitted to them before training
         assert cfg.data.prepare.expert_goals == "reactive_left" and cfg.data.prepare.labels == "plan"
         assert cfg.model.action.standardise and cfg.lidar_warm_start.enabled and cfg.callbacks.head_stage.enabled
+        assert cfg.optim.schedule_clock == "steps_or_time"  # a slower host still finishes its schedule
     else:  # the demo keeps the settings its 30-minute budget was measured with
         assert cfg.data.prepare.expert_goals == "ahead" and not cfg.lidar_warm_start.enabled
 

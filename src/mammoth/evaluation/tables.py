@@ -255,6 +255,7 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
     from mammoth.navigation.config import load_navigation_config
 
     spec = spec or table_specs()[name]
+    root.mkdir(parents=True, exist_ok=True)  # a fresh --root: training runs with it as the working folder
     ev = {**SCALES[scale]["eval"], **(eval_overrides or {})}
     nav_cfg = OmegaConf.to_container(load_navigation_config(), resolve=True)
     results = root / "results" / scale

@@ -7,6 +7,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from mammoth.models.builder import ConfigError, validate_model_config
+from mammoth.training.module import SCHEDULE_CLOCKS
 
 
 def _check_probability(name: str, value: float) -> None:
@@ -39,6 +40,11 @@ def validate_config(cfg: DictConfig) -> None:
     if float(cfg.optim.lr) <= 0:
         raise ConfigError(f"optim.lr={cfg.optim.lr} must be > 0")
     _check_probability("optim.warmup_fraction", cfg.optim.warmup_fraction)
+    clock = str(cfg.optim.get("schedule_clock", "steps"))
+    if clock not in SCHEDULE_CLOCKS:
+        raise ConfigError(f"optim.schedule_clock={clock!r}; allowed {list(SCHEDULE_CLOCKS)}")
+    if clock == "steps_or_time" and not cfg.trainer.get("max_time"):
+        raise ConfigError("optim.schedule_clock=steps_or_time needs a time limit: set trainer.max_time")
     if not 0.0 <= float(cfg.ema.decay) < 1.0:
         raise ConfigError(f"ema.decay={cfg.ema.decay} must be in [0, 1)")
     for key in ("ckpt_path", "init_from"):

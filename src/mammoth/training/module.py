@@ -83,6 +83,21 @@ def warmup_cosine(step: int, total: int, warmup: int, floor: float = 0.0) -> flo
     return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
+#: ``optim.schedule_clock``: what moves the warm-up and cosine schedule along. ``steps``: the optimizer steps
+#: of ``trainer.max_steps`` (repeatable; the paper). ``steps_or_time``: the steps, or the share of
+#: ``trainer.max_time`` already spent where that is further, so that a slower machine, whose run the time
+#: limit stops before ``max_steps``, still ends its schedule at the floor instead of mid-decay.
+SCHEDULE_CLOCKS = ("steps", "steps_or_time")
+
+
+def schedule_position(step: int, total: int, elapsed_s: float | None = None, budget_s: float | None = None) -> float:
+    """The (fractional) step the schedule is at: ``step``, or ``total`` times the share of the time budget
+    spent (``elapsed_s / budget_s``, at most 1) where that is further."""
+    if elapsed_s is None or not budget_s or budget_s <= 0:
+        return float(step)
+    return max(float(step), min(1.0, max(0.0, elapsed_s) / budget_s) * total)
+
+
 def plan_head(policy: MammothPolicy, loss: Mapping[str, Any]) -> nn.Module | None:
     """Training-only regression of the normalised action ``[T, C]`` from the fused context, weighted by
     ``loss.lambda_plan`` (None when 0 or absent: the paper's loss).
@@ -406,8 +421,30 @@ class MammothModule(L.LightningModule):
         warmup = int(float(cfg["warmup_fraction"]) * total)
         floor = float(cfg["min_lr_ratio"])
 
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: warmup_cosine(step, total, warmup, floor))
+        timer = self._schedule_timer(str(cfg.get("schedule_clock", "steps")))
+
+        def multiplier(step: int) -> float:
+            if timer is None:
+                return warmup_cosine(step, total, warmup, floor)
+            elapsed, left = timer.time_elapsed("train"), timer.time_remaining("train")
+            return warmup_cosine(schedule_position(step, total, elapsed, elapsed + (left or 0.0)), total, warmup, floor)
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, multiplier)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    def _schedule_timer(self, clock: str) -> Any:
+        """The trainer's time limit (Lightning's ``Timer``, which a resumed run restores) for
+        ``optim.schedule_clock=steps_or_time``; None for ``steps``."""
+        if clock not in SCHEDULE_CLOCKS:
+            raise ValueError(f"optim.schedule_clock={clock!r}; allowed {list(SCHEDULE_CLOCKS)}")
+        if clock == "steps":
+            return None
+        from lightning.pytorch.callbacks import Timer
+
+        timers = [c for c in self.trainer.callbacks if isinstance(c, Timer)]
+        if not timers or timers[0].time_remaining("train") is None:
+            raise ValueError("optim.schedule_clock=steps_or_time needs a time limit: set trainer.max_time")
+        return timers[0]
 
     def _total_steps(self) -> int:
         """Optimizer steps of the whole run, for the cosine schedule.
