@@ -44,5 +44,25 @@ def test_dagger_cli_records_the_learners_driving_with_the_experts_labels(tmp_pat
 
 
 def test_dagger_learner_must_be_a_checkpoint_or_a_named_driver(tmp_path):
-    with pytest.raises(FileNotFoundError, match="neither a checkpoint file nor one of"):
+    with pytest.raises(FileNotFoundError, match="neither a checkpoint .* nor one of"):
         learner_driver(str(tmp_path / "missing.ckpt"), load_config())
+
+
+def test_a_scan_readout_is_a_dagger_learner(tmp_path):
+    """The recipe's LiDAR readout can drive the DAgger worlds itself: its own states, the expert's labels."""
+    from mammoth.evaluation.scan_ceiling import (
+        FitSettings,
+        GridSettings,
+        ScanReadoutDriver,
+        ScanSamples,
+        bev_grid,
+        fit_readout,
+    )
+
+    rng = np.random.default_rng(0)
+    scans = [rng.uniform([1, -2, 0, 0], [6, 2, 1, 0], (40, 4)).astype(np.float32) for _ in range(8)]
+    samples = ScanSamples(np.stack([bev_grid(s, GridSettings()) for s in scans]), np.ones(8, np.float32),
+                          rng.normal(size=(8, 8, 2)).astype(np.float32), np.arange(8) < 2, scans)
+    path = fit_readout(samples, "signed", FitSettings(steps=1, eval_every=1))[1].save(tmp_path / "readout.pt")
+    driver = learner_driver(str(path), load_config())
+    assert isinstance(driver, ScanReadoutDriver)

@@ -28,7 +28,8 @@ NAMED_LEARNERS = ("straight", "expert", "reactive")
 
 def learner_driver(learner: str, sim_cfg: Any) -> Any:
     """The driver of ``learner``: a mammoth checkpoint file (its EMA policy through the Navigator, with
-    the bundled navigation config) or one of :data:`NAMED_LEARNERS`."""
+    the bundled navigation config), a scan readout (``mammoth-scan-ceiling --save-model FILE.pt``: DAgger
+    for the recipe's LiDAR warm start) or one of :data:`NAMED_LEARNERS`."""
     from mammoth.evaluation.references import as_driver, reference_driver
     from mammoth.navigation.config import load_navigation_config
 
@@ -36,10 +37,10 @@ def learner_driver(learner: str, sim_cfg: Any) -> Any:
     if learner in NAMED_LEARNERS:
         return reference_driver(learner, None, nav_cfg, sim_cfg)
     if not Path(learner).is_file():
-        raise FileNotFoundError(f"DAgger learner {learner!r}: neither a checkpoint file nor one of {list(NAMED_LEARNERS)}")
-    from mammoth.training.module import load_eval_policy
+        raise FileNotFoundError(f"DAgger learner {learner!r}: neither a checkpoint (.ckpt), a scan readout (.pt) nor one of {list(NAMED_LEARNERS)}")
+    from mammoth.evaluation.evaluate import load_driver
 
-    return as_driver(load_eval_policy(learner), nav_cfg)
+    return as_driver(load_driver(learner), nav_cfg)
 
 
 class _Recording:
