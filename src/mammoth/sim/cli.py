@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="sim config override, e.g. sensors.lidar.points_per_scan=8000")
     d = sub.add_parser("dagger", help="let a learner drive, record it with the expert's plans as labels, preprocess")
-    d.add_argument("--learner", required=True, help="a mammoth checkpoint, or straight / expert / reactive")
+    d.add_argument("--learner", required=True, help="a mammoth checkpoint (.ckpt), a scan readout (.pt: mammoth-scan-ceiling --save-model), or straight / expert / reactive")
     d.add_argument("--minutes", type=float, required=True, help="total simulated minutes")
     d.add_argument("--worlds", type=int, default=1)
     d.add_argument("--out", type=Path, required=True, help="bags go to OUT/bags, the dataset to OUT/dataset")
