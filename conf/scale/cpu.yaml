@@ -43,7 +43,7 @@
 #   budget  warm start + training + head stage <= 60 min on the host max_steps was sized on: trainer.max_time
 #           51 min, max_steps 800. On a slower host max_time stops training first and the schedule follows the
 #           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
-#           2-core AMD EPYC host the readout ran at 3.4 s/step, 2.5x the 1.3 s of the host above).
+#           2-core AMD EPYC host the 250-step readout took 13.9 min, 2.5x its time on the host above).
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
 #           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").
