@@ -131,7 +131,7 @@ def test_tables_progress_flag_and_reference_cells(tmp_path, nav, monkeypatch):
     from mammoth.evaluation import tables
 
     seen = {}
-    monkeypatch.setattr(tables, "run_table", lambda name, root, scale, train, ev: seen.update(ev) or tmp_path)
+    monkeypatch.setattr(tables, "run_table", lambda name, root, scale, train, ev, spec=None: seen.update(ev) or tmp_path)
     tables.main(["table2", "--no-progress", "--root", str(tmp_path)])
     assert seen["progress"] is False
     tables.main(["table2", "--eval", "progress=true", "--root", str(tmp_path)])

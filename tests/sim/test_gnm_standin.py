@@ -6,7 +6,6 @@ rows' configs train on it and their -FT rows on the robot data."""
 import json
 import os
 import pickle
-import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -76,7 +75,7 @@ def test_a_scale_sizes_the_stand_in_like_the_robot_data(scale):
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "rgb_width": 64})
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "depth": True})
     # the driver's goal choice is shared with the robot data and keys the stand-in too
-    assert gnm["expert_goals"] == sim["expert_goals"] == "ahead"
+    assert gnm["expert_goals"] == sim["expert_goals"] == {"cpu": "reactive_left", "demo": "ahead"}[scale]
     assert gnm_standin_key(**kw) != gnm_standin_key(**{**kw, "expert_goals": "random"})
     with pytest.raises(TypeError, match="unknown settings"):
         gnm_standin_key(**kw, lidar_point=6000)
@@ -94,10 +93,8 @@ def test_stand_in_worlds_are_disjoint_from_robot_data_and_test_worlds():
         check_split_disjoint(bad)
 
 
-def test_stand_in_is_generated_in_gnm_format_imported_rgb_only_and_cached(tmp_path):
-    t0 = time.perf_counter()
+def test_stand_in_is_generated_in_gnm_format_imported_rgb_only_and_cached(tmp_path, monkeypatch):
     out = ensure_gnm_standin(tmp_path, SECONDS / 60, 1, **TINY)
-    took = time.perf_counter() - t0
     root = Path(out[0]).parent
     assert root.name == f"gnm-{gnm_standin_key(SECONDS / 60, 1, **TINY)}" and (root / "DONE").is_file()
     # GNM trajectory folders: 0.jpg ... (T-1).jpg and traj_data.pkl with position (T,2), yaw (T,); no depth
@@ -127,11 +124,13 @@ def test_stand_in_is_generated_in_gnm_format_imported_rgb_only_and_cached(tmp_pa
     val = load_or_make_split(ds, 0, 0.2, "block")
     item = MammothDataset(ds, "train", val, context=4, horizon=8, context_spacing=2)[0]
     assert not item["cost_valid"].any()
-    # served from the cache on the next call
+    # served from the cache on the next call: nothing is recorded again (no timing: the host may be loaded)
     stamp = (root / "DONE").stat().st_mtime_ns
-    t1 = time.perf_counter()
+    import mammoth.sim.recorder as recorder
+
+    monkeypatch.setattr(recorder, "record_dataset", lambda *a, **k: pytest.fail("recorded a cached stand-in again"))
     assert ensure_gnm_standin(tmp_path, SECONDS / 60, 1, **TINY) == out
-    assert time.perf_counter() - t1 < min(5.0, took / 2) and (root / "DONE").stat().st_mtime_ns == stamp
+    assert (root / "DONE").stat().st_mtime_ns == stamp
     # an RGB-only corpus cannot feed the depth prior: FlowNav's check refuses it
     with pytest.raises(ValueError, match="has no depth"):
         MammothDataset(ds, "train", val, include_depth=True)
