@@ -22,7 +22,10 @@
 #           stage, MAMMOTH drove better than straight: CR 0.86 [0.41, 1.57] day / 0.68 [0.29, 1.34] night at
 #           56 m/min against straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] at 15 m/min and expert
 #           0.17 [0.02, 0.60] (REPRODUCE.md, "A learned policy that drives"; that run: a 500-step readout and
-#           900 training steps, the five commands this stage replaces). Rows without a PointPillars encoder
+#           900 training steps, the five commands this stage replaces). That was one good draw: this recipe
+#           as one command, on a fresh draw of the same data settings (2026-12-23, 628 steps before max_time on
+#           a slower host), did not drive: CR 2.41 [1.60, 3.48] day / 1.89 [1.19, 2.87] night, its readout 1.03
+#           [0.53, 1.79] (REPRODUCE.md, "The recipe as one command ..."). Rows without a PointPillars encoder
 #           (NoMaD) skip it; *_ft rows take their weights from init_from.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
