@@ -20,8 +20,9 @@
 #           is fitted alone on single scans of the training worlds to the same labels (250 steps, ~6 min,
 #           cached by dataset and settings) and MAMMOTH's LiDAR encoder starts from it. With it and the head
 #           stage, MAMMOTH drove better than straight: CR 0.86 [0.41, 1.57] day / 0.68 [0.29, 1.34] night at
-#           56 m/min against straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] at 15 m/min and expert
-#           0.17 [0.02, 0.60] (REPRODUCE.md, "A learned policy that drives"; that run: a 500-step readout and
+#           56 m/min against straight 1.98 [1.25, 2.97], untrained 0.59 [0.24, 1.21] at 15 m/min (an
+#           unstandardised config's; this config's untrained policy drives at 52 m/min, CR 2.68 [1.82, 3.80])
+#           and expert 0.17 [0.02, 0.60] (REPRODUCE.md, "A learned policy that drives"; that run: a 500-step readout and
 #           900 training steps, the five commands this stage replaces). That was one good draw: this recipe
 #           as one command, on a fresh draw of the same data settings (2026-12-23, 628 steps before max_time on
 #           a slower host), did not drive: CR 2.41 [1.60, 3.48] day / 1.89 [1.19, 2.87] night, its readout 1.03
