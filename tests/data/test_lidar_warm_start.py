@@ -9,6 +9,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import mammoth.training.warm_start as ws
+from mammoth.evaluation.scan_ceiling import pillar_encoder_settings
 from mammoth.models.builder import ConfigError
 from mammoth.training.module import MammothModule
 from mammoth.training.train import CONF_DIR
@@ -58,7 +59,7 @@ def test_the_policy_starts_from_the_fitted_readout_which_is_cached(dataset_dir, 
 def test_the_cache_key_follows_the_fit_the_split_and_the_encoder(dataset_dir, tmp_path):
     def key(*overrides):
         cfg = _cfg(tmp_path, *overrides)
-        return ws.readout_key(dataset_dir, ws.encoder_settings(cfg.model.encoders.lidar), ws.LidarWarmStart(
+        return ws.readout_key(dataset_dir, pillar_encoder_settings(cfg.model.encoders.lidar), ws.LidarWarmStart(
             **{k: v for k, v in cfg.lidar_warm_start.items()}), {"unit": cfg.data.split_unit, "seed": cfg.data.split_seed,
                                                                   "val_fraction": cfg.data.val_fraction}, 8, cfg.seed)
 

@@ -190,6 +190,17 @@ class ScanNet(nn.Module):
         return torch.from_numpy(np.stack([bev_grid(s, grid) for s in scans]))
 
 
+def pillar_encoder_settings(encoder_cfg: Any) -> dict[str, Any]:
+    """A LiDAR encoder config node (or mapping) as the constructor arguments :class:`PillarNet` builds: without
+    its target and warm start."""
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(encoder_cfg, resolve=True) if OmegaConf.is_config(encoder_cfg) else dict(encoder_cfg)
+    cfg.pop("_target_", None)
+    cfg.pop("pretrained_path", None)
+    return cfg
+
+
 def lidar_encoder_config() -> dict[str, Any]:
     """The policy's LiDAR encoder settings (``conf/encoder/lidar/pointpillars.yaml``) without its target or
     warm start, with the paper's 256-d token."""
@@ -197,11 +208,9 @@ def lidar_encoder_config() -> dict[str, Any]:
 
     from mammoth.resources import config_dir
 
-    cfg = OmegaConf.to_container(OmegaConf.load(Path(config_dir()) / "encoder" / "lidar" / "pointpillars.yaml"))
-    cfg.pop("_target_", None)
-    cfg.pop("pretrained_path", None)
-    cfg["embed_dim"] = 256
-    return cfg
+    node = OmegaConf.load(Path(config_dir()) / "encoder" / "lidar" / "pointpillars.yaml")
+    node.embed_dim = 256  # the yaml interpolates ${model.embed_dim}, which a bare file cannot resolve
+    return pillar_encoder_settings(node)
 
 
 class PillarNet(nn.Module):

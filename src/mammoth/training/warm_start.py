@@ -3,10 +3,12 @@
 On 2 CPU cores and a 60-minute budget MAMMOTH's fused context did not learn the obstacle turn from a random
 LiDAR start (context ridge r 0.31; its plan head drove no better than straight), while the same encoder,
 trained alone on the current scan to the same labels (:mod:`mammoth.evaluation.scan_ceiling`, ``--net
-pointpillars``), learns it in minutes and drives (CR 0.34 [0.09, 0.87] against straight's 1.98). Starting
+pointpillars``), learns it in minutes and drives (CR 0.34 [0.09, 0.87] per minute against straight 1.98
+[1.25, 2.97], an untrained policy 0.59 [0.24, 1.21] at 15 m/min and the expert 0.17 [0.02, 0.60]). Starting
 MAMMOTH's LiDAR encoder from that readout took the context's r to 0.42 and, with the head stage, gave the
 first trained MAMMOTH that drives better than straight (report/cpu/REPRODUCE.md, "A learned policy that
-drives"). This module makes that one recipe stage instead of five commands: :func:`resolve_lidar_warm_start`
+drives"); a repeat of the recipe on a fresh draw of the data did not (same file, "The recipe as one
+command ..."). This module makes that one recipe stage instead of five commands: :func:`resolve_lidar_warm_start`
 runs in ``train.py`` after the data are prepared and before the policy is built. It fits the readout on the
 run's own training split (never on its held-out worlds), caches it by dataset and settings, and sets
 ``model.encoders.lidar.pretrained_path``, so the run's ``config.yaml`` names the file its encoder started
@@ -57,14 +59,6 @@ class LidarWarmStart:
                 raise ConfigError(f"lidar_warm_start.{name}={getattr(self, name)} must be >= 1")
         if float(self.lr) <= 0:
             raise ConfigError(f"lidar_warm_start.lr={self.lr} must be > 0")
-
-
-def encoder_settings(encoder_cfg: Any) -> dict[str, Any]:
-    """The LiDAR encoder's constructor arguments without its target and warm start (what the readout builds)."""
-    cfg = OmegaConf.to_container(encoder_cfg, resolve=True) if OmegaConf.is_config(encoder_cfg) else dict(encoder_cfg)
-    cfg.pop("_target_", None)
-    cfg.pop("pretrained_path", None)
-    return cfg
 
 
 def readout_key(dataset: Path, encoder: dict[str, Any], settings: LidarWarmStart, split: dict[str, Any],
@@ -143,7 +137,9 @@ def resolve_lidar_warm_start(cfg: DictConfig, datamodule: Any) -> Path | None:
     dataset = _training_dataset(settings, datamodule).resolve()
     split = {"seed": int(cfg.data.split_seed), "val_fraction": float(cfg.data.val_fraction),
              "unit": str(cfg.data.split_unit)}
-    encoder = encoder_settings(lidar)
+    from mammoth.evaluation.scan_ceiling import pillar_encoder_settings
+
+    encoder = pillar_encoder_settings(lidar)
     key = readout_key(dataset, encoder, settings, split, int(cfg.model.horizon), int(cfg.seed))
     root = Path(settings.cache_dir).expanduser() if settings.cache_dir else dataset.parent / "readouts"
     out = root / f"lidar-{key}.pt"
