@@ -105,8 +105,8 @@ lidar_warm_start:            # fit the PointPillars encoder on single scans befo
   lr: 1.0e-3
   weight_decay: 1.0e-4
   eval_every: 250
-  dataset: null              # null: the run's only training dataset
-  cache_dir: null            # null: <dataset>/../readouts, keyed by the dataset, the encoder and these settings
+  dataset: null              # null: every dataset the run trains on (e.g. the expert's + a DAgger round's); a path: that one
+  cache_dir: null            # null: <first dataset>/../readouts, keyed by the datasets, the encoder and these settings
 
 hydra:
   run:

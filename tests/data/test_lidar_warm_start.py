@@ -81,9 +81,31 @@ def test_rows_whose_lidar_weights_come_from_elsewhere_are_left_alone(tmp_path, o
     assert before == after
 
 
-def test_bad_settings_and_several_datasets_are_refused_by_name(dataset_dir, tmp_path):
-    with pytest.raises(ConfigError, match="2 "):
-        ws.resolve_lidar_warm_start(_cfg(tmp_path), _Data(dataset_dir, dataset_dir))
+def test_several_datasets_are_fitted_together_and_keyed_by_all_of_them(dataset_dir, tmp_path, caplog):
+    """A run on the expert's data plus a DAgger round fits its readout on both training splits; a one-dataset
+    run keeps the key it had before several were allowed, so its cached readout is reused."""
+    cfg = _cfg(tmp_path)
+    data = _Data(dataset_dir, dataset_dir)
+    data.all_entries = lambda: [{"path": str(dataset_dir), "weight": 1.0}, {"path": str(dataset_dir), "weight": 0.5}]
+    with caplog.at_level("INFO", logger=ws.log.name):
+        out = ws.resolve_lidar_warm_start(cfg, data)
+    assert "alike" in caplog.text  # the datasets' training weights are not the readout's
+    summary = json.loads(out.with_name(out.name + ".json").read_text())
+    single = ws.resolve_lidar_warm_start(_cfg(tmp_path), _Data(dataset_dir))
+    one = json.loads(single.with_name(single.name + ".json").read_text())
+    assert summary["dataset"] == [str(dataset_dir.resolve())] * 2 and one["dataset"] == str(dataset_dir.resolve())
+    assert summary["samples"]["train"] == 2 * one["samples"]["train"] and out != single
+    picked = _cfg(tmp_path, f"lidar_warm_start.dataset={dataset_dir}")
+    assert ws.resolve_lidar_warm_start(picked, data) == single  # lidar_warm_start.dataset: that one alone
+    key = ws.readout_key(dataset_dir.resolve(), pillar_encoder_settings(cfg.model.encoders.lidar),
+                         ws.LidarWarmStart(**{k: v for k, v in cfg.lidar_warm_start.items()}),
+                         {"seed": 0, "val_fraction": 0.5, "unit": "shard"}, int(cfg.model.horizon), int(cfg.seed))
+    assert single.name == f"lidar-{key}.pt"
+
+
+def test_bad_settings_are_refused_by_name(dataset_dir, tmp_path):
+    with pytest.raises(ConfigError, match="no dataset"):
+        ws.resolve_lidar_warm_start(_cfg(tmp_path), _Data())
     with pytest.raises(ConfigError, match="no manifest.json"):
         ws.resolve_lidar_warm_start(_cfg(tmp_path, f"lidar_warm_start.dataset={tmp_path}"), _Data())
     with pytest.raises(ConfigError, match="lidar_warm_start.steps"):

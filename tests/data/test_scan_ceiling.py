@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from mammoth.data.storage import DatasetIntegrityError
 from mammoth.evaluation.scan_ceiling import (
     FitSettings,
     GridSettings,
@@ -16,6 +17,7 @@ from mammoth.evaluation.scan_ceiling import (
     ScanSamples,
     bev_grid,
     fit_readout,
+    load_scan_samples,
     main,
 )
 
@@ -168,6 +170,27 @@ def test_cli_on_a_preprocessed_dataset(dataset_dir, tmp_path, capsys):
                 ["--targets", "magnitude", "--save-model", str(model)]):
         with pytest.raises(SystemExit):
             main([str(dataset_dir), *bad])
+
+
+def test_several_datasets_are_read_as_one_sample_set_each_split_as_training_splits_it(dataset_dir, tmp_path, capsys):
+    """A DAgger round's data joins the expert's: the anchors of every folder, in order, each with its own split."""
+    one = load_scan_samples(dataset_dir, GridSettings(), horizon=4, val_fraction=0.5, keep_scans=True)
+    two = load_scan_samples([dataset_dir, dataset_dir], GridSettings(), horizon=4, val_fraction=0.5, keep_scans=True)
+    n = len(one.grids)
+    assert len(two.grids) == 2 * n and len(two.scans) == 2 * n
+    for half in (slice(0, n), slice(n, 2 * n)):
+        assert np.array_equal(two.grids[half], one.grids) and np.array_equal(two.val[half], one.val)
+        assert np.array_equal(two.waypoints[half], one.waypoints) and np.array_equal(two.speed[half], one.speed)
+    assert all(np.array_equal(a, b) for a, b in zip(two.scans[n:], one.scans))
+    out = tmp_path / "ceiling.json"
+    main([str(dataset_dir), str(dataset_dir), "--steps", "2", "--horizon", "4", "--out", str(out), "--targets", "signed"])
+    result = json.loads(out.read_text())
+    assert result["dataset"] == [str(dataset_dir)] * 2
+    assert result["samples"]["train"] + result["samples"]["val"] == 2 * n
+    with pytest.raises(DatasetIntegrityError, match="nowhere"):
+        load_scan_samples([dataset_dir, tmp_path / "nowhere"], GridSettings(), horizon=4)
+    with pytest.raises(ValueError, match="no dataset"):
+        load_scan_samples([], GridSettings())
 
 
 def test_mammoth_eval_drives_a_saved_readout_in_the_simulator(dataset_dir, tmp_path):

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -130,11 +130,26 @@ class ScanSamples:
                 raise ValueError(f"scan ceiling needs at least 2 {split} anchors, got {int(rows.sum())}")
 
 
-def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, seed: int = 0,
+def load_scan_samples(roots: str | Path | Sequence[str | Path], grid: GridSettings, horizon: int = 8, seed: int = 0,
                       val_fraction: float = 0.15, split_unit: str = "shard", keep_scans: bool = False) -> ScanSamples:
-    """The anchors of the preprocessed dataset at ``root`` with the split a training run with these
-    ``data.*`` settings uses (:func:`~mammoth.data.storage.load_or_make_split`); ``keep_scans`` keeps each
-    anchor's returns too (what ``net=pointpillars`` reads)."""
+    """The anchors of the preprocessed dataset(s) at ``roots`` (one folder or several, e.g. the expert's data
+    and a DAgger round's), each with the split a training run with these ``data.*`` settings gives it
+    (:func:`~mammoth.data.storage.load_or_make_split`), concatenated in the order given; ``keep_scans`` keeps
+    each anchor's returns too (what ``net=pointpillars`` reads)."""
+    folders = [roots] if isinstance(roots, (str, Path)) else list(roots)
+    if not folders:
+        raise ValueError("load_scan_samples: no dataset folder given")
+    parts = [_dataset_scan_samples(Path(r), grid, horizon, seed, val_fraction, split_unit, keep_scans) for r in folders]
+    if len(parts) == 1:
+        return ScanSamples(*parts[0])
+    grids, speed, waypoints, val, scans = (list(x) for x in zip(*parts))
+    return ScanSamples(np.concatenate(grids), np.concatenate(speed), np.concatenate(waypoints), np.concatenate(val),
+                       [s for part in scans for s in part] if keep_scans else None)
+
+
+def _dataset_scan_samples(root: Path, grid: GridSettings, horizon: int, seed: int, val_fraction: float,
+                          split_unit: str, keep_scans: bool) -> tuple:
+    """One dataset's arrays for :class:`ScanSamples` (grids, speed, waypoints, val, scans or None)."""
     from mammoth.data.batch import MODALITIES
     from mammoth.data.storage import load_or_make_split, open_dataset, split_masks
 
@@ -159,8 +174,8 @@ def load_scan_samples(root: str | Path, grid: GridSettings, horizon: int = 8, se
             val.append(bool(held_out[i]))
     if not grids:
         raise ValueError(f"{root}: no anchor has a waypoint label")
-    return ScanSamples(np.stack(grids), np.asarray(speed, np.float32), np.stack(waypoints).astype(np.float32),
-                       np.asarray(val, bool), scans if keep_scans else None)
+    return (np.stack(grids), np.asarray(speed, np.float32), np.stack(waypoints).astype(np.float32),
+            np.asarray(val, bool), scans if keep_scans else None)
 
 
 class ScanNet(nn.Module):
@@ -425,17 +440,18 @@ def scan_ceiling(samples: ScanSamples, fit: FitSettings, grid: GridSettings | No
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``mammoth-scan-ceiling DATASET``: print and write the two readouts' held-out scores."""
+    """``mammoth-scan-ceiling DATASET [DATASET ...]``: print and write the readouts' held-out scores."""
     from mammoth.data.storage import atomic_write_json
 
     parser = argparse.ArgumentParser(prog="mammoth-scan-ceiling", description=__doc__.split("\n\n")[0])
-    parser.add_argument("dataset", help="a preprocessed dataset folder (holds manifest.json)")
+    parser.add_argument("dataset", nargs="+", help="preprocessed dataset folders (each holds manifest.json); several "
+                        "are fitted on together, each split as a training run splits it")
     parser.add_argument("--steps", type=int, default=FitSettings.steps, help="training steps of each readout")
     parser.add_argument("--horizon", type=int, default=8, help="waypoints per label (model.horizon)")
     parser.add_argument("--seed", type=int, default=0, help="split and training seed (data.seed)")
     parser.add_argument("--val-fraction", type=float, default=0.15, help="data.val_fraction")
     parser.add_argument("--split-unit", default="shard", help="data.split_unit (shard: whole worlds held out)")
-    parser.add_argument("--out", default=None, help="default: DATASET/scan_ceiling.json")
+    parser.add_argument("--out", default=None, help="default: the first DATASET/scan_ceiling.json")
     parser.add_argument("--targets", nargs="+", default=list(TARGETS), choices=TARGETS,
                         help="which readouts to fit (signed: the one --save-model keeps and mammoth-eval drives)")
     parser.add_argument("--net", default=FitSettings.net, choices=NETS,
@@ -455,12 +471,13 @@ def main(argv: list[str] | None = None) -> None:
                                 keep_scans=args.net == "pointpillars")
     fit = FitSettings(steps=args.steps, seed=args.seed, eval_every=min(FitSettings.eval_every, args.steps), net=args.net)
     summary, readouts = scan_ceiling(samples, fit, grid, progress=True, targets=tuple(dict.fromkeys(args.targets)))
-    result = {"dataset": str(args.dataset), "grid": asdict(grid), **summary}
+    datasets = [str(d) for d in args.dataset]
+    result = {"dataset": datasets[0] if len(datasets) == 1 else datasets, "grid": asdict(grid), **summary}
     result["wall_s"] = round(time.time() - t0, 1)
-    out = Path(args.out) if args.out else Path(args.dataset) / "scan_ceiling.json"
+    out = Path(args.out) if args.out else Path(datasets[0]) / "scan_ceiling.json"
     atomic_write_json(out, result)
     if args.save_model is not None:
-        saved = readouts["signed"].save(args.save_model, meta={"dataset": str(args.dataset), "steps": args.steps,
+        saved = readouts["signed"].save(args.save_model, meta={"dataset": result["dataset"], "steps": args.steps,
                                                                "val_r": result["signed"]["final"]["val_r"]})
         print(f"wrote the signed readout to {saved}")
     for t in readouts:

@@ -10,7 +10,8 @@ first trained MAMMOTH that drives better than straight (report/cpu/REPRODUCE.md,
 drives"); a repeat of the recipe on a fresh draw of the data did not (same file, "The recipe as one
 command ..."). This module makes that one recipe stage instead of five commands: :func:`resolve_lidar_warm_start`
 runs in ``train.py`` after the data are prepared and before the policy is built. It fits the readout on the
-run's own training split (never on its held-out worlds), caches it by dataset and settings, and sets
+run's own training split of every dataset it trains on (never on their held-out worlds: a DAgger round's
+data joins the expert's), caches it by datasets and settings, and sets
 ``model.encoders.lidar.pretrained_path``, so the run's ``config.yaml`` names the file its encoder started
 from and the EMA copy starts from the same weights.
 
@@ -24,6 +25,7 @@ import hashlib
 import json
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +39,7 @@ log = logging.getLogger(__name__)
 #: the encoder the warm start fits (``model.encoders.lidar._target_``)
 POINTPILLARS_TARGET = "mammoth.models.encoders.pointpillars.PointPillarsEncoder"
 #: bump when the fit changes in a way that should refit cached readouts
-WARM_START_VERSION = 1
+WARM_START_VERSION = 1  # a one-dataset key is the same as before several were allowed
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,7 @@ class LidarWarmStart:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     eval_every: int = 250          # held-out r of the lateral end is logged at these steps (nothing is chosen on it)
-    dataset: str | None = None     # null: the run's only training dataset; a path picks one of several
+    dataset: str | None = None     # null: every dataset the run trains on; a path fits on that one alone
     cache_dir: str | None = None   # where fitted readouts are kept (null: beside the dataset, in readouts/)
 
     def __post_init__(self) -> None:
@@ -61,37 +63,43 @@ class LidarWarmStart:
             raise ConfigError(f"lidar_warm_start.lr={self.lr} must be > 0")
 
 
-def readout_key(dataset: Path, encoder: dict[str, Any], settings: LidarWarmStart, split: dict[str, Any],
-                horizon: int, seed: int) -> str:
-    """Hash of everything that decides the fitted readout: the dataset's manifest (its shards' checksums),
-    the encoder's settings, the fit, the split and the label horizon."""
-    manifest = hashlib.sha1((dataset / "manifest.json").read_bytes()).hexdigest()
+def readout_key(datasets: Path | Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
+                split: dict[str, Any], horizon: int, seed: int) -> str:
+    """Hash of everything that decides the fitted readout: the datasets' manifests (their shards' checksums,
+    in order), the encoder's settings, the fit, the split and the label horizon."""
+    folders = [datasets] if isinstance(datasets, Path) else list(datasets)
+    hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in folders]
+    manifest: str | list[str] = hashes[0] if len(hashes) == 1 else hashes
     fit = {k: v for k, v in asdict(settings).items() if k not in ("enabled", "dataset", "cache_dir")}
     blob = {"version": WARM_START_VERSION, "manifest": manifest, "encoder": encoder, "fit": fit, "split": split,
             "horizon": int(horizon), "seed": int(seed)}
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def _training_dataset(settings: LidarWarmStart, datamodule: Any) -> Path:
+def _training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
+    """The dataset folders the readout is fitted on: ``lidar_warm_start.dataset``, else all the run's."""
     if settings.dataset:
         path = Path(settings.dataset).expanduser()
         if not (path / "manifest.json").is_file():
             raise ConfigError(f"lidar_warm_start.dataset={path}: no manifest.json there (a preprocessed dataset folder)")
-        return path
+        return [path]
     if not hasattr(datamodule, "all_entries"):
         raise ConfigError(f"lidar_warm_start: {type(datamodule).__name__} does not list its datasets; set "
                           "lidar_warm_start.dataset=PATH or lidar_warm_start.enabled=false")
-    paths = [Path(e["path"]) for e in datamodule.all_entries()]
-    if len(paths) != 1:
-        raise ConfigError(f"lidar_warm_start fits on one dataset, this run trains on {len(paths)} "
-                          f"({[str(p) for p in paths]}): set lidar_warm_start.dataset=PATH or "
-                          "lidar_warm_start.enabled=false")
-    return paths[0]
+    entries = list(datamodule.all_entries())
+    if not entries:
+        raise ConfigError("lidar_warm_start: the run trains on no dataset (data.datasets is empty)")
+    weights = {float(e.get("weight", 1.0)) for e in entries}
+    if len(weights) > 1:  # the readout draws every anchor alike; the policy's sampler follows data.datasets' weights
+        log.info("lidar_warm_start: the readout draws the anchors of all %d datasets alike (their training "
+                 "weights %s apply to the policy only)", len(entries), sorted(weights))
+    return [Path(e["path"]) for e in entries]
 
 
-def fit_lidar_readout(dataset: Path, encoder: dict[str, Any], settings: LidarWarmStart, split: dict[str, Any],
-                      horizon: int, seed: int, out: Path, progress: bool = True) -> dict[str, Any]:
-    """Fit the signed PointPillars readout on the training split of ``dataset`` and save it to ``out``
+def fit_lidar_readout(datasets: Path | Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
+                      split: dict[str, Any], horizon: int, seed: int, out: Path,
+                      progress: bool = True) -> dict[str, Any]:
+    """Fit the signed PointPillars readout on the training split of ``datasets`` and save it to ``out``
     (atomically); returns the fit's summary (held-out r of the lateral end at each evaluation), which is
     also written beside it as ``<out>.json``."""
     from mammoth.data.storage import atomic_write_json
@@ -99,15 +107,17 @@ def fit_lidar_readout(dataset: Path, encoder: dict[str, Any], settings: LidarWar
 
     t0 = time.time()
     grid = GridSettings()
-    samples = load_scan_samples(dataset, grid, horizon, int(split["seed"]), float(split["val_fraction"]),
+    folders = [datasets] if isinstance(datasets, Path) else list(datasets)
+    named: str | list[str] = str(folders[0]) if len(folders) == 1 else [str(d) for d in folders]
+    samples = load_scan_samples(folders, grid, horizon, int(split["seed"]), float(split["val_fraction"]),
                                 str(split["unit"]), keep_scans=True)
     fit = FitSettings(steps=settings.steps, batch_size=settings.batch_size, lr=settings.lr,
                       weight_decay=settings.weight_decay, eval_every=min(settings.eval_every, settings.steps),
                       seed=seed, net="pointpillars")
     summary, readout = fit_readout(samples, "signed", fit, grid, progress=progress, encoder=encoder)
-    summary.update({"dataset": str(dataset), "samples": {"train": int((~samples.val).sum()), "val": int(samples.val.sum())},
+    summary.update({"dataset": named, "samples": {"train": int((~samples.val).sum()), "val": int(samples.val.sum())},
                     "split": split, "wall_s": round(time.time() - t0, 1)})
-    readout.save(out, meta={"dataset": str(dataset), "steps": settings.steps, "val_r": summary["final"]["val_r"]})
+    readout.save(out, meta={"dataset": named, "steps": settings.steps, "val_r": summary["final"]["val_r"]})
     atomic_write_json(out.with_name(out.name + ".json"), summary)
     return summary
 
@@ -134,21 +144,21 @@ def resolve_lidar_warm_start(cfg: DictConfig, datamodule: Any) -> Path | None:
         if cfg.get(key):
             log.info("lidar_warm_start: the policy's weights come from %s=%s; no warm start", key, cfg.get(key))
             return None
-    dataset = _training_dataset(settings, datamodule).resolve()
+    datasets = [d.resolve() for d in _training_datasets(settings, datamodule)]
     split = {"seed": int(cfg.data.split_seed), "val_fraction": float(cfg.data.val_fraction),
              "unit": str(cfg.data.split_unit)}
     from mammoth.evaluation.scan_ceiling import pillar_encoder_settings
 
     encoder = pillar_encoder_settings(lidar)
-    key = readout_key(dataset, encoder, settings, split, int(cfg.model.horizon), int(cfg.seed))
-    root = Path(settings.cache_dir).expanduser() if settings.cache_dir else dataset.parent / "readouts"
+    key = readout_key(datasets, encoder, settings, split, int(cfg.model.horizon), int(cfg.seed))
+    root = Path(settings.cache_dir).expanduser() if settings.cache_dir else datasets[0].parent / "readouts"
     out = root / f"lidar-{key}.pt"
     if out.is_file():
         log.info("lidar_warm_start: reusing the readout %s", out)
     else:
         log.info("lidar_warm_start: fitting the PointPillars readout (%d steps) on %s -> %s", settings.steps,
-                 dataset, out)
-        summary = fit_lidar_readout(dataset, encoder, settings, split, int(cfg.model.horizon), int(cfg.seed), out)
+                 ", ".join(map(str, datasets)), out)
+        summary = fit_lidar_readout(datasets, encoder, settings, split, int(cfg.model.horizon), int(cfg.seed), out)
         f = summary["final"]
         log.info("lidar_warm_start: held-out lateral r %.3f (train %.3f) after %d steps, %.0f s",
                  f["val_r"], f["train_r"], f["step"], summary["wall_s"])
