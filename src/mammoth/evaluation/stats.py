@@ -9,7 +9,8 @@
   ``p0 = t1 / (t1 + t2)``. The one-sided p-value for "rate 1 is lower" is ``P(X <= k1)``; the rate ratio's
   interval follows from the Clopper-Pearson interval of that binomial share. Pooling minutes across worlds
   assumes one rate per row; worlds that differ a lot (overdispersion) make the test optimistic, which the
-  per-world figures in ``summary.json`` let a reader check.
+  per-world figures in ``summary.json`` let a reader check, and :func:`dispersion_test` does (over worlds, or
+  over repeated draws of data and training: ``mammoth-compare``).
 """
 
 from __future__ import annotations
@@ -94,6 +95,33 @@ def compare_rates(k1: int, t1: float, k2: int, t2: float, level: float = LEVEL) 
 
     ratio = float("inf") if k2 == 0 else r1 / r2
     return RateComparison(k1, t1, k2, t2, r1, r2, ratio, to_ratio(p_lo), to_ratio(p_hi), p_lower, p_higher)
+
+
+@dataclass
+class Dispersion:
+    """Whether several Poisson counts (worlds of a cell, or draws of a row) share one rate."""
+
+    chi2: float      # Pearson's statistic sum (k_i - e_i)^2 / e_i, e_i = t_i * sum(k) / sum(t)
+    df: int          # groups - 1
+    p: float         # chi-square tail: small means the groups differ by more than Poisson noise
+
+
+def dispersion_test(counts: list[int], exposures: list[float]) -> Dispersion:
+    """Pearson's chi-square test that ``counts[i]`` events over ``exposures[i]`` come from one Poisson rate
+    (conditional on the total, a multinomial with shares ``t_i / sum(t)``). A small p says the groups differ
+    by more than the pooled interval admits: then a pooled Poisson interval or test is optimistic. The
+    chi-square tail is an approximation, fair once the expected counts are about 1 or more."""
+    if len(counts) != len(exposures) or len(counts) < 2:
+        raise ValueError(f"dispersion needs >= 2 groups with one exposure each, got {len(counts)} counts and "
+                         f"{len(exposures)} exposures")
+    if any(t <= 0 for t in exposures) or any(int(k) < 0 for k in counts):
+        raise ValueError(f"counts must be >= 0 and exposures > 0, got {list(counts)} over {list(exposures)}")
+    total, time = sum(int(k) for k in counts), float(sum(exposures))
+    df = len(counts) - 1
+    if total == 0:
+        return Dispersion(0.0, df, 1.0)
+    chi2 = sum((int(k) - t * total / time) ** 2 / (t * total / time) for k, t in zip(counts, exposures))
+    return Dispersion(float(chi2), df, float(stats.chi2.sf(chi2, df)))
 
 
 #: verdict words used in reports
