@@ -27,7 +27,9 @@
 #           as one command, on a fresh draw of the same data settings (2026-12-23, 628 steps before max_time on
 #           a slower host), did not drive: CR 2.41 [1.60, 3.48] day / 1.89 [1.19, 2.87] night, its readout 1.03
 #           [0.53, 1.79], against straight 1.98 [1.25, 2.97], this config's untrained 2.68 [1.82, 3.80] and the
-#           expert 0.08 [0.00, 0.46] on that host (REPRODUCE.md, "The recipe as one command ..."). Rows without a PointPillars encoder
+#           expert 0.08 [0.00, 0.46] on that host (REPRODUCE.md, "The recipe as one command ..."). Nor did that
+#           draw with 900 steps on a step clock (2.59 [1.75, 3.70] / 2.15 [1.39, 3.18]): the draw, not the step count,
+#           separates the runs (REPRODUCE.md, "Steps or data?"). Rows without a PointPillars encoder
 #           (NoMaD) skip it; *_ft rows take their weights from init_from.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
