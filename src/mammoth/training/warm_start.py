@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 #: the encoder the warm start fits (``model.encoders.lidar._target_``)
 POINTPILLARS_TARGET = "mammoth.models.encoders.pointpillars.PointPillarsEncoder"
 #: bump when the fit changes in a way that should refit cached readouts
-WARM_START_VERSION = 1  # a one-dataset key is the same as before several were allowed
+WARM_START_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class LidarWarmStart:
     weight_decay: float = 1e-4
     eval_every: int = 250          # held-out r of the lateral end is logged at these steps (nothing is chosen on it)
     dataset: str | None = None     # null: every dataset the run trains on; a path fits on that one alone
-    cache_dir: str | None = None   # where fitted readouts are kept (null: beside the dataset, in readouts/)
+    cache_dir: str | None = None   # where fitted readouts are kept (null: beside the first dataset, in readouts/)
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "eval_every"):
@@ -66,14 +66,19 @@ class LidarWarmStart:
 def readout_key(datasets: Path | Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
                 split: dict[str, Any], horizon: int, seed: int) -> str:
     """Hash of everything that decides the fitted readout: the datasets' manifests (their shards' checksums,
-    in order), the encoder's settings, the fit, the split and the label horizon."""
-    folders = [datasets] if isinstance(datasets, Path) else list(datasets)
-    hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in folders]
+    in order, since the order decides the batches), the encoder's settings, the fit, the split and the label
+    horizon. One dataset hashes as a string, as it did before several were allowed, so its cached readouts
+    keep their keys."""
+    hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in _folders(datasets)]
     manifest: str | list[str] = hashes[0] if len(hashes) == 1 else hashes
     fit = {k: v for k, v in asdict(settings).items() if k not in ("enabled", "dataset", "cache_dir")}
     blob = {"version": WARM_START_VERSION, "manifest": manifest, "encoder": encoder, "fit": fit, "split": split,
             "horizon": int(horizon), "seed": int(seed)}
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def _folders(datasets: Path | Sequence[Path]) -> list[Path]:
+    return [datasets] if isinstance(datasets, Path) else list(datasets)
 
 
 def _training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
@@ -107,7 +112,7 @@ def fit_lidar_readout(datasets: Path | Sequence[Path], encoder: dict[str, Any], 
 
     t0 = time.time()
     grid = GridSettings()
-    folders = [datasets] if isinstance(datasets, Path) else list(datasets)
+    folders = _folders(datasets)
     named: str | list[str] = str(folders[0]) if len(folders) == 1 else [str(d) for d in folders]
     samples = load_scan_samples(folders, grid, horizon, int(split["seed"]), float(split["val_fraction"]),
                                 str(split["unit"]), keep_scans=True)
