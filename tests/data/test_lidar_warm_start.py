@@ -59,7 +59,7 @@ def test_the_policy_starts_from_the_fitted_readout_which_is_cached(dataset_dir, 
 def test_the_cache_key_follows_the_fit_the_split_and_the_encoder(dataset_dir, tmp_path):
     def key(*overrides):
         cfg = _cfg(tmp_path, *overrides)
-        return ws.readout_key(dataset_dir, pillar_encoder_settings(cfg.model.encoders.lidar), ws.LidarWarmStart(
+        return ws.readout_key([dataset_dir], pillar_encoder_settings(cfg.model.encoders.lidar), ws.LidarWarmStart(
             **{k: v for k, v in cfg.lidar_warm_start.items()}), {"unit": cfg.data.split_unit, "seed": cfg.data.split_seed,
                                                                   "val_fraction": cfg.data.val_fraction}, 8, cfg.seed)
 
@@ -97,7 +97,7 @@ def test_several_datasets_are_fitted_together_and_keyed_by_all_of_them(dataset_d
     assert summary["samples"]["train"] == 2 * one["samples"]["train"] and out != single
     picked = _cfg(tmp_path, f"lidar_warm_start.dataset={dataset_dir}")
     assert ws.resolve_lidar_warm_start(picked, data) == single  # lidar_warm_start.dataset: that one alone
-    key = ws.readout_key(dataset_dir.resolve(), pillar_encoder_settings(cfg.model.encoders.lidar),
+    key = ws.readout_key([dataset_dir.resolve()], pillar_encoder_settings(cfg.model.encoders.lidar),
                          ws.LidarWarmStart(**{k: v for k, v in cfg.lidar_warm_start.items()}),
                          {"seed": 0, "val_fraction": 0.5, "unit": "shard"}, int(cfg.model.horizon), int(cfg.seed))
     assert single.name == f"lidar-{key}.pt"

@@ -63,22 +63,18 @@ class LidarWarmStart:
             raise ConfigError(f"lidar_warm_start.lr={self.lr} must be > 0")
 
 
-def readout_key(datasets: Path | Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
+def readout_key(datasets: Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
                 split: dict[str, Any], horizon: int, seed: int) -> str:
     """Hash of everything that decides the fitted readout: the datasets' manifests (their shards' checksums,
     in order, since the order decides the batches), the encoder's settings, the fit, the split and the label
     horizon. One dataset hashes as a string, as it did before several were allowed, so its cached readouts
     keep their keys."""
-    hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in _folders(datasets)]
+    hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in datasets]
     manifest: str | list[str] = hashes[0] if len(hashes) == 1 else hashes
     fit = {k: v for k, v in asdict(settings).items() if k not in ("enabled", "dataset", "cache_dir")}
     blob = {"version": WARM_START_VERSION, "manifest": manifest, "encoder": encoder, "fit": fit, "split": split,
             "horizon": int(horizon), "seed": int(seed)}
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:12]
-
-
-def _folders(datasets: Path | Sequence[Path]) -> list[Path]:
-    return [datasets] if isinstance(datasets, Path) else list(datasets)
 
 
 def _training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
@@ -101,7 +97,7 @@ def _training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
     return [Path(e["path"]) for e in entries]
 
 
-def fit_lidar_readout(datasets: Path | Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
+def fit_lidar_readout(datasets: Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
                       split: dict[str, Any], horizon: int, seed: int, out: Path,
                       progress: bool = True) -> dict[str, Any]:
     """Fit the signed PointPillars readout on the training split of ``datasets`` and save it to ``out``
@@ -112,9 +108,8 @@ def fit_lidar_readout(datasets: Path | Sequence[Path], encoder: dict[str, Any], 
 
     t0 = time.time()
     grid = GridSettings()
-    folders = _folders(datasets)
-    named: str | list[str] = str(folders[0]) if len(folders) == 1 else [str(d) for d in folders]
-    samples = load_scan_samples(folders, grid, horizon, int(split["seed"]), float(split["val_fraction"]),
+    named: str | list[str] = str(datasets[0]) if len(datasets) == 1 else [str(d) for d in datasets]
+    samples = load_scan_samples(datasets, grid, horizon, int(split["seed"]), float(split["val_fraction"]),
                                 str(split["unit"]), keep_scans=True)
     fit = FitSettings(steps=settings.steps, batch_size=settings.batch_size, lr=settings.lr,
                       weight_decay=settings.weight_decay, eval_every=min(settings.eval_every, settings.steps),
