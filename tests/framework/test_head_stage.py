@@ -92,6 +92,7 @@ def test_the_heads_learn_a_turn_that_the_frozen_context_carries():
     assert len(losses) == 10 and losses[-1] < 0.5 * losses[0]
     assert abs(before["mean_lateral_r"]) < 0.4
     assert after["mean_lateral_r"] > 0.8 and after["chosen_lateral_r"] > 0.6, (before, after)
+    assert after["consensus_lateral_r"] > 0.6  # the sample nearest the mean follows it too
     assert after["diffusion_loss"] < before["diffusion_loss"]
 
 
@@ -104,7 +105,8 @@ def test_the_stage_trains_only_the_evaluation_policys_heads():
     report = run_head_stage(module, loader, loader[:1], settings)
     valid = sum(int(b["action_valid"].sum()) for b in loader)
     assert report["train_contexts"] == 2 * valid and report["standardised"]
-    assert {"chosen_lateral_r", "mean_lateral_r", "diffusion_loss"} <= set(report["after"]) & set(report["train_after"])
+    assert ({"chosen_lateral_r", "mean_lateral_r", "consensus_lateral_r", "diffusion_loss"}
+            <= set(report["after"]) & set(report["train_after"]))
     assert len(report["loss_by_tenth"]) == 4  # one entry per step when there are fewer than ten
     assert all(torch.equal(v, module.policy.state_dict()[k]) for k, v in live.items())  # live weights untouched
     now = module.eval_policy.state_dict()

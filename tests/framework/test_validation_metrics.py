@@ -95,7 +95,8 @@ def test_subset_passes_fuse_only_the_subset_without_encoding_again(monkeypatch):
     assert kept[2][:, others].sum() == 0 and torch.equal(kept[2][:, rows], kept[1][:, rows])
     m = module.val_metrics
     for name in ("explore_lateral_r_lidar_velocity", "explore_mean_lateral_r_lidar_velocity",
-                 "explore_turn_agreement_lidar_velocity", "explore_mean_lateral_r"):
+                 "explore_turn_agreement_lidar_velocity", "explore_mean_lateral_r", "explore_consensus_lateral_r",
+                 "explore_consensus_lateral_r_lidar_velocity"):
         assert m[name].update_count == 1, name
 
 

@@ -36,6 +36,7 @@ from tqdm import tqdm
 from mammoth.evaluation.scan_geometry import GeometrySettings, batch_geometry, current_scan_columns
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.metrics import side_agreement
+from mammoth.training.run_dir import run_config_path
 
 log = logging.getLogger(__name__)
 
@@ -159,15 +160,14 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
               lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
               turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None,
               geometry: GeometrySettings | None = GeometrySettings(), mlp: MLPSettings = MLPSettings()) -> dict[str, Any]:
-    """Probe one training run (its ``.hydra/config.yaml`` and checkpoint, default ``checkpoints/last.ckpt``);
+    """Probe one training run (its config, :func:`~mammoth.training.run_dir.run_config_path`, and checkpoint,
+    default ``checkpoints/last.ckpt``);
     ``modalities`` keeps only those sensors in every context (default: all available); ``geometry`` None
     skips the scan-geometry reference."""
     from mammoth.training.module import MammothModule
 
     run = Path(run_dir)
-    config = run / ".hydra" / "config.yaml"
-    if not config.is_file():
-        raise FileNotFoundError(f"{config} not found: {run} is not a train.py run directory")
+    config = run_config_path(run)
     if weights not in ("ema", "live"):
         raise ValueError(f"weights={weights!r}: expected 'ema' or 'live'")
     cfg = OmegaConf.load(config)
@@ -220,7 +220,7 @@ def geometry_reference(train: Mapping[str, torch.Tensor], val: Mapping[str, torc
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``mammoth-probe``."""
     parser = argparse.ArgumentParser(prog="mammoth-probe", description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", help="a train.py run directory (holds .hydra/config.yaml and checkpoints/)")
+    parser.add_argument("run_dir", help="a train.py run directory (holds config.yaml and checkpoints/)")
     parser.add_argument("--checkpoint", default=None, help="default: RUN_DIR/checkpoints/last.ckpt")
     parser.add_argument("--train-batches", type=int, default=100, help="training batches whose contexts fit the ridge")
     parser.add_argument("--weights", choices=("ema", "live"), default="ema")

@@ -53,6 +53,7 @@ from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.metrics import side_agreement
 from mammoth.training.module import MammothModule, goal_distance_loss, loss_weights, warmup_cosine
 from mammoth.training.resume import save_checkpoint_atomically
+from mammoth.training.run_dir import run_config_path
 
 log = logging.getLogger(__name__)
 
@@ -237,14 +238,16 @@ def train_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadStageS
 @torch.no_grad()
 def evaluate_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadStageSettings, alpha: float,
                    beta: float) -> dict[str, float | None]:
-    """Held-out figures of the heads on cached goal-masked contexts: the correlation of the chosen sample's
-    and of the samples' mean lateral end with the label's, the chosen sample's turn agreement, and the
-    weighted denoising loss (fixed noise, so before and after compare)."""
+    """Held-out figures of the heads on cached goal-masked contexts: the correlation with the label's of the
+    lateral end of the chosen sample (the policy's ranking), of the samples' mean and of the sample nearest
+    it (``ranking=consensus``), the chosen sample's turn agreement, and the weighted denoising loss (fixed
+    noise, so before and after compare)."""
     from mammoth.evaluation.context_probe import pearson
+    from mammoth.models.ranking import choose
 
     policy.eval()
     dev = policy._ref().device
-    chosen, mean = [], []
+    chosen, mean, consensus = [], [], []
     gen = torch.Generator().manual_seed(settings.seed)
     for start in range(0, len(cache), 256):
         sl = slice(start, start + 256)
@@ -253,11 +256,14 @@ def evaluate_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadSta
         pred = policy.predict_from_context(fused, settings.num_samples, generator=gen, action_scale=scale)
         chosen.append(pred.chosen[:, -1, 1].float().cpu())
         mean.append(pred.trajectories[:, :, -1, 1].float().mean(1).cpu())
+        central = choose("consensus", pred.trajectories, None)
+        consensus.append(pred.trajectories[torch.arange(len(central)), central, -1, 1].float().cpu())
     chosen_t, mean_t = torch.cat(chosen), torch.cat(mean)
     side = side_agreement(chosen_t, cache.lateral, settings.turn_threshold_m)
     torch.manual_seed(settings.seed)  # the denoising loss draws its steps and noise from the global RNG
     l_diff = float(policy.head.loss(cache.context.to(dev), cache.x0.to(dev), cache.weight.to(dev)))
     return {"chosen_lateral_r": pearson(chosen_t, cache.lateral), "mean_lateral_r": pearson(mean_t, cache.lateral),
+            "consensus_lateral_r": pearson(torch.cat(consensus), cache.lateral),
             "chosen_turn_agreement": float(side.mean()) if side.numel() else None,
             "diffusion_loss": (1 - alpha) * beta * l_diff, "samples": len(cache)}
 
@@ -315,7 +321,8 @@ def summary_line(report: Mapping[str, Any]) -> str:
     tb, ta = report["train_before"], report["train_after"]
     return (f"head stage ({report['train_contexts']} training contexts, {report['settings']['steps']} steps, "
             f"{report['wall_s']} s): held-out goal-masked lateral r, chosen {b['chosen_lateral_r']:.3f} -> "
-            f"{a['chosen_lateral_r']:.3f}, mean of samples {b['mean_lateral_r']:.3f} -> {a['mean_lateral_r']:.3f}; "
+            f"{a['chosen_lateral_r']:.3f}, mean of samples {b['mean_lateral_r']:.3f} -> {a['mean_lateral_r']:.3f}, "
+            f"sample nearest the mean {b['consensus_lateral_r']:.3f} -> {a['consensus_lateral_r']:.3f}; "
             f"denoising loss {b['diffusion_loss']:.4f} -> {a['diffusion_loss']:.4f}; on training contexts, mean of "
             f"samples r {tb['mean_lateral_r']:.3f} -> {ta['mean_lateral_r']:.3f}")
 
@@ -366,9 +373,7 @@ def stage_run(run_dir: str | Path, checkpoint: str | Path | None = None, force: 
     from omegaconf import OmegaConf
 
     run = Path(run_dir)
-    config = run / ".hydra" / "config.yaml"
-    if not config.is_file():
-        raise FileNotFoundError(f"{config} not found: {run} is not a train.py run directory")
+    config = run_config_path(run)
     ckpt = Path(checkpoint) if checkpoint else run / "checkpoints" / "last.ckpt"
     if not ckpt.is_file():
         raise FileNotFoundError(f"checkpoint {ckpt} does not exist")
@@ -406,7 +411,7 @@ def stage_run(run_dir: str | Path, checkpoint: str | Path | None = None, force: 
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``mammoth-head-stage``."""
     parser = argparse.ArgumentParser(prog="mammoth-head-stage", description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", help="a train.py run directory (holds .hydra/config.yaml and checkpoints/)")
+    parser.add_argument("run_dir", help="a train.py run directory (holds config.yaml and checkpoints/)")
     parser.add_argument("--checkpoint", default=None, help="default: RUN_DIR/checkpoints/last.ckpt (rewritten)")
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=None)

@@ -46,8 +46,9 @@ def subset_name(modalities: list[str] | tuple[str, ...]) -> str:
 def make_metrics(prefix: str, subsets: list[list[str]] | tuple = ()) -> MetricCollection:
     """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, distance MSE and cost MAE
     (goal-conditioned), and the exploration pass's (goal masked) ADE, turn agreement and correlation of the
-    last waypoint's lateral offset with the label's, for the chosen trajectory and for the mean of the
-    samples (less sampling noise: whether the context carries the turn at all). Each modality subset in
+    last waypoint's lateral offset with the label's, for the chosen trajectory, for the mean of the samples
+    (less sampling noise: whether the context carries the turn at all) and for the sample nearest that mean
+    (what ``model.ranking=consensus`` would drive). Each modality subset in
     ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``)."""
     names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade"]
     metrics: dict = {n: MeanMetric() for n in names}
@@ -55,4 +56,5 @@ def make_metrics(prefix: str, subsets: list[list[str]] | tuple = ()) -> MetricCo
         metrics[f"explore_turn_agreement{suffix}"] = MeanMetric()
         metrics[f"explore_lateral_r{suffix}"] = PearsonCorrCoef()
         metrics[f"explore_mean_lateral_r{suffix}"] = PearsonCorrCoef()
+        metrics[f"explore_consensus_lateral_r{suffix}"] = PearsonCorrCoef()
     return MetricCollection(metrics, prefix=prefix)
