@@ -232,3 +232,50 @@ def test_the_policy_lidar_encoder_starts_from_a_pillar_readout(monkeypatch, tmp_
         PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(bev.save(tmp_path / "bev.pt")))
     with pytest.raises(FileNotFoundError, match="pretrained_path"):
         PointPillarsEncoder(**TINY_PILLARS, pretrained_path=str(tmp_path / "none.pt"))
+
+
+def test_lidar_retention_scores_the_readout_its_own_way_and_tells_kept_from_overwritten(monkeypatch):
+    """mammoth-lidar-retention's maths: the readout scored by its own head gives the fit's held-out r, a
+    re-initialised encoder reads the turn worse than the readout's through a ridge, the drift is the relative
+    weight change, and the readout's weights are left as they were."""
+    import mammoth.evaluation.scan_ceiling as sc
+    from mammoth.evaluation.lidar_retention import encoder_state, retention, untrained_state, weight_drift
+
+    monkeypatch.setattr(sc, "lidar_encoder_config", lambda: dict(TINY_PILLARS))
+    samples = _samples(320, side_visible=True, seed=0)
+    summary, readout = fit_readout(samples, "signed", replace(FAST, net="pointpillars"), SMALL)
+    own = {k: v.clone() for k, v in readout.net.encoder.state_dict().items()}
+    doubled = {k: (2 * v if v.dim() >= 2 else v.clone()) for k, v in own.items()}
+    train = np.nonzero(~samples.val)[0]
+    out = retention(readout, {"readout": own, "doubled": doubled, "untrained": untrained_state(readout, 0)}, samples,
+                    train, lambdas=(10.0,))
+    assert out["readout"]["readout_head_val_r"] == pytest.approx(summary["final"]["val_r"], abs=1e-5)
+    assert out["readout"]["drift_median"] == 0.0 and out["doubled"]["drift_median"] == pytest.approx(1.0)
+    assert out["untrained"]["ridge_val_r"]["10"] < out["readout"]["ridge_val_r"]["10"]
+    assert out["readout"]["ridge_val_r"]["10"] > 0.7
+    assert all(torch.equal(v, own[k]) for k, v in readout.net.encoder.state_dict().items())
+    assert weight_drift({"w": torch.full((2, 2), 3.0), "b": torch.zeros(2)}, {"w": torch.ones(2, 2), "b": torch.ones(2)}) == {"w": 2.0}
+    with pytest.raises(ValueError, match="missing"):
+        weight_drift({}, {"w": torch.ones(2, 2)})
+    state = {"policy.encoders.lidar.pfn.weight": torch.ones(2, 2), "policy.head.w": torch.zeros(1)}
+    picked = encoder_state(state, "policy.encoders.lidar.")
+    assert list(picked) == ["pfn.weight"] and picked["pfn.weight"].data_ptr() != state["policy.encoders.lidar.pfn.weight"].data_ptr()
+    with pytest.raises(ValueError, match="no LiDAR encoder"):
+        encoder_state(state, "ema.shadow.encoders.lidar.")
+    with pytest.raises(ValueError, match="scans"):
+        retention(readout, {"readout": own}, replace(samples, scans=None), train)
+
+
+def test_lidar_retention_refuses_runs_it_cannot_read(tmp_path):
+    from omegaconf import OmegaConf
+
+    from mammoth.evaluation.lidar_retention import retention_run
+
+    with pytest.raises(FileNotFoundError, match="not a train.py run directory"):
+        retention_run(tmp_path)
+    OmegaConf.save(OmegaConf.create({"model": {"encoders": {"lidar": {"pretrained_path": None}}}}), tmp_path / "config.yaml")
+    with pytest.raises(ValueError, match="did not start its LiDAR encoder from a readout"):
+        retention_run(tmp_path)
+    OmegaConf.save(OmegaConf.create({"model": {"encoders": {"lidar": {"pretrained_path": "r.pt"}}}}), tmp_path / "config.yaml")
+    with pytest.raises(FileNotFoundError, match="last.ckpt"):
+        retention_run(tmp_path)

@@ -73,6 +73,15 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     probe = json.loads((out / "context_probe.json").read_text())
     assert set(probe["ridge"]) == {"1", "10", "100"} and {"chosen", "mean", "plan"} <= set(probe["heads"])
     assert probe["samples"]["train"] > 0 and probe["samples"]["val"] > 0 and "held-out turn r" in r.stdout
+    # the retention check puts the trained LiDAR encoder beside the readout it started from, on the run's scans
+    r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.lidar_retention", str(out), "--train-rows", "8"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    kept = json.loads((out / "lidar_retention.json").read_text())
+    assert set(kept["encoders"]) == {"readout", "trained_ema", "trained_live", "untrained"}
+    assert kept["encoders"]["readout"]["drift_median"] == 0.0 and kept["samples"]["val"] > 0
+    assert kept["readout"] == OmegaConf.load(out / "config.yaml").model.encoders.lidar.pretrained_path
+    assert "readout head" in r.stdout
     data = list((tmp_path / ".cache" / "mammoth").glob("sim-*/meta.json"))
     meta = json.loads(data[0].read_text())
     assert meta["settings"]["recovery"] == "dart" and meta["anchors"] > 0

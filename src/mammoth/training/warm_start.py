@@ -77,7 +77,7 @@ def readout_key(datasets: Sequence[Path], encoder: dict[str, Any], settings: Lid
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def _training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
+def training_datasets(settings: LidarWarmStart, datamodule: Any) -> list[Path]:
     """The dataset folders the readout is fitted on: ``lidar_warm_start.dataset``, else all the run's."""
     if settings.dataset:
         path = Path(settings.dataset).expanduser()
@@ -144,7 +144,7 @@ def resolve_lidar_warm_start(cfg: DictConfig, datamodule: Any) -> Path | None:
         if cfg.get(key):
             log.info("lidar_warm_start: the policy's weights come from %s=%s; no warm start", key, cfg.get(key))
             return None
-    datasets = [d.resolve() for d in _training_datasets(settings, datamodule)]
+    datasets = [d.resolve() for d in training_datasets(settings, datamodule)]
     split = {"seed": int(cfg.data.split_seed), "val_fraction": float(cfg.data.val_fraction),
              "unit": str(cfg.data.split_unit)}
     from mammoth.evaluation.scan_ceiling import pillar_encoder_settings
