@@ -7,7 +7,7 @@ import pytest
 
 from framework.helpers import small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, aggregate
-from mammoth.evaluation.tables import run_table, table_rows, table_specs
+from mammoth.evaluation.tables import TableSpec, extra_rankings, run_table, table_rows, table_specs
 
 
 def test_table_specs_cover_the_papers_rows():
@@ -43,13 +43,17 @@ def test_aggregate_pools_minutes():
     assert a["CR"] == 0.5 and a["UB"] == 0.5 and a["SR"] == 1.0
 
 
+#: a two-step training of the small model and one short world per condition: the tables' code path in minutes
+MINI_TRAIN = ["data=synthetic", "data.batch_size=2", "data.points_per_scan=32", "trainer.max_steps=2",
+              "trainer.limit_val_batches=1", "logger=none", "callbacks.lr_monitor=null", *small_model_overrides()]
+MINI_EVAL = {"worlds": 1, "minutes": 0.05, "strip_frames": 2, "wandb": False,
+             "sim_overrides": {"env.lidar_points": 1000, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
+                               "sensors.thermal.width": 64, "sensors.thermal.height": 48}}
+
+
 @pytest.mark.slow
 def test_miniature_table2_end_to_end(tmp_path):
-    train = ["data=synthetic", "data.batch_size=2", "data.points_per_scan=32", "trainer.max_steps=2",
-             "trainer.limit_val_batches=1", "logger=none", "callbacks.lr_monitor=null", *small_model_overrides()]
-    ev = {"worlds": 1, "minutes": 0.05, "strip_frames": 2, "wandb": False,
-          "sim_overrides": {"env.lidar_points": 1000, "sensors.rgb.width": 64, "sensors.rgb.height": 48,
-                            "sensors.thermal.width": 64, "sensors.thermal.height": 48}}
+    train, ev = MINI_TRAIN, MINI_EVAL
     index = run_table("table2", tmp_path, "smoke", train, ev)
     text = index.read_text()
     assert "SMOKE SCALE" in text
@@ -87,3 +91,31 @@ def test_miniature_table2_end_to_end(tmp_path):
     assert summary["runs"] == 1 and summary["experiment"] == "mammoth" and summary["steps"] > 0
     assert (out / "world000" / "map.png").is_file() and (out / "world000" / "strip.png").is_file()
     assert not (out / "world000" / "run.mp4").exists()  # video=false reaches the run
+
+
+@pytest.mark.slow
+def test_eval_rankings_drive_a_rows_checkpoint_again_as_its_own_row(tmp_path):
+    """eval.rankings: the same checkpoint, driven with another ranking, is a row of its own
+    (``mammoth@consensus``) in the results and the report; the row's own ranking is not driven twice."""
+    spec = TableSpec(["mammoth"], [("", Condition(task="explore", night=False))])
+    ev = {**MINI_EVAL, "references": False, "rankings": {"mammoth": ["consensus", "cost"]}}
+    index = run_table("table1", tmp_path, "smoke", MINI_TRAIN, ev, spec=spec)
+    results = tmp_path / "results/smoke/table1"
+    own = json.loads((results / "mammoth/explore-day-all/summary.json").read_text())
+    other = json.loads((results / "mammoth@consensus/explore-day-all/summary.json").read_text())
+    assert own["ranking"] == "cost" and other["ranking"] == "consensus"
+    assert other["checkpoint"] == own["checkpoint"] and other["experiment"] == "mammoth@consensus"
+    assert sorted(p.name for p in results.iterdir()) == ["mammoth", "mammoth@consensus"]
+    assert re.search(r"^\| mammoth@consensus \| ", index.read_text(), re.M)
+
+
+def test_eval_rankings_are_checked_against_the_policy():
+    from types import SimpleNamespace
+
+    plain = SimpleNamespace(codec=SimpleNamespace(heuristic=False), ranking="first")
+    ev = {"rankings": {"nomad": ["consensus", "first"], "x": ["cost"]}}
+    assert extra_rankings(ev, "table1", "nomad", plain) == ["consensus"]
+    assert extra_rankings(ev, "table2", "nomad", plain) == []  # tables of conditions, not rows, are left alone
+    assert extra_rankings({}, "table1", "nomad", plain) == []
+    with pytest.raises(ValueError, match="eval.rankings.x: .*heuristic"):
+        extra_rankings(ev, "table1", "x", plain)

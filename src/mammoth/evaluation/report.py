@@ -146,6 +146,12 @@ def table_rows(name: str, summaries: dict, not_run: dict | None = None) -> tuple
             row, rec = _row(e, day, night, paper.get(e, (None,) * 5), got.get((e, "nav-day-all")), with_sr)
             rows.append(row)
             plot.append(rec)
+            # the same checkpoint driven with another ranking (eval.rankings): no paper value to stand beside
+            for variant in sorted({v for v, _ in got if v.startswith(f"{e}@")}):
+                row, rec = _row(variant, got.get((variant, "explore-day-all")), got.get((variant, "explore-night-all")),
+                                (None,) * 5, got.get((variant, "nav-day-all")), with_sr)
+                rows.append(row)
+                plot.append(rec)
     else:
         labels = list(dict.fromkeys(label for label, _ in spec.conditions))
         for label in labels:

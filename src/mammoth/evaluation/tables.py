@@ -97,9 +97,18 @@ SCALES = {
     # CPU-min per autonomous minute (sim + rendering + policy, one torch thread), so one condition is about
     # 6 CPU-min (about 3 min wall on 2 idle cores; 12 min wall at load 8); the expert / straight references
     # (no rendering) take about 1 min per condition.
+    # rankings: MAMMOTH's checkpoint is driven a second time with the candidate nearest the samples' mean
+    # (row "mammoth@consensus" beside the paper's cost ranking). On two of the recipe's runs the cost ranking
+    # drove no better than straight while the samples' mean followed the held-out turns (head stage: r 0.47
+    # and 0.39 against the chosen sample's 0.26); the consensus sample halved the day CR and cut the night CR
+    # to 0.29 of the cost ranking's (report/cpu/REPRODUCE.md, "Which sample drives").
     "cpu": {"train": ["scale=cpu", "logger=csv"],
-            "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2}},
+            "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2,
+                     "rankings": {"mammoth": ["consensus"]}}},
 }
+
+#: the tables whose rows are experiments, where ``eval.rankings`` adds a row per extra ranking
+RANKED_TABLES = ("table1", "table4")
 
 #: where reference drivers' results live (shared by all tables of a scale): results/<scale>/references/<name>/
 REFERENCE_DIR = "references"
@@ -247,6 +256,28 @@ def _advance(bar: Any, cells: int = 1, doing: str | None = None) -> None:
     bar.update(cells)
 
 
+def variant_name(experiment: str, ranking: str) -> str:
+    """The row (results folder) of ``experiment``'s checkpoint driven with another ``ranking``."""
+    return f"{experiment}@{ranking}"
+
+
+def extra_rankings(ev: dict, table: str, experiment: str, policy: Any) -> list[str]:
+    """The rankings ``eval.rankings`` (experiment -> list) asks ``experiment`` to be driven with besides its
+    own, in a table whose rows are experiments; one the policy cannot use (``cost`` without the heuristic) is
+    refused by name."""
+    from mammoth.models.ranking import check_ranking
+
+    wanted = (ev.get("rankings") or {}).get(experiment) or []
+    if table not in RANKED_TABLES:
+        return []
+    for ranking in wanted:
+        try:
+            check_ranking(str(ranking), policy.codec.heuristic)
+        except ValueError as e:
+            raise ValueError(f"eval.rankings.{experiment}: {e}") from e
+    return [str(r) for r in dict.fromkeys(wanted) if str(r) != policy.ranking]
+
+
 def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list[str] | None = None,
               eval_overrides: dict | None = None, spec: TableSpec | None = None) -> Path:
     """Train and evaluate everything table ``name`` needs (or ``spec``, a subset of it), then write the
@@ -279,26 +310,39 @@ def run_table(name: str, root: Path, scale: str = "smoke", train_overrides: list
         marker.unlink(missing_ok=True)
         policy = load_eval_policy(ckpt)
         exp_name = OmegaConf.load(run_dir(root, scale, exp) / "config.yaml").experiment_name
-        for _, cond in spec.conditions:
-            _advance(bar, 0, f"{exp_name} | {cond.key}")
-            if cond.task == "nav" and policy.goal_encoder is None:
-                _advance(bar)
-                continue
-            out = results / name / exp_name / cond.key
-            _copy_finished_runs(results, name, exp_name, cond.key, out, str(ckpt), float(ev["minutes"]))
-            summary = evaluate_condition(policy, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
-                                         meta={"experiment": exp_name, "table": name, "scale": scale,
-                                               "checkpoint": str(ckpt)})
-            if ev.get("wandb", True):
-                log_summary_to_wandb(summary, out, offline=bool(ev.get("wandb_offline", True)))
-            log.info("%s | %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min%s", name, exp_name, cond.key,
-                     summary["CR"], *summary["CR_ci"], summary["UB"], summary["distance_per_minute"],
-                     f" SR {summary['SR']:.0%}" if "SR" in summary else "")
-            _advance(bar)
+        own, extra = policy.ranking, extra_rankings(ev, name, exp, policy)
+        if extra and bar.total is not None:  # the variant rows' cells, known once the policy is
+            bar.total += len(extra) * len(spec.conditions)
+        for ranking in [own, *extra]:
+            policy.ranking = ranking
+            row = exp_name if ranking == own else variant_name(exp_name, ranking)
+            for _, cond in spec.conditions:
+                _evaluate_cell(policy, row, cond, ckpt, name, scale, results, ev, nav_cfg, bar)
     if references:
         run_references(root, scale, reference_conditions(spec), ev, nav_cfg, list(train_overrides or []), bar=bar)
     bar.close()
     return write_report(results, root / "runs" / scale, root / "report" / scale, scale=scale)
+
+
+def _evaluate_cell(policy: Any, row: str, cond: Condition, ckpt: Path, table: str, scale: str, results: Path,
+                   ev: dict, nav_cfg: dict, bar: Any) -> None:
+    """Drive one table cell (``row`` under ``cond``), reusing what another table drove with the same
+    checkpoint; a navigation cell of a policy without a goal encoder is skipped."""
+    _advance(bar, 0, f"{row} | {cond.key}")
+    if cond.task == "nav" and policy.goal_encoder is None:
+        _advance(bar)
+        return
+    out = results / table / row / cond.key
+    _copy_finished_runs(results, table, row, cond.key, out, str(ckpt), float(ev["minutes"]))
+    summary = evaluate_condition(policy, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
+                                 meta={"experiment": row, "table": table, "scale": scale, "checkpoint": str(ckpt),
+                                       "ranking": policy.ranking})
+    if ev.get("wandb", True):
+        log_summary_to_wandb(summary, out, offline=bool(ev.get("wandb_offline", True)))
+    log.info("%s | %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min%s", table, row, cond.key,
+             summary["CR"], *summary["CR_ci"], summary["UB"], summary["distance_per_minute"],
+             f" SR {summary['SR']:.0%}" if "SR" in summary else "")
+    _advance(bar)
 
 
 def table_rows(name: str, rows: list[str] | None) -> TableSpec:
