@@ -51,6 +51,12 @@
 #           51 min, max_steps 800. On a slower host max_time stops training first and the schedule follows the
 #           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
 #           2-core AMD EPYC host the 250-step readout took 13.9 min, 2.5x its time on the host above).
+#   ranking the tables drive MAMMOTH's checkpoint twice: with the paper's cost ranking (row mammoth, what the claims
+#           use) and with the sample nearest the samples' mean (row mammoth@consensus; the eval setting
+#           rankings in mammoth.evaluation.tables.SCALES). Over the three readout-started runs the cost ranking
+#           drove at CR 1.95 by day / 1.57 by night, no better than straight (1.98), and its runs differed
+#           beyond noise; consensus at 1.05 [0.74, 1.45] / 0.62 [0.39, 0.94], runs alike (REPRODUCE.md, "Which
+#           sample drives"). model.ranking stays cost here, as in the paper.
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
 #           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").

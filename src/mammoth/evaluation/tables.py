@@ -98,10 +98,10 @@ SCALES = {
     # 6 CPU-min (about 3 min wall on 2 idle cores; 12 min wall at load 8); the expert / straight references
     # (no rendering) take about 1 min per condition.
     # rankings: MAMMOTH's checkpoint is driven a second time with the candidate nearest the samples' mean
-    # (row "mammoth@consensus" beside the paper's cost ranking). On two of the recipe's runs the cost ranking
-    # drove no better than straight while the samples' mean followed the held-out turns (head stage: r 0.47
-    # and 0.39 against the chosen sample's 0.26); the consensus sample halved the day CR and cut the night CR
-    # to 0.29 of the cost ranking's (report/cpu/REPRODUCE.md, "Which sample drives").
+    # (row "mammoth@consensus" beside the paper's cost ranking). On the recipe's runs the samples' mean
+    # followed the held-out turns better than the cheapest sample (head stage: r 0.39-0.47 against
+    # 0.26-0.33); over three runs the consensus sample drove at 0.54 (day) and 0.40 (night) of the cost
+    # ranking's CR, and better than straight (report/cpu/REPRODUCE.md, "Which sample drives").
     "cpu": {"train": ["scale=cpu", "logger=csv"],
             "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2,
                      "rankings": {"mammoth": ["consensus"]}}},
