@@ -273,6 +273,10 @@ def test_lidar_retention_refuses_runs_it_cannot_read(tmp_path):
 
     with pytest.raises(FileNotFoundError, match="not a train.py run directory"):
         retention_run(tmp_path)
+    (tmp_path / ".hydra").mkdir()  # a run written before train.py saved its own config.yaml: Hydra's is read
+    OmegaConf.save(OmegaConf.create({"model": {"encoders": {}}}), tmp_path / ".hydra" / "config.yaml")
+    with pytest.raises(ValueError, match="did not start its LiDAR encoder from a readout"):
+        retention_run(tmp_path)
     OmegaConf.save(OmegaConf.create({"model": {"encoders": {"lidar": {"pretrained_path": None}}}}), tmp_path / "config.yaml")
     with pytest.raises(ValueError, match="did not start its LiDAR encoder from a readout"):
         retention_run(tmp_path)

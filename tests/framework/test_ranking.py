@@ -7,7 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mammoth.models.ranking import RANKINGS, check_ranking, choose
+from mammoth.models.ranking import RANKINGS, check_ranking, choose, pick
 
 
 def test_consensus_picks_the_candidate_nearest_the_mean_not_the_cheapest():
@@ -19,6 +19,9 @@ def test_consensus_picks_the_candidate_nearest_the_mean_not_the_cheapest():
     assert choose("cost", cands, costs).tolist() == [0]
     assert choose("first", cands, costs).tolist() == [0]
     assert choose("cost", cands, None).tolist() == [0]  # no cost channel: sample 0
+    assert torch.equal(pick("consensus", cands, costs), cands[:, 1])  # the candidate itself, [B, T, 2]
+    two = torch.cat([cands, cands.flip(1)])  # per row: the middle candidate either way round
+    assert torch.equal(pick("consensus", two, None), cands[:, 1].expand(2, -1, -1))
 
 
 def _spread(cands: torch.Tensor) -> torch.Tensor:

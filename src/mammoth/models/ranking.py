@@ -36,3 +36,9 @@ def choose(ranking: str, waypoints: torch.Tensor, costs: torch.Tensor | None) ->
         centre = waypoints.mean(1, keepdim=True)
         return ((waypoints - centre) ** 2).sum((-1, -2)).argmin(-1)
     return torch.zeros(waypoints.shape[0], dtype=torch.long, device=waypoints.device)
+
+
+def pick(ranking: str, waypoints: torch.Tensor, costs: torch.Tensor | None) -> torch.Tensor:
+    """The candidates ``[B, T, 2]`` that ``ranking`` chooses among ``waypoints [B, N, T, 2]`` (:func:`choose`)."""
+    index = choose(ranking, waypoints, costs)
+    return waypoints[torch.arange(waypoints.shape[0], device=waypoints.device), index]

@@ -243,7 +243,7 @@ def evaluate_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadSta
     it (``ranking=consensus``), the chosen sample's turn agreement, and the weighted denoising loss (fixed
     noise, so before and after compare)."""
     from mammoth.evaluation.context_probe import pearson
-    from mammoth.models.ranking import choose
+    from mammoth.models.ranking import pick
 
     policy.eval()
     dev = policy._ref().device
@@ -256,8 +256,7 @@ def evaluate_heads(policy: MammothPolicy, cache: ContextCache, settings: HeadSta
         pred = policy.predict_from_context(fused, settings.num_samples, generator=gen, action_scale=scale)
         chosen.append(pred.chosen[:, -1, 1].float().cpu())
         mean.append(pred.trajectories[:, :, -1, 1].float().mean(1).cpu())
-        central = choose("consensus", pred.trajectories, None)
-        consensus.append(pred.trajectories[torch.arange(len(central)), central, -1, 1].float().cpu())
+        consensus.append(pick("consensus", pred.trajectories, None)[:, -1, 1].float().cpu())
     chosen_t, mean_t = torch.cat(chosen), torch.cat(mean)
     side = side_agreement(chosen_t, cache.lateral, settings.turn_threshold_m)
     torch.manual_seed(settings.seed)  # the denoising loss draws its steps and noise from the global RNG

@@ -31,7 +31,7 @@ from mammoth.models.heads.generative import masked_mse
 from mammoth.models.masking import ModalityDropout
 from mammoth.models.nomad import is_nomad_state, nomad_to_policy_state
 from mammoth.models.policy import POLICY_MODALITIES, MammothPolicy, Prediction
-from mammoth.models.ranking import choose
+from mammoth.models.ranking import pick
 from mammoth.training.ema import EMA
 from mammoth.training.metrics import (
     cosine_similarity,
@@ -387,10 +387,8 @@ class MammothModule(L.LightningModule):
         self.val_metrics[f"explore_lateral_r{suffix}"].update(chosen[:, -1, 1].float(), lateral)
         mean_lateral = pred.trajectories[valid][:, :, -1, 1].float().mean(1)
         self.val_metrics[f"explore_mean_lateral_r{suffix}"].update(mean_lateral, lateral)
-        samples = pred.trajectories[valid]
-        central = choose("consensus", samples, None)
-        self.val_metrics[f"explore_consensus_lateral_r{suffix}"].update(
-            samples[torch.arange(len(central), device=central.device), central, -1, 1].float(), lateral)
+        consensus = pick("consensus", pred.trajectories[valid], None)
+        self.val_metrics[f"explore_consensus_lateral_r{suffix}"].update(consensus[:, -1, 1].float(), lateral)
 
     def on_validation_epoch_end(self) -> None:
         values = {}
