@@ -54,8 +54,9 @@
 #   ranking the tables drive MAMMOTH's checkpoint twice: with the paper's cost ranking (row mammoth, what the claims
 #           use) and with the sample nearest the samples' mean (row mammoth@consensus; the eval setting
 #           rankings in mammoth.evaluation.tables.SCALES). Over the three readout-started runs the cost ranking
-#           drove at CR 1.95 by day / 1.57 by night, no better than straight (1.98), and its runs differed
-#           beyond noise; consensus at 1.05 [0.74, 1.45] / 0.62 [0.39, 0.94], runs alike (REPRODUCE.md, "Which
+#           drove at CR 1.95 by day / 1.57 by night, no better than straight (1.98 [1.25, 2.97]), and its runs
+#           differed beyond noise; consensus at 1.05 [0.74, 1.45] / 0.62 [0.39, 0.94], runs alike, against the
+#           untrained policy's 2.68 [1.82, 3.80] and the expert's 0.08 [0.00, 0.46] (REPRODUCE.md, "Which
 #           sample drives"). model.ranking stays cost here, as in the paper.
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector

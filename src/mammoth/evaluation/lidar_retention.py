@@ -109,10 +109,8 @@ def untrained_state(readout: ScanReadout, seed: int) -> dict[str, torch.Tensor]:
     """A seeded initialisation of the readout's encoder class and settings."""
     from mammoth.models.encoders.pointpillars import PointPillarsEncoder
 
-    settings = dict(readout.net.encoder_config)
-    settings.pop("pretrained_path", None)
     torch.manual_seed(seed)
-    return PointPillarsEncoder(**settings).state_dict()
+    return PointPillarsEncoder(**readout.net.encoder_config).state_dict()
 
 
 def retention_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_rows: int = 2000,
