@@ -34,12 +34,32 @@ def test_rough_entry_stuck_flip_and_cr(fast_cfg):
     n = int(cfg.metrics.stuck_time / 0.05) + 2
     ev = _drive(tr, np.full(n, 6.0), np.zeros(n), speed=0.0)
     assert [e.kind for e in ev] == ["stuck"]
+    tr.pause(0.0)  # the operator's reset after the takeover
     ev = _drive(tr, [6.0], [0.0], up=0.1)
     assert [e.kind for e in ev] == ["flipped"]
     tr.add_collision(1.0, (0, 0), "trunk")
     s = tr.summary()
     assert s["collisions"] == 1 and np.isclose(s["CR"], 1 / s["autonomous_minutes"])
     assert s["interventions"] == 2 and s["UB"] == 3
+
+
+def test_one_takeover_per_intervention_until_reset(fast_cfg):
+    """A vehicle outside the world (or flipped) is one operator takeover, however many metric ticks pass
+    before the caller resets it; those ticks are not autonomous time. After the reset it counts again."""
+    cfg = fast_cfg()
+    w = custom_world(cfg, half_extent=10)
+    tr = MetricTracker(w, cfg)
+    _drive(tr, np.zeros(20), np.zeros(20))
+    t_inside = tr.autonomous_time
+    ev = _drive(tr, np.full(5, 11.0), np.zeros(5))
+    assert [e.kind for e in ev] == ["out_of_bounds"]
+    assert np.isclose(tr.autonomous_time, t_inside + 0.05) and np.isclose(tr.recovery_time, 4 * 0.05)
+    assert _drive(tr, [0.0], [0.0], up=0.1) == []  # still the operator's: no second event
+    tr.pause(0.0)
+    assert [e.kind for e in _drive(tr, [0.0, 0.0], [0.0, 0.0], up=0.1)] == ["flipped"]
+    tr.pause(0.0)
+    assert [e.kind for e in _drive(tr, [11.0], [0.0])] == ["out_of_bounds"]
+    assert tr.summary()["UB_breakdown"]["out_of_bounds"] == 2 and tr.summary()["interventions"] == 3
 
 
 def test_recovery_time_excluded(fast_cfg):

@@ -104,7 +104,8 @@ class Event:
 @dataclass
 class MetricTracker:
     """Accumulates events and autonomous time for one run. Feed it with :meth:`update` (terrain,
-    interventions) and :meth:`add_collision`; read :meth:`summary`."""
+    interventions) and :meth:`add_collision`; read :meth:`summary`. After an intervention it counts
+    nothing until the vehicle is reset (:meth:`pause`, which every :meth:`Simulator.reset` calls)."""
 
     world: World
     cfg: DictConfig
@@ -132,6 +133,10 @@ class MetricTracker:
         self._last_ditch: np.ndarray | None = None
         self._stuck_t = 0.0
         self._pause = 0.0
+        # An intervention hands the vehicle to the operator until the caller resets it: until then nothing
+        # is autonomous and nothing is counted again (a vehicle outside the world used to log
+        # out_of_bounds at every metric tick of the control period, two events for one takeover).
+        self._taken_over = False
 
     def pause(self, seconds: float) -> None:
         """Exclude the next ``seconds`` of simulated time (recovery after a reset)."""
@@ -170,6 +175,9 @@ class MetricTracker:
             self._pause -= dt
             self.recovery_time += dt
             return []
+        if self._taken_over:
+            self.recovery_time += dt
+            return []
         self.autonomous_time += dt
         w, mc = self.world, self.cfg.metrics
         xy = np.asarray(xy, float)
@@ -180,6 +188,7 @@ class MetricTracker:
             ev = Event(float(t), kind, float(xy[0]), float(xy[1]), detail)
             self.events.append(ev)
             new.append(ev)
+            self._taken_over = self._taken_over or kind in INTERVENTIONS
 
         if not w.inside(xy, margin=0.3):
             emit("out_of_bounds")
@@ -206,7 +215,7 @@ class MetricTracker:
                 self._stuck_t = 0.0
         else:
             self._stuck_t = 0.0
-        if up_z < mc.flip_cos:
+        if up_z < mc.flip_cos and not self._taken_over:
             emit("flipped", f"up_z={up_z:.2f}")
         return new
 

@@ -199,8 +199,10 @@ class Simulator:
         mujoco.mj_forward(self.model, d)
         self._step_i = 0
         self._next = {m: self.t for m in MODALITIES}
+        # Tell the tracker even without settling: the jump to ``pose`` is not driving, and an intervention's
+        # takeover ends here.
+        self.tracker.pause(settle)
         if settle > 0:
-            self.tracker.pause(settle)
             for _ in range(round(settle / self.dt)):
                 self._physics_step(record_collisions=False)
 
