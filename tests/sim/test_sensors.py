@@ -90,3 +90,22 @@ def test_rough_patch_shakes_more_than_trail(fast_cfg):
             s.advance(4.0, callback=lambda m, t, d, az=az: az.append(d[0][2]), sample=["imu"])
             powers[name] = _band_power(np.array(az), float(cfg.sensors.imu.rate))
     assert powers["rough"] > 5 * powers["trail"], powers
+
+
+def test_thinnest_trunk_at_ten_metres_gets_many_returns(fast_cfg):
+    """The rosette's returns are densest at the FOV centre, so even the thinnest trunk straight ahead at
+    10 m takes a few percent of the scan (measured in world 3 of the test split: 250-310 of ~5,000 returns
+    of a 6,000-ray scan at 10 m, 340-410 at 7.5 m). Day collisions with small trunks are therefore not a
+    LiDAR blind spot."""
+    cfg = fast_cfg()
+    r_min = float(cfg.world.obstacles.trunks.radius[0])
+    w = custom_world(cfg, trunks=[(10.0, 0.0, r_min)])
+    s = Simulator(w, cfg=cfg, sensors=["lidar"], lidar_points=6000)
+    try:
+        pc = s.read("lidar")
+        R = s.data.site_xmat[s.lidar.site].reshape(3, 3)
+        world_xyz = s.data.site_xpos[s.lidar.site] + pc[:, :3] @ R.T
+    finally:
+        s.close()
+    on_trunk = np.hypot(world_xyz[:, 0] - 10.0, world_xyz[:, 1]) < r_min + 0.08
+    assert on_trunk.sum() >= 0.02 * len(pc), (int(on_trunk.sum()), len(pc))
