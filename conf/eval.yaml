@@ -15,7 +15,9 @@ lighting: day                # day | night
 missing: []                  # sensors that produce nothing, e.g. [rgb] or [thermal,lidar]
 degraded: {}                 # simulator fault specs, e.g. {lidar: {mode: noise, std: 0.1}}
 switches: []                 # mid-run faults, e.g. [{at_s: 30, modality: rgb, mode: missing}]
-worlds: 3                    # held-out test worlds per condition (paper: 5 environments)
+split: test                  # test: every reported figure | val: choose rankings, checkpoints, recipes in closed
+                             # loop on other held-out worlds (results under results_dir/split-val/)
+worlds: 3                    # held-out worlds per condition (paper: 5 environments)
 world_offset: 0
 biome: null                  # null: the test split's biome cycle (cluttered forest, leafy, clear trail)
 minutes: 2.0                 # autonomous minutes per exploration run (paper: 40 per condition, 12 for ablations)

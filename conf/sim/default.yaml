@@ -55,6 +55,9 @@ world:
 splits:
   train: {seed_start: 0, seed_end: 99999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
   test: {seed_start: 1000000, seed_end: 1099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
+  # closed-loop model selection (which ranking, which checkpoint, which recipe): `mammoth-eval split=val`
+  # chooses on these worlds, so the test worlds only ever measure what was chosen
+  val: {seed_start: 3000000, seed_end: 3099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}
   # worlds of the GNM-format stand-in corpus (mammoth.sim.gnm_export), which pretrains the NoMaD/FlowNav rows:
   # neither the robot data (train) nor the evaluation (test) drives them
   gnm: {seed_start: 2000000, seed_end: 2099999, biomes: [cluttered_forest, leafy_no_trail, clear_trail]}

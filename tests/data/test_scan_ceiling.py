@@ -194,7 +194,8 @@ def test_several_datasets_are_read_as_one_sample_set_each_split_as_training_spli
 
 
 def test_mammoth_eval_drives_a_saved_readout_in_the_simulator(dataset_dir, tmp_path):
-    """`mammoth-eval checkpoint=FILE.pt`: the readout drives a closed-loop condition like any policy."""
+    """`mammoth-eval checkpoint=FILE.pt`: the readout drives a closed-loop condition like any policy; with
+    `split=val` on the validation worlds, into a tree of its own."""
     import subprocess
     import sys
 
@@ -202,11 +203,13 @@ def test_mammoth_eval_drives_a_saved_readout_in_the_simulator(dataset_dir, tmp_p
     main([str(dataset_dir), "--steps", "4", "--horizon", "8", "--out", str(tmp_path / "c.json"), "--save-model", str(model)])
     cmd = [sys.executable, "-m", "mammoth.evaluation.evaluate", f"checkpoint={model}", "worlds=1", "minutes=0.1",
            f"results_dir={tmp_path / 'results'}", "video=false", "strip_frames=0", "progress=false",
-           f"hydra.run.dir={tmp_path / 'hydra'}"]
+           f"hydra.run.dir={tmp_path / 'hydra'}", "split=val"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    summary = json.loads(next((tmp_path / "results").rglob("summary.json")).read_text())
+    found = next((tmp_path / "results").rglob("summary.json"))
+    summary = json.loads(found.read_text())
     assert summary["autonomous_minutes"] > 0 and "CR" in summary
+    assert summary["split"] == "val" and found.relative_to(tmp_path / "results").parts[0] == "split-val"
     bad = subprocess.run([*cmd, "ranking=consensus"], capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "scan readout" in bad.stderr
 

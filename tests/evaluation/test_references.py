@@ -62,3 +62,20 @@ def test_worlds_in_parallel_processes_give_the_same_results(tmp_path):
     parallel = evaluate_condition(driver, nav, Condition(), tmp_path / "parallel", workers=2, **kw)
     for key in ("autonomous_minutes", "collisions", "ub_events", "distance_m", "per_world"):
         assert serial[key] == parallel[key], key
+
+
+def test_validation_split_drives_its_own_worlds_and_is_never_reused_as_test(tmp_path):
+    """``split=val`` drives the validation worlds (disjoint seeds) and says so in run.json and summary.json;
+    a folder of validation runs is refused as test runs (and the other way round) instead of being mixed."""
+    cfg = load_config(None, SMALL_SIM)
+    nav = dict(load_navigation_config())
+    kw = {"worlds": [0], "minutes": 0.03, "nav_max_seconds": 0.0, "strip_frames": 0, "sim_overrides": SMALL_SIM,
+          "video": False}
+    val = evaluate_condition(StraightDriver(), nav, Condition(), tmp_path, split="val", **kw)
+    run = json.loads((tmp_path / "world000" / "run.json").read_text())
+    assert val["split"] == run["split"] == "val"
+    assert run["world_seed"] == int(cfg.splits.val.seed_start) != int(cfg.splits.test.seed_start)
+    with pytest.raises(ValueError, match="'val' split, not 'test'"):
+        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path, **kw)
+    with pytest.raises(ValueError, match="unknown world split 'dev'"):
+        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "dev", split="dev", **kw)

@@ -111,6 +111,7 @@ def drive(
     minutes: float,
     nav_max_seconds: float,
     biome: str | None = None,
+    split: str = "test",
     seed: int = 0,
     strip_frames: int = 6,
     sim_overrides: Mapping[str, Any] | None = None,
@@ -127,7 +128,8 @@ def drive(
     :mod:`mammoth.evaluation.references` (expert, untrained, straight-ahead): one loop for all of them.
     ``video``: write ``run.mp4`` (H.264) of the RGB view with the drawn trajectories, one frame every
     ``video_every`` control steps, ``video_width`` px wide, played at ``video_fps``; like the strip, a driver
-    that renders no sensors (expert, straight-ahead) gets none. ``progress``: a bar of simulated seconds
+    that renders no sensors (expert, straight-ahead) gets none. ``split``: the world split (``test`` for
+    every reported figure, ``val`` to choose between policies without looking at the test worlds). ``progress``: a bar of simulated seconds
     (``None``: only on a terminal); ``on_progress(seconds)`` is called instead with each advance (how
     :func:`evaluate_condition` feeds its own bar, also from worker processes)."""
     from mammoth.evaluation.references import as_driver
@@ -141,7 +143,7 @@ def drive(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_wall = time.perf_counter()
-    world_seed, world_biome = split_seed("test", world_index, None)
+    world_seed, world_biome = split_seed(split, world_index, None)
     biome = biome or world_biome
     seconds = _world_seconds(condition, {"minutes": minutes, "nav_max_seconds": nav_max_seconds})
     # A driver that ignores the sensors (expert, straight-ahead) gets no rendered observations: the same
@@ -149,7 +151,7 @@ def drive(
     faults = condition.faults() if driver.uses_sensors else {m: "missing" for m in ("rgb", "thermal", "lidar")}
     strip_frames = strip_frames if driver.uses_sensors else 0
     video_every = max(1, int(video_every))
-    env = OffRoadEnv(biome=biome, split="test", world_seed=world_seed, night=condition.night, task=condition.task,
+    env = OffRoadEnv(biome=biome, split=split, world_seed=world_seed, night=condition.night, task=condition.task,
                      action="waypoint", faults=faults, episode_seconds=seconds,
                      overrides=dict(sim_overrides or {}), depth="depth" in driver.modalities)
     writer = Mp4Writer(out / VIDEO_NAME, video_fps, width=int(video_width)) if video and driver.uses_sensors else None
@@ -213,7 +215,8 @@ def drive(
         summary = sim.tracker.summary()
         record = {
             "condition": asdict(condition), "condition_key": condition.key, "world_index": world_index,
-            "world_seed": world_seed, "biome": biome, "seed": seed, "driver": driver.name, "steps": steps,
+            "split": split, "world_seed": world_seed, "biome": biome, "seed": seed, "driver": driver.name,
+            "steps": steps,
             "safe_stops": safe_stops, "steps_with_masked_modality": masked_steps, "nonfinite_outputs": nonfinite,
             "metrics": summary, "events": sim.tracker.events_as_dicts(),
             "path": [[float(x), float(y)] for _, x, y in sim.tracker.path[:: max(1, len(sim.tracker.path) // 400)]],
@@ -357,13 +360,18 @@ def evaluate_condition(
     from mammoth.navigation.video import progress_bar
 
     out = Path(out_dir)
+    split = str(drive_kw.get("split", "test"))
     by_world: dict[int, dict[str, Any]] = {}
     todo = []
     t0 = time.perf_counter()
     for w in worlds:
         done = out / f"world{w:03d}" / "run.json"
         if reuse and done.is_file():
-            by_world[w] = json.loads(done.read_text())
+            rec = json.loads(done.read_text())
+            if rec.get("split", "test") != split:  # runs before the split was recorded drove the test worlds
+                raise ValueError(f"{done} drove a world of the {rec.get('split', 'test')!r} split, not {split!r}: "
+                                 "give this evaluation its own folder (or reuse=false to drive it again)")
+            by_world[w] = rec
             log.info("reusing %s", done)
         else:
             todo.append(w)
@@ -399,7 +407,8 @@ def evaluate_condition(
         bar.close()
     records = [by_world[w] for w in worlds]
     summary = {"condition": asdict(condition), "condition_key": condition.key, **aggregate(records),
-               "worlds": list(worlds), "minutes_per_world": float(drive_kw.get("minutes", float("nan"))),
+               "split": split, "worlds": list(worlds),
+               "minutes_per_world": float(drive_kw.get("minutes", float("nan"))),
                "modalities": list(policy.modalities), "driver": getattr(policy, "name", "policy"),
                "commit": git_commit(), "session_wall_s": time.perf_counter() - t0, **dict(meta or {})}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))

@@ -72,12 +72,15 @@ def run(cfg: DictConfig) -> dict:
     condition = condition_from_config(cfg)
     policy = load_driver(cfg.checkpoint, cfg.get("ranking"))
     experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
-    out = Path(cfg.results_dir) / (cfg.table or "adhoc") / experiment / condition.key
+    split = str(cfg.get("split", "test"))
+    # choices made on the validation worlds keep their own tree: nothing there can pass for a test figure
+    base = Path(cfg.results_dir) if split == "test" else Path(cfg.results_dir) / f"split-{split}"
+    out = base / (cfg.table or "adhoc") / experiment / condition.key
     nav_cfg = OmegaConf.to_container(cfg.navigation, resolve=True)
     worlds = list(range(int(cfg.world_offset), int(cfg.world_offset) + int(cfg.worlds)))
     summary = evaluate_condition(
         policy, nav_cfg, condition, out, worlds=worlds, reuse=bool(cfg.reuse), minutes=float(cfg.minutes),
-        nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, seed=int(cfg.seed),
+        nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, split=split, seed=int(cfg.seed),
         strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
         video=bool(cfg.video), video_fps=float(cfg.video_fps), video_every=int(cfg.video_every),
         video_width=int(cfg.video_width), progress=cfg.progress,

@@ -80,7 +80,7 @@ class OffRoadEnv(gym.Env):
 
     Args:
         biome: fixed biome, or None to cycle through the split's biomes.
-        split: ``train`` or ``test`` world seeds (disjoint ranges).
+        split: ``train``, ``val`` or ``test`` world seeds (disjoint ranges; ``conf/sim/default.yaml`` splits).
         world_seed: fixed world seed (overrides the split draw).
         night: night lighting.
         task: ``explore`` (undirected, drive without collisions) or ``nav`` (reach the goal of a route).

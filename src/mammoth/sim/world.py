@@ -383,12 +383,15 @@ def _place_obstacles(cfg: DictConfig, rng: np.random.Generator, h: np.ndarray, L
 
 
 def split_seed(split: str, index: int, cfg: DictConfig | None = None) -> tuple[int, str]:
-    """World seed and biome for the ``index``-th world of a split (``train`` or ``test``).
+    """World seed and biome for the ``index``-th world of a split (``train``, ``val``, ``test``, ``gnm``).
 
-    Train and test seeds come from disjoint ranges in ``conf/sim/default.yaml`` (``splits``), so
-    held-out test worlds are never seen in training data. Biomes cycle through the split's list.
+    The splits' seeds come from disjoint ranges in ``conf/sim/default.yaml`` (``splits``), so held-out
+    test worlds are never seen in training data, nor in closed-loop model selection (``val``). Biomes cycle
+    through the split's list.
     """
     cfg = cfg if cfg is not None else load_config()
+    if split not in cfg.splits:
+        raise ValueError(f"unknown world split {split!r}; the simulator config has {sorted(cfg.splits)}")
     sc = cfg.splits[split]
     seed = int(sc.seed_start) + int(index)
     if seed > int(sc.seed_end):
