@@ -8,6 +8,7 @@ defaults:
 checkpoint: ???              # a mammoth training checkpoint (its EMA weights drive)
 experiment_name: null        # default: the run folder of the checkpoint
 ranking: null                # which candidate drives: null = the checkpoint's model.ranking; cost | first | consensus
+                             # (given: results row <experiment>@<ranking>, beside the checkpoint's own)
 table: null                  # results group (W&B group too): table1 ... table4
 scale_label: smoke           # written into the results so the report labels small-scale numbers
 task: explore                # explore (CR, UB) | nav (SR along an expert route)

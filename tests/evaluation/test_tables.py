@@ -74,7 +74,8 @@ def test_miniature_table2_end_to_end(tmp_path):
     before = (tmp_path / "runs/smoke/mammoth/metrics.json").stat().st_mtime
     run_table("table2", tmp_path, "smoke", train, ev)
     assert (tmp_path / "runs/smoke/mammoth/metrics.json").stat().st_mtime == before
-    # the same checkpoint through the mammoth-eval CLI (Hydra), with a mid-run sensor failure
+    # the same checkpoint through the mammoth-eval CLI (Hydra), with a mid-run sensor failure and another
+    # ranking, which makes a row of its own
     import os
     import subprocess
     import sys
@@ -82,13 +83,14 @@ def test_miniature_table2_end_to_end(tmp_path):
     ckpt = tmp_path / "runs/smoke/mammoth/checkpoints/last.ckpt"
     args = [f"checkpoint={ckpt}", "worlds=1", "minutes=0.05", "lighting=night", "missing=[thermal]", "strip_frames=2",
             "switches=[{at_s: 1.0, modality: lidar, mode: missing}]", "table=cli", "+sim_overrides.env.lidar_points=1000",
-            "video=false", "progress=false"]
+            "video=false", "progress=false", "ranking=consensus"]
     proc = subprocess.run([sys.executable, "-m", "mammoth.evaluation.evaluate", *args], cwd=tmp_path,
                           env=dict(os.environ, MAMMOTH_ROOT=str(tmp_path)), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    out = tmp_path / "results/smoke/cli/mammoth/explore-night-missing_thermal-switches1"
+    out = tmp_path / "results/smoke/cli/mammoth@consensus/explore-night-missing_thermal-switches1"
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["runs"] == 1 and summary["experiment"] == "mammoth" and summary["steps"] > 0
+    assert summary["runs"] == 1 and summary["experiment"] == "mammoth@consensus" and summary["steps"] > 0
+    assert summary["ranking"] == "consensus"
     assert (out / "world000" / "map.png").is_file() and (out / "world000" / "strip.png").is_file()
     assert not (out / "world000" / "run.mp4").exists()  # video=false reaches the run
 

@@ -20,6 +20,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.models.ranking import variant_name
 from mammoth.training.module import load_eval_policy
 from mammoth.training.train import CONF_DIR
 
@@ -72,6 +73,10 @@ def run(cfg: DictConfig) -> dict:
     condition = condition_from_config(cfg)
     policy = load_driver(cfg.checkpoint, cfg.get("ranking"))
     experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
+    if cfg.get("ranking") is not None and not cfg.experiment_name:
+        # a row of its own, as in the tables: otherwise reuse=true would hand back the runs of the
+        # checkpoint's own ranking (or of the last ranking asked for) as this one's
+        experiment = variant_name(experiment, str(cfg.ranking))
     split = str(cfg.get("split", "test"))
     # choices made on the validation worlds keep their own tree: nothing there can pass for a test figure
     base = Path(cfg.results_dir) if split == "test" else Path(cfg.results_dir) / f"split-{split}"
@@ -84,7 +89,8 @@ def run(cfg: DictConfig) -> dict:
         strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
         video=bool(cfg.video), video_fps=float(cfg.video_fps), video_every=int(cfg.video_every),
         video_width=int(cfg.video_width), progress=cfg.progress,
-        meta={"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint), "scale": cfg.scale_label},
+        meta={"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint), "scale": cfg.scale_label,
+              "ranking": getattr(policy, "ranking", None)},
     )
     log.info("%s %s: CR %.2f/min, UB %.2f/min%s -> %s", experiment, condition.key, summary["CR"], summary["UB"],
              f", SR {summary['SR']:.0%}" if "SR" in summary else "", out)

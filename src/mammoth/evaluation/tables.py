@@ -32,6 +32,7 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition, log_summary_to_wandb
+from mammoth.models.ranking import variant_name
 from mammoth.navigation.video import progress_bar
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.module import load_eval_policy
@@ -255,11 +256,6 @@ def _advance(bar: Any, cells: int = 1, doing: str | None = None) -> None:
     if doing is not None:
         bar.set_postfix_str(doing, refresh=False)
     bar.update(cells)
-
-
-def variant_name(experiment: str, ranking: str) -> str:
-    """The row (results folder) of ``experiment``'s checkpoint driven with another ``ranking``."""
-    return f"{experiment}@{ranking}"
 
 
 def extra_rankings(ev: dict, table: str, experiment: str, policy: Any) -> list[str]:

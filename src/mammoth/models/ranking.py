@@ -27,6 +27,11 @@ def check_ranking(ranking: str, heuristic: bool) -> None:
         raise ValueError("model.ranking=cost needs the traversability heuristic: set heuristic=on or model.ranking=first")
 
 
+def variant_name(experiment: str, ranking: str) -> str:
+    """The results row (folder) of ``experiment``'s checkpoint driven with another ``ranking``."""
+    return f"{experiment}@{ranking}"
+
+
 def choose(ranking: str, waypoints: torch.Tensor, costs: torch.Tensor | None) -> torch.Tensor:
     """Index ``[B]`` of the chosen candidate among ``waypoints [B, N, T, 2]`` (``costs [B, N, T]`` or None).
     ``cost`` without costs falls back to sample 0."""
