@@ -57,7 +57,9 @@
 #           drove at CR 1.95 by day / 1.57 by night, no better than straight (1.98 [1.25, 2.97]), and its runs
 #           differed beyond noise; consensus at 1.05 [0.74, 1.45] / 0.62 [0.39, 0.94], runs alike, against the
 #           untrained policy's 2.68 [1.82, 3.80] and the expert's 0.08 [0.00, 0.46] (REPRODUCE.md, "Which
-#           sample drives"). model.ranking stays cost here, as in the paper.
+#           sample drives"). A fresh checkpoint (seed-1 readout) then drove at 0.85 [0.41, 1.56] day / 0.93 night
+#           with consensus, 1.46 / 1.03 with cost; its pre-registered test (day upper end below straight's lower
+#           1.25) failed ("A fresh draw driven both ways"). model.ranking stays cost here, as in the paper.
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
 #           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").

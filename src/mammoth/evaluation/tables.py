@@ -104,6 +104,7 @@ SCALES = {
     # 0.26-0.33); over three runs the consensus sample drove at 0.54 (day) and 0.40 (night) of the cost
     # ranking's CR: 1.05 [0.74, 1.45] by day, 0.62 [0.39, 0.94] by night, against straight 1.98 [1.25, 2.97],
     # untrained 2.68 [1.82, 3.80] and expert 0.08 [0.00, 0.46] (report/cpu/REPRODUCE.md, "Which sample drives").
+    # A fresh checkpoint: consensus 0.85 [0.41, 1.56] / 0.93, cost 1.46 / 1.03 (same file, "A fresh draw").
     "cpu": {"train": ["scale=cpu", "logger=csv"],
             "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2,
                      "rankings": {"mammoth": ["consensus"]}}},
