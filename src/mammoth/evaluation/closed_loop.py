@@ -129,9 +129,10 @@ def drive(
     ``video``: write ``run.mp4`` (H.264) of the RGB view with the drawn trajectories, one frame every
     ``video_every`` control steps, ``video_width`` px wide, played at ``video_fps``; like the strip, a driver
     that renders no sensors (expert, straight-ahead) gets none. ``split``: the world split (``test`` for
-    every reported figure, ``val`` to choose between policies without looking at the test worlds). ``progress``: a bar of simulated seconds
-    (``None``: only on a terminal); ``on_progress(seconds)`` is called instead with each advance (how
-    :func:`evaluate_condition` feeds its own bar, also from worker processes)."""
+    every reported figure, ``val`` to choose between policies without looking at the test worlds).
+    ``progress``: a bar of simulated seconds (``None``: only on a terminal); ``on_progress(seconds)`` is
+    called instead with each advance (how :func:`evaluate_condition` feeds its own bar, also from worker
+    processes)."""
     from mammoth.evaluation.references import as_driver
     from mammoth.navigation.video import Mp4Writer, progress_bar
     from mammoth.navigation.viz import draw_trajectories
