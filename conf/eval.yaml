@@ -8,7 +8,8 @@ defaults:
 checkpoint: ???              # a mammoth training checkpoint (its EMA weights drive)
 experiment_name: null        # default: the run folder of the checkpoint
 ranking: null                # which candidate drives: null = the checkpoint's model.ranking; cost | first | consensus
-                             # (given: results row <experiment>@<ranking>, beside the checkpoint's own)
+                             # (given: results row <experiment>@<ranking>, beside the checkpoint's own; also
+                             # with experiment_name, so one name serves a sweep over rankings)
 table: null                  # results group (W&B group too): table1 ... table4
 scale_label: smoke           # written into the results so the report labels small-scale numbers
 task: explore                # explore (CR, UB) | nav (SR along an expert route)
@@ -29,6 +30,7 @@ video: true                  # run.mp4 per run (H.264): the RGB view with the dr
 video_fps: 4.0               # playback rate of run.mp4
 video_every: 1               # one video frame every this many control steps
 video_width: 320             # video width in pixels (height follows the camera's aspect)
+workers: 1                   # worlds driven at once, one process each (the cpu tables use 2: one per core)
 progress: null               # progress bar of simulated seconds: null = only on a terminal, true, false
 sim_overrides: {}            # simulator config overrides (conf/sim/default.yaml keys)
 reuse: true                  # keep finished runs (run.json) instead of driving them again

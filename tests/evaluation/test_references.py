@@ -79,3 +79,24 @@ def test_validation_split_drives_its_own_worlds_and_is_never_reused_as_test(tmp_
         evaluate_condition(StraightDriver(), nav, Condition(), tmp_path, **kw)
     with pytest.raises(ValueError, match="unknown world split 'dev'"):
         evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "dev", split="dev", **kw)
+
+
+def test_runs_of_one_checkpoint_are_never_reused_as_another_checkpoints(tmp_path):
+    """Two checkpoints of one experiment share a row name; with reuse on, the second must be refused the first's
+    runs (before: it got them back as its own), and the same checkpoint still reuses them."""
+    nav = dict(load_navigation_config())
+    kw = {"worlds": [0], "minutes": 0.03, "nav_max_seconds": 0.0, "strip_frames": 0, "sim_overrides": SMALL_SIM,
+          "video": False}
+    first = {"experiment": "mammoth", "checkpoint": str(tmp_path / "a" / "last.ckpt"), "ranking": "cost"}
+    evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=first, **kw)
+    assert json.loads((tmp_path / "cell" / "driver.json").read_text())["checkpoint"] == first["checkpoint"]
+    again = evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=first, **kw)
+    assert again["checkpoint"] == first["checkpoint"]
+    for other in ({**first, "checkpoint": str(tmp_path / "b" / "last.ckpt")}, {**first, "ranking": "consensus"}):
+        with pytest.raises(ValueError, match="cell holds runs of"):
+            evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=other, **kw)
+    # a folder from before driver.json existed is judged by its summary's checkpoint
+    (tmp_path / "cell" / "driver.json").unlink()
+    with pytest.raises(ValueError, match="holds runs of checkpoint"):
+        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell",
+                           meta={**first, "checkpoint": str(tmp_path / "b" / "last.ckpt")}, **kw)

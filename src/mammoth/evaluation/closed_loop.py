@@ -362,6 +362,8 @@ def evaluate_condition(
 
     out = Path(out_dir)
     split = str(drive_kw.get("split", "test"))
+    if reuse:
+        _refuse_other_drivers_runs(out, meta)
     by_world: dict[int, dict[str, Any]] = {}
     todo = []
     t0 = time.perf_counter()
@@ -414,6 +416,39 @@ def evaluate_condition(
                "commit": git_commit(), "session_wall_s": time.perf_counter() - t0, **dict(meta or {})}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
+
+
+#: what a condition folder's runs were driven by (written before the first run, read when reusing them)
+DRIVER_NAME = "driver.json"
+
+
+def _driver_identity(meta: Mapping[str, Any] | None) -> dict[str, Any]:
+    meta = meta or {}
+    ckpt = meta.get("checkpoint")
+    return {"checkpoint": str(Path(ckpt).resolve()) if ckpt else None, "ranking": meta.get("ranking")}
+
+
+def _refuse_other_drivers_runs(out: Path, meta: Mapping[str, Any] | None) -> None:
+    """Reusing finished runs is only right for the same checkpoint and ranking: two checkpoints of one
+    experiment share a row name (``runs/<scale>/mammoth``), and their runs must not pass for each other's.
+    Writes ``driver.json`` on first use; a folder from before it was written is judged by its summary."""
+    mine = _driver_identity(meta)
+    marker = out / DRIVER_NAME
+    if marker.is_file():
+        theirs = json.loads(marker.read_text())
+    elif (out / "summary.json").is_file():
+        theirs = _driver_identity(json.loads((out / "summary.json").read_text()))
+    else:
+        theirs = None
+    if theirs is not None:
+        for key in ("checkpoint", "ranking"):
+            if theirs.get(key) and mine[key] and theirs[key] != mine[key]:
+                raise ValueError(f"{out} holds runs of {key} {theirs[key]!r}, not {mine[key]!r}: give this "
+                                 "evaluation its own row (mammoth-eval experiment_name=...) or reuse=false "
+                                 "to drive it again")
+    if not marker.is_file() and mine["checkpoint"]:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(marker, json.dumps(mine, indent=1))
 
 
 def _drive_in_workers(policy: Any, nav_cfg: Mapping[str, Any], condition: Condition, out: Path, todo: list[int],

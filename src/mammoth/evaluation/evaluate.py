@@ -73,7 +73,7 @@ def run(cfg: DictConfig) -> dict:
     condition = condition_from_config(cfg)
     policy = load_driver(cfg.checkpoint, cfg.get("ranking"))
     experiment = cfg.experiment_name or experiment_of(cfg.checkpoint)
-    if cfg.get("ranking") is not None and not cfg.experiment_name:
+    if cfg.get("ranking") is not None:
         # a row of its own, as in the tables: otherwise reuse=true would hand back the runs of the
         # checkpoint's own ranking (or of the last ranking asked for) as this one's
         experiment = variant_name(experiment, str(cfg.ranking))
@@ -88,7 +88,7 @@ def run(cfg: DictConfig) -> dict:
         nav_max_seconds=float(cfg.nav_max_seconds), biome=cfg.biome, split=split, seed=int(cfg.seed),
         strip_frames=int(cfg.strip_frames), sim_overrides=OmegaConf.to_container(cfg.sim_overrides, resolve=True),
         video=bool(cfg.video), video_fps=float(cfg.video_fps), video_every=int(cfg.video_every),
-        video_width=int(cfg.video_width), progress=cfg.progress,
+        video_width=int(cfg.video_width), progress=cfg.progress, workers=int(cfg.workers),
         meta={"experiment": experiment, "table": cfg.table, "checkpoint": str(cfg.checkpoint), "scale": cfg.scale_label,
               "ranking": getattr(policy, "ranking", None)},
     )
