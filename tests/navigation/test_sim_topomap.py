@@ -54,3 +54,39 @@ def test_follow_recorded_route_in_sim(policy, nav_cfg):
         assert np.linalg.norm(obs["pose"][:2] - topo.poses[-1, :2]) < 3.0 * spacing
     finally:
         env.close()
+
+
+def test_localisation_figures_of_a_known_trace():
+    from mammoth.evaluation.localisation import nearest_node, pooled, summarise
+
+    # localised on the true node, then three nodes ahead of it, then two behind
+    trace = [[0.0, 2, 3, 2, 1.0, 0.5], [0.5, 5, 5, 2, 0.5, 4.0], [1.0, 1, 2, 3, 2.0, 1.0], [1.5, 4, 5, 4, 0.1, 0.2]]
+    s = summarise(trace, goal_index=10)
+    assert s["error_nodes_mean"] == pytest.approx(5 / 4)
+    assert (s["on_map_share"], s["ahead_share"], s["behind_share"]) == (0.5, 0.25, 0.25)
+    assert (s["true_progress"], s["localised_progress"]) == (0.4, 0.5)
+    assert (s["off_route_m_median"], s["off_route_m_max"]) == (0.75, 4.0)
+    both = pooled([{"localisation": s}, {"localisation": summarise(trace[:1], 10)}, {"success": True}])
+    assert both["runs"] == 2 and both["steps"] == 5 and both["on_map_share"] == pytest.approx(3 / 5)
+    assert pooled([{"success": False}]) is None
+    node, metres = nearest_node(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 1.0, 0.0]]), [3.4, 0.9])
+    assert node == 2 and metres == pytest.approx(np.hypot(0.6, 0.1))
+
+
+def test_navigation_run_records_where_the_planner_localised_it(policy, nav_cfg, tmp_path):
+    """A policy's nav run through the closed loop keeps the planner's localisation beside the true nearest
+    route node at every step, with its figures in run.json and a picture of both."""
+    import json
+
+    from mammoth.evaluation.closed_loop import Condition, drive
+
+    rec = drive(policy, dict(nav_cfg), Condition(task="nav"), 0, tmp_path, minutes=0.0, nav_max_seconds=3.0, strip_frames=0,
+                video=False, sim_overrides=FAST)
+    trace = np.asarray(rec["localisation_trace"])
+    assert trace.shape == (rec["steps"], 6)
+    goal_index = rec["localisation"]["goal_index"]
+    assert goal_index >= 2 and ((trace[:, 1:4] >= 0) & (trace[:, 1:4] <= goal_index)).all()
+    assert trace[0, 3] == 0 and trace[0, 5] < 0.5  # the run starts on the route's first node
+    assert np.isfinite(trace[:, 4]).all() and 0.0 <= rec["localisation"]["on_map_share"] <= 1.0
+    assert json.loads((tmp_path / "run.json").read_text())["localisation"] == rec["localisation"]
+    assert (tmp_path / "localisation.png").stat().st_size > 5000

@@ -122,7 +122,9 @@ def drive(
     progress: bool | None = None,
     on_progress: Callable[[float], None] | None = None,
 ) -> dict[str, Any]:
-    """Drive one run and write ``run.json``, ``map.png``, ``strip.png`` and ``run.mp4`` into ``out_dir``.
+    """Drive one run and write ``run.json``, ``map.png``, ``strip.png`` and ``run.mp4`` into ``out_dir``; a
+    navigation run through the topological memory also writes ``localisation.png`` and its trace
+    (:mod:`mammoth.evaluation.localisation`: where the planner localised the robot against the true nearest node).
 
     ``policy`` is a trained policy (driven through the Navigator) or any driver of
     :mod:`mammoth.evaluation.references` (expert, untrained, straight-ahead): one loop for all of them.
@@ -133,6 +135,7 @@ def drive(
     ``progress``: a bar of simulated seconds (``None``: only on a terminal); ``on_progress(seconds)`` is
     called instead with each advance (how :func:`evaluate_condition` feeds its own bar, also from worker
     processes)."""
+    from mammoth.evaluation import localisation
     from mammoth.evaluation.references import as_driver
     from mammoth.navigation.video import Mp4Writer, progress_bar
     from mammoth.navigation.viz import draw_trajectories
@@ -181,6 +184,7 @@ def drive(
         camera = sim_camera(env.cfg.sensors.rgb)
         pending = sorted(condition.switches, key=lambda s: float(s["at_s"]))
         frames: list[tuple[np.ndarray, np.ndarray]] = []
+        trace: list[list[float]] = []  # topological localisation against the truth (evaluation.localisation)
         steps, safe_stops, masked_steps, reached, nonfinite = 0, 0, 0, False, 0
         frame_every = max(1, int(seconds / env.cfg.env.control_period / max(strip_frames, 1)))
         while True:
@@ -190,6 +194,10 @@ def drive(
                 env.set_fault(s["modality"], s.get("mode", "missing"), **s.get("params", {}))
             result = driver.act(obs, now, info)
             steps += 1
+            if result.localisation is not None and env.route is not None:
+                closest, subgoal, predicted = result.localisation
+                true_node, off_route_m = localisation.nearest_node(env.route.poses, sim.pose())
+                trace.append([now - t_start, closest, subgoal, true_node, predicted, off_route_m])
             safe_stops += int(result.safe_stop)
             masked_steps += int(result.masked)
             action = np.zeros((n_wp, 2), np.float32) if result.safe_stop else waypoints_for_env(result.waypoints, n_wp)
@@ -228,6 +236,16 @@ def drive(
         if condition.task == "nav":
             record["success"] = reached
             record["goal"] = [float(v) for v in env.goal]
+            if trace:
+                goal_index = len(env.route.poses) - 1
+                record["localisation"] = localisation.summarise(trace, goal_index)
+                record["localisation_trace"] = trace
+                localisation.plot(trace, goal_index, out / "localisation.png",
+                                  f"world {world_index}: {'reached' if reached else 'not reached'}, localised within "
+                                  f"{localisation.ON_MAP_NODES} node on "
+                                  f"{record['localisation']['on_map_share']:.0%} of steps")
+            else:
+                (out / "localisation.png").unlink(missing_ok=True)  # not an earlier run's beside this one
         maps.plot_run(sim, out / "map.png", goal=env.goal, route=None if env.route is None else env.route.poses[:, :2])
         if frames:
             from mammoth.sim.sensors import thermal_to_uint8
@@ -294,6 +312,11 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         wins = sum(bool(r["success"]) for r in nav)
         out.update({"SR": wins / len(nav), "SR_ci": list(wilson_interval(wins, len(nav))), "nav_runs": len(nav),
                     "nav_successes": wins})
+        from mammoth.evaluation.localisation import pooled
+
+        loc = pooled(nav)
+        if loc is not None:
+            out["localisation"] = loc
     return out
 
 

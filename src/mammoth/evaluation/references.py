@@ -49,6 +49,8 @@ class DriverStep:
     costs: np.ndarray | None = None
     safe_stop: bool = False
     masked: bool = False                   # some modality of the driver was unavailable this step
+    localisation: tuple[int, int, float] | None = None  # topological navigation: (closest node, subgoal node,
+    #                                                     predicted temporal distance to the closest)
 
 
 class Driver(Protocol):
@@ -132,12 +134,16 @@ class PolicyDriver(_RunState):
 
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> DriverStep:
         _feed(self.navigator, obs, now)
+        localisation = None
         if self.planner is not None:
-            r = self.navigator.step_topological(now, self.planner)[0]
+            r, plan = self.navigator.step_topological(now, self.planner)
+            if plan is not None:
+                j = plan.window.index(plan.closest)
+                localisation = (int(plan.closest), int(plan.subgoal), float(plan.distances[j]))
         else:
             r = self.navigator.step(now)
         return DriverStep(np.asarray(r.chosen), np.asarray(r.trajectories), int(r.chosen_index), r.costs,
-                          bool(r.safe_stop), not all(r.mask.values()))
+                          bool(r.safe_stop), not all(r.mask.values()), localisation)
 
 
 class ExpertDriver(_RunState):
