@@ -51,15 +51,22 @@
 #           51 min, max_steps 800. On a slower host max_time stops training first and the schedule follows the
 #           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
 #           2-core AMD EPYC host the 250-step readout took 13.9 min, 2.5x its time on the host above).
-#   ranking the tables drive MAMMOTH's checkpoint twice: with the paper's cost ranking (row mammoth, what the claims
-#           use) and with the sample nearest the samples' mean (row mammoth@consensus; the eval setting
-#           rankings in mammoth.evaluation.tables.SCALES). Over the three readout-started runs the cost ranking
+#   ranking model.ranking=consensus (the sample nearest the samples' mean) for every row at this scale, chosen on
+#           the closed-loop validation worlds by a rule written down before they were driven: over three
+#           checkpoints x day and night (6 worlds x 2 min each) consensus drove at 0.97 [0.75, 1.23] collisions
+#           per min against the cost ranking's 2.17 [1.84, 2.54], ratio 0.45 [0.33, 0.60], fewer collisions in
+#           26 of 36 world pairs and more in 3, at the same speed (56.1 / 56.5 m/min) (REPRODUCE.md, "The ranking
+#           chosen on validation worlds"). The tables still drive MAMMOTH with the paper's cost ranking as row
+#           mammoth@cost (eval setting rankings in mammoth.evaluation.tables.SCALES). Rows without the cost head
+#           (heuristic=off, NoMaD) rank by consensus too, so every comparison is like for like and claim (d)
+#           measures what the cost head does to training. Earlier, on the test worlds (all seen before the
+#           choice, so they cannot make it): over the three readout-started runs the cost ranking
 #           drove at CR 1.95 by day / 1.57 by night, no better than straight (1.98 [1.25, 2.97]), and its runs
 #           differed beyond noise; consensus at 1.05 [0.74, 1.45] / 0.62 [0.39, 0.94], runs alike, against the
 #           untrained policy's 2.68 [1.82, 3.80] and the expert's 0.08 [0.00, 0.46] (REPRODUCE.md, "Which
 #           sample drives"). A fresh checkpoint (seed-1 readout) then drove at 0.85 [0.41, 1.56] day / 0.93 night
 #           with consensus, 1.46 / 1.03 with cost; its pre-registered test (day upper end below straight's lower
-#           1.25) failed ("A fresh draw driven both ways"). model.ranking stays cost here, as in the paper.
+#           1.25) failed ("A fresh draw driven both ways"), so the choice went to the validation worlds.
 #   fusion  mean pooling and the paper's loss, as in every row: model.fusion.pooling=readout took the context's
 #           turn from ridge r 0.22 to 0.01; loss.lambda_geometry=1.0 (LiDAR tokens regress their scan's sector
 #           geometry) took it to 0.04 and left the closed loop as it was (REPRODUCE.md, "Readout pooling").
@@ -83,6 +90,7 @@ data:
     thermal_width: 160
     thermal_height: 120
 model:
+  ranking: consensus        # paper (and scale=paper): cost; see "ranking" above
   action:
     standardise: true       # per-axis displacement statistics of the training data (the checkpoint carries them)
 lidar_warm_start:

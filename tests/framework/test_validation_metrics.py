@@ -48,6 +48,25 @@ def test_validation_logs_the_goal_masked_pass():
     assert off.val_metrics["explore_ade"].update_count == 0 and off.val_metrics["ade"].update_count == 1
 
 
+def test_distance_correlation_is_logged_beside_its_mse(monkeypatch):
+    """val/dist_r correlates the predicted temporal distance with the label over the goal-conditioned samples,
+    so a head that predicts the labels' mean (MSE = their variance) shows r near 0, not a small error."""
+    module = _module({"explore": False})
+    batch = synthetic_batch(6)
+    batch["goal_available"] = torch.tensor([True, True, False, True, True, True])
+    batch["distance"] = torch.tensor([0.0, 4.0, 9.0, 12.0, 17.0, 20.0])
+    seen = []
+    metric = module.val_metrics["dist_r"]
+    real_update = metric.update
+    monkeypatch.setattr(metric, "update", lambda p, t: (seen.append((p.clone(), t.clone())), real_update(p, t))[1])
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    (pred, label), = seen
+    assert label.tolist() == [0.0, 4.0, 12.0, 17.0, 20.0]  # the sample without a goal is left out
+    expected = torch.corrcoef(torch.stack([pred, label]))[0, 1]
+    assert float(metric.compute()) == pytest.approx(float(expected), abs=1e-5)
+
+
 def test_exploration_pass_masks_the_goal(monkeypatch):
     """The exploration pass runs the policy with every goal masked, the goal-conditioned pass with the goals
     the batch has."""

@@ -98,16 +98,15 @@ SCALES = {
     # CPU-min per autonomous minute (sim + rendering + policy, one torch thread), so one condition is about
     # 6 CPU-min (about 3 min wall on 2 idle cores; 12 min wall at load 8); the expert / straight references
     # (no rendering) take about 1 min per condition.
-    # rankings: MAMMOTH's checkpoint is driven a second time with the candidate nearest the samples' mean
-    # (row "mammoth@consensus" beside the paper's cost ranking). On the recipe's runs the samples' mean
-    # followed the held-out turns better than the cheapest sample (head stage: r 0.39-0.47 against
-    # 0.26-0.33); over three runs the consensus sample drove at 0.54 (day) and 0.40 (night) of the cost
-    # ranking's CR: 1.05 [0.74, 1.45] by day, 0.62 [0.39, 0.94] by night, against straight 1.98 [1.25, 2.97],
-    # untrained 2.68 [1.82, 3.80] and expert 0.08 [0.00, 0.46] (report/cpu/REPRODUCE.md, "Which sample drives").
-    # A fresh checkpoint: consensus 0.85 [0.41, 1.56] / 0.93, cost 1.46 / 1.03 (same file, "A fresh draw").
+    # rankings: the recipe ranks by consensus (conf/scale/cpu.yaml, chosen on the validation worlds: 0.45
+    # [0.33, 0.60] of the cost ranking's CR over three checkpoints), so MAMMOTH's checkpoint is driven a second
+    # time with the paper's cost ranking (row "mammoth@cost"). Test worlds, seen before the choice: over three
+    # runs consensus drove at 1.05 [0.74, 1.45] by day and 0.62 [0.39, 0.94] by night, cost at 1.95 / 1.57,
+    # against straight 1.98 [1.25, 2.97], untrained 2.68 [1.82, 3.80] and expert 0.08 [0.00, 0.46]
+    # (report/cpu/REPRODUCE.md, "Which sample drives", "A fresh draw", "The ranking chosen on validation worlds").
     "cpu": {"train": ["scale=cpu", "logger=csv"],
             "eval": {"worlds": 6, "minutes": 2.0, "nav_max_seconds": 120.0, "workers": 2,
-                     "rankings": {"mammoth": ["consensus"]}}},
+                     "rankings": {"mammoth": ["cost"]}}},
 }
 
 #: the tables whose rows are experiments, where ``eval.rankings`` adds a row per extra ranking

@@ -359,6 +359,9 @@ class MammothModule(L.LightningModule):
                     self.val_metrics["cost_mae"].update(err[n > 0] / n[n > 0])
         if goal_keep.any():
             self.val_metrics["dist_mse"].update((pred.distance[goal_keep] - batch["distance"][goal_keep]) ** 2)
+            if int(goal_keep.sum()) > 1:  # a correlation needs two samples
+                self.val_metrics["dist_r"].update(pred.distance[goal_keep].float(),
+                                                  batch["distance"][goal_keep].float())
         if explore:
             no_goal = torch.zeros_like(goal_keep)
             passes = [(keep, ""), *((keep & rows.to(keep.device), f"_{subset_name(subset)}")
