@@ -95,8 +95,13 @@ def test_runs_of_one_checkpoint_are_never_reused_as_another_checkpoints(tmp_path
     for other in ({**first, "checkpoint": str(tmp_path / "b" / "last.ckpt")}, {**first, "ranking": "consensus"}):
         with pytest.raises(ValueError, match="cell holds runs of"):
             evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=other, **kw)
+    # reuse=false drives the runs anew and the folder then names the new checkpoint
+    second = {**first, "checkpoint": str(tmp_path / "b" / "last.ckpt")}
+    evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=second, reuse=False, **kw)
+    assert json.loads((tmp_path / "cell" / "driver.json").read_text())["checkpoint"] == second["checkpoint"]
+    with pytest.raises(ValueError, match="cell holds runs of"):
+        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=first, **kw)
     # a folder from before driver.json existed is judged by its summary's checkpoint
     (tmp_path / "cell" / "driver.json").unlink()
     with pytest.raises(ValueError, match="holds runs of checkpoint"):
-        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell",
-                           meta={**first, "checkpoint": str(tmp_path / "b" / "last.ckpt")}, **kw)
+        evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=first, **kw)

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from mammoth.data.batch import MODALITIES
+from mammoth.evaluation import localisation
 from mammoth.training.callbacks import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -135,7 +136,6 @@ def drive(
     ``progress``: a bar of simulated seconds (``None``: only on a terminal); ``on_progress(seconds)`` is
     called instead with each advance (how :func:`evaluate_condition` feeds its own bar, also from worker
     processes)."""
-    from mammoth.evaluation import localisation
     from mammoth.evaluation.references import as_driver
     from mammoth.navigation.video import Mp4Writer, progress_bar
     from mammoth.navigation.viz import draw_trajectories
@@ -312,9 +312,7 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         wins = sum(bool(r["success"]) for r in nav)
         out.update({"SR": wins / len(nav), "SR_ci": list(wilson_interval(wins, len(nav))), "nav_runs": len(nav),
                     "nav_successes": wins})
-        from mammoth.evaluation.localisation import pooled
-
-        loc = pooled(nav)
+        loc = localisation.pooled(nav)
         if loc is not None:
             out["localisation"] = loc
     return out
@@ -385,8 +383,7 @@ def evaluate_condition(
 
     out = Path(out_dir)
     split = str(drive_kw.get("split", "test"))
-    if reuse:
-        _refuse_other_drivers_runs(out, meta)
+    _record_driver(out, meta, reuse)
     by_world: dict[int, dict[str, Any]] = {}
     todo = []
     t0 = time.perf_counter()
@@ -451,13 +448,17 @@ def _driver_identity(meta: Mapping[str, Any] | None) -> dict[str, Any]:
     return {"checkpoint": str(Path(ckpt).resolve()) if ckpt else None, "ranking": meta.get("ranking")}
 
 
-def _refuse_other_drivers_runs(out: Path, meta: Mapping[str, Any] | None) -> None:
+def _record_driver(out: Path, meta: Mapping[str, Any] | None, reuse: bool) -> None:
     """Reusing finished runs is only right for the same checkpoint and ranking: two checkpoints of one
     experiment share a row name (``runs/<scale>/mammoth``), and their runs must not pass for each other's.
-    Writes ``driver.json`` on first use; a folder from before it was written is judged by its summary."""
+    With ``reuse`` another driver's folder is refused; ``driver.json`` names the folder's driver (written on
+    first use, and again when ``reuse=False`` drives the runs anew); a folder from before it was written is
+    judged by its summary."""
     mine = _driver_identity(meta)
     marker = out / DRIVER_NAME
-    if marker.is_file():
+    if not reuse:
+        theirs = None
+    elif marker.is_file():
         theirs = json.loads(marker.read_text())
     elif (out / "summary.json").is_file():
         theirs = _driver_identity(json.loads((out / "summary.json").read_text()))
@@ -469,7 +470,7 @@ def _refuse_other_drivers_runs(out: Path, meta: Mapping[str, Any] | None) -> Non
                 raise ValueError(f"{out} holds runs of {key} {theirs[key]!r}, not {mine[key]!r}: give this "
                                  "evaluation its own row (mammoth-eval experiment_name=...) or reuse=false "
                                  "to drive it again")
-    if not marker.is_file() and mine["checkpoint"]:
+    if mine["checkpoint"] and (not reuse or not marker.is_file()):
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(marker, json.dumps(mine, indent=1))
 
