@@ -55,8 +55,9 @@
 #           the closed-loop validation worlds by a rule written down before they were driven: over three
 #           checkpoints x day and night (6 worlds x 2 min each) consensus drove at 0.97 [0.75, 1.23] collisions
 #           per min against the cost ranking's 2.17 [1.84, 2.54], ratio 0.45 [0.33, 0.60], fewer collisions in
-#           26 of 36 world pairs and more in 3, at the same speed (56.1 / 56.5 m/min) (REPRODUCE.md, "The ranking
-#           chosen on validation worlds"). The tables still drive MAMMOTH with the paper's cost ranking as row
+#           26 of 36 world pairs and more in 3, at the same speed (56.1 / 56.5 m/min); straight on the same
+#           worlds 2.24 [1.46, 3.28], expert 0.00 [0.00, 0.31] (the untrained policy was not driven there)
+#           (REPRODUCE.md, "The ranking chosen on validation worlds"). The tables still drive MAMMOTH with the paper's cost ranking as row
 #           mammoth@cost (eval setting rankings in mammoth.evaluation.tables.SCALES). Rows without the cost head
 #           (heuristic=off, NoMaD) rank by consensus too, so every comparison is like for like and claim (d)
 #           measures what the cost head does to training. Earlier, on the test worlds (all seen before the

@@ -98,8 +98,9 @@ SCALES = {
     # CPU-min per autonomous minute (sim + rendering + policy, one torch thread), so one condition is about
     # 6 CPU-min (about 3 min wall on 2 idle cores; 12 min wall at load 8); the expert / straight references
     # (no rendering) take about 1 min per condition.
-    # rankings: the recipe ranks by consensus (conf/scale/cpu.yaml, chosen on the validation worlds: 0.45
-    # [0.33, 0.60] of the cost ranking's CR over three checkpoints), so MAMMOTH's checkpoint is driven a second
+    # rankings: the recipe ranks by consensus (conf/scale/cpu.yaml, chosen on the validation worlds: over three
+    # checkpoints 0.97 [0.75, 1.23] collisions/min against cost's 2.17 [1.84, 2.54], straight 2.24 [1.46, 3.28],
+    # expert 0.00 [0.00, 0.31]), so MAMMOTH's checkpoint is driven a second
     # time with the paper's cost ranking (row "mammoth@cost"). Test worlds, seen before the choice: over three
     # runs consensus drove at 1.05 [0.74, 1.45] by day and 0.62 [0.39, 0.94] by night, cost at 1.95 / 1.57,
     # against straight 1.98 [1.25, 2.97], untrained 2.68 [1.82, 3.80] and expert 0.08 [0.00, 0.46]

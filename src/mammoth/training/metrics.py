@@ -44,12 +44,12 @@ def subset_name(modalities: list[str] | tuple[str, ...]) -> str:
 
 
 def make_metrics(prefix: str, subsets: list[list[str]] | tuple = ()) -> MetricCollection:
-    """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, distance MSE and correlation
-    with the label, and cost MAE (goal-conditioned), and the exploration pass's (goal masked) ADE, turn agreement and correlation of the
-    last waypoint's lateral offset with the label's, for the chosen trajectory, for the mean of the samples
-    (less sampling noise: whether the context carries the turn at all) and for the sample nearest that mean
-    (what ``model.ranking=consensus`` would drive). Each modality subset in
-    ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``)."""
+    """ADE/FDE of the chosen trajectory, best-of-N ADE, cosine similarity, the distance's MSE and correlation
+    with its label, and cost MAE (goal-conditioned), and the exploration pass's (goal masked) ADE, turn
+    agreement and correlation of the last waypoint's lateral offset with the label's, for the chosen
+    trajectory, for the mean of the samples (less sampling noise: whether the context carries the turn at all)
+    and for the sample nearest that mean (what ``model.ranking=consensus`` would drive). Each modality subset
+    in ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``)."""
     names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade"]
     metrics: dict = {n: MeanMetric() for n in names}
     # dist_mse alone cannot tell a head that ranks goals from one that predicts the labels' mean (its MSE is
