@@ -5,10 +5,16 @@ import json
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from framework.helpers import compose_config, small_model_overrides
 from mammoth.evaluation.closed_loop import Condition, evaluate_condition
-from mammoth.evaluation.references import StraightDriver, reference_driver, untrained_policy
+from mammoth.evaluation.references import (
+    StraightDriver,
+    architecture_digest,
+    reference_driver,
+    untrained_policy,
+)
 from mammoth.navigation.config import load_navigation_config
 from mammoth.sim.config import load_config
 
@@ -105,3 +111,34 @@ def test_runs_of_one_checkpoint_are_never_reused_as_another_checkpoints(tmp_path
     (tmp_path / "cell" / "driver.json").unlink()
     with pytest.raises(ValueError, match="holds runs of checkpoint"):
         evaluate_condition(StraightDriver(), nav, Condition(), tmp_path / "cell", meta=first, **kw)
+
+
+def test_architecture_digest_names_the_architecture_not_its_weight_files():
+    cfg = compose_config(small_model_overrides()).model
+    other = compose_config([*small_model_overrides(), "model.embed_dim=48"]).model
+    with_file = OmegaConf.merge(cfg, {"encoders": {"lidar": {"pretrained_path": "/somewhere/readout.pt"}}})
+    assert architecture_digest(cfg) == architecture_digest(with_file)
+    assert architecture_digest(cfg) != architecture_digest(other)
+
+
+def test_untrained_references_of_two_architectures_never_share_runs(tmp_path):
+    """``references/untrained`` is one folder per scale; the untrained policy has no checkpoint, so before, a
+    second config's untrained reference reused the first config's runs as its own."""
+    from mammoth.evaluation import tables
+
+    nav = dict(load_navigation_config())
+    ev = {"minutes": 0.03, "nav_max_seconds": 0.0, "strip_frames": 0, "sim_overrides": SMALL_SIM, "worlds": 1,
+          "progress": False, "video": False}
+    saved = tables.run_dir(tmp_path, "smoke", "mammoth") / "config.yaml"
+    saved.parent.mkdir(parents=True)
+    for embed in (32, 48):
+        OmegaConf.save(compose_config([*small_model_overrides(), f"model.embed_dim={embed}"]), saved)
+        if embed == 32:
+            tables.run_references(tmp_path, "smoke", [Condition()], ev, nav, names=("untrained",))
+            cell = tmp_path / "results" / "smoke" / "references" / "untrained" / Condition().key
+            first = json.loads((cell / "driver.json").read_text())
+            assert first["architecture"] and first["init_seed"] == 0 and first["checkpoint"] is None
+            tables.run_references(tmp_path, "smoke", [Condition()], ev, nav, names=("untrained",))  # same: reused
+        else:
+            with pytest.raises(ValueError, match="holds runs of architecture"):
+                tables.run_references(tmp_path, "smoke", [Condition()], ev, nav, names=("untrained",))

@@ -442,15 +442,22 @@ def evaluate_condition(
 DRIVER_NAME = "driver.json"
 
 
+#: what makes two drivers the same: the checkpoint and ranking of a trained policy; the architecture digest
+#: and initialisation seed of an untrained one (which has no checkpoint)
+DRIVER_KEYS = ("checkpoint", "ranking", "architecture", "init_seed")
+
+
 def _driver_identity(meta: Mapping[str, Any] | None) -> dict[str, Any]:
     meta = meta or {}
     ckpt = meta.get("checkpoint")
-    return {"checkpoint": str(Path(ckpt).resolve()) if ckpt else None, "ranking": meta.get("ranking")}
+    return {"checkpoint": str(Path(ckpt).resolve()) if ckpt else None,
+            **{key: meta.get(key) for key in DRIVER_KEYS[1:]}}
 
 
 def _record_driver(out: Path, meta: Mapping[str, Any] | None, reuse: bool) -> None:
-    """Reusing finished runs is only right for the same checkpoint and ranking: two checkpoints of one
-    experiment share a row name (``runs/<scale>/mammoth``), and their runs must not pass for each other's.
+    """Reusing finished runs is only right for the same driver (:data:`DRIVER_KEYS`): two checkpoints of one
+    experiment share a row name (``runs/<scale>/mammoth``), and two configs' untrained references share
+    ``references/untrained``; their runs must not pass for each other's.
     With ``reuse`` another driver's folder is refused; ``driver.json`` names the folder's driver (written on
     first use, and again when ``reuse=False`` drives the runs anew); a folder from before it was written is
     judged by its summary."""
@@ -465,12 +472,12 @@ def _record_driver(out: Path, meta: Mapping[str, Any] | None, reuse: bool) -> No
     else:
         theirs = None
     if theirs is not None:
-        for key in ("checkpoint", "ranking"):
-            if theirs.get(key) and mine[key] and theirs[key] != mine[key]:
+        for key in DRIVER_KEYS:
+            if theirs.get(key) is not None and mine[key] is not None and theirs[key] != mine[key]:
                 raise ValueError(f"{out} holds runs of {key} {theirs[key]!r}, not {mine[key]!r}: give this "
                                  "evaluation its own row (mammoth-eval experiment_name=...) or reuse=false "
                                  "to drive it again")
-    if mine["checkpoint"] and (not reuse or not marker.is_file()):
+    if (mine["checkpoint"] or mine["architecture"]) and (not reuse or not marker.is_file()):
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(marker, json.dumps(mine, indent=1))
 

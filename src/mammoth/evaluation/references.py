@@ -207,6 +207,18 @@ class StraightDriver:
         return DriverStep(self.waypoints.copy(), self.waypoints[None].copy())
 
 
+def architecture_digest(model_cfg: Any) -> str:
+    """A short digest of a model config without its weight files: what identifies an untrained policy's
+    architecture (two configs' untrained references must not reuse each other's runs)."""
+    import hashlib
+    import json
+
+    from mammoth.models.builder import without_pretrained_weights
+
+    plain = without_pretrained_weights(model_cfg)
+    return hashlib.sha1(json.dumps(plain, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
 def untrained_policy(model_cfg: Any, seed: int = 0) -> Any:
     """The experiment's policy architecture with a seeded random initialisation (no checkpoint and no encoder
     weights file, even where the experiment's config names one), in eval mode: the "knows nothing" reference."""

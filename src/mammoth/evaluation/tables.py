@@ -228,7 +228,7 @@ def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict
     """Drive the reference drivers (expert, untrained, straight-ahead) under ``conditions`` on the same worlds,
     seeds and lengths as the rows; results under ``results/<scale>/references/<name>/<condition>/``.
     ``bar`` (a table's progress bar) advances by one per condition."""
-    from mammoth.evaluation.references import REFERENCES, reference_driver
+    from mammoth.evaluation.references import REFERENCES, architecture_digest, reference_driver
     from mammoth.sim.config import load_config
 
     sim_cfg = load_config(None, ev.get("sim_overrides") or {})
@@ -242,9 +242,11 @@ def run_references(root: Path, scale: str, conditions: list[Condition], ev: dict
                 _advance(bar)
                 continue
             out = root / "results" / scale / REFERENCE_DIR / name / cond.key
+            meta = {"experiment": name, "table": REFERENCE_DIR, "scale": scale, "reference": True}
+            if name == "untrained":  # no checkpoint: its architecture and seed say which policy drove
+                meta |= {"architecture": architecture_digest(model_cfg), "init_seed": int(ev.get("seed", 0))}
             summary = evaluate_condition(driver, nav_cfg, cond, out, worlds=_worlds(ev), **_eval_kwargs(ev),
-                                         meta={"experiment": name, "table": REFERENCE_DIR, "scale": scale,
-                                               "reference": True})
+                                         meta=meta)
             log.info("reference %s | %s: CR %.2f [%.2f, %.2f] UB %.2f, %.1f m/min", name, cond.key, summary["CR"],
                      *summary["CR_ci"], summary["UB"], summary["distance_per_minute"])
             _advance(bar)
