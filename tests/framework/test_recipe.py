@@ -73,6 +73,13 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     probe = json.loads((out / "context_probe.json").read_text())
     assert set(probe["ridge"]) == {"1", "10", "100"} and {"chosen", "mean", "plan"} <= set(probe["heads"])
     assert probe["samples"]["train"] > 0 and probe["samples"]["val"] > 0 and "held-out turn r" in r.stdout
+    # the distance probe reads it back too: the head beside readouts of the context, the goal token and pixels
+    r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.distance_probe", str(out), "--train-batches", "2",
+                        "--mlp-epochs", "2"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    dist = json.loads((out / "distance_probe.json").read_text())
+    assert {"head", "context", "goal_token", "pixels"} <= set(dist) and dist["samples"]["val"] > 0
+    assert "held-out distance r" in r.stdout and "pixel reference" in r.stdout
     # the retention check puts the trained LiDAR encoder beside the readout it started from, on the run's scans
     r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.lidar_retention", str(out), "--train-rows", "8"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)

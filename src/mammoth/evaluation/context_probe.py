@@ -156,21 +156,16 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
     return {k: torch.cat(v) for k, v in rows.items() if v}
 
 
-def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,
-              lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
-              turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None,
-              geometry: GeometrySettings | None = GeometrySettings(), mlp: MLPSettings = MLPSettings()) -> dict[str, Any]:
-    """Probe one training run (its config, :func:`~mammoth.training.run_dir.run_config_path`, and checkpoint,
-    default ``checkpoints/last.ckpt``);
-    ``modalities`` keeps only those sensors in every context (default: all available); ``geometry`` None
-    skips the scan-geometry reference."""
+def load_run(run: Path, checkpoint: str | Path | None = None, weights: str = "ema", untrained: bool = False
+             ) -> tuple[Any, Any, Any, Path]:
+    """A finished run's module (from ``checkpoint``, default ``checkpoints/last.ckpt``; with ``untrained`` its
+    architecture at the run's seed), the policy to probe (``weights``: the EMA copy or the live one), its
+    datamodule set up for fitting and the checkpoint path, for the probes to read back."""
     from mammoth.training.module import MammothModule
 
-    run = Path(run_dir)
-    config = run_config_path(run)
     if weights not in ("ema", "live"):
         raise ValueError(f"weights={weights!r}: expected 'ema' or 'live'")
-    cfg = OmegaConf.load(config)
+    cfg = OmegaConf.load(run_config_path(run))
     ckpt = Path(checkpoint) if checkpoint else run / "checkpoints" / "last.ckpt"
     if untrained:
         torch.manual_seed(int(cfg.get("seed", 0)))
@@ -184,6 +179,19 @@ def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_b
     datamodule = instantiate(cfg.data)
     datamodule.prepare_data()
     datamodule.setup("fit")
+    return module, policy, datamodule, ckpt
+
+
+def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,
+              lambdas: Sequence[float] = (1.0, 10.0, 100.0), weights: str = "ema", untrained: bool = False,
+              turn_threshold_m: float = 0.3, modalities: Sequence[str] | None = None,
+              geometry: GeometrySettings | None = GeometrySettings(), mlp: MLPSettings = MLPSettings()) -> dict[str, Any]:
+    """Probe one training run (its config, :func:`~mammoth.training.run_dir.run_config_path`, and checkpoint,
+    default ``checkpoints/last.ckpt``);
+    ``modalities`` keeps only those sensors in every context (default: all available); ``geometry`` None
+    skips the scan-geometry reference."""
+    run = Path(run_dir)
+    module, policy, datamodule, ckpt = load_run(run, checkpoint, weights, untrained)
     train = collect(module, policy, datamodule.train_dataloader(), train_batches, desc="probe train",
                     modalities=modalities, geometry=geometry)
     val = collect(module, policy, datamodule.val_dataloader(), None, desc="probe val", modalities=modalities,
