@@ -80,6 +80,13 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     dist = json.loads((out / "distance_probe.json").read_text())
     assert {"head", "context", "goal_token", "pixels"} <= set(dist) and dist["samples"]["val"] > 0
     assert "held-out distance r" in r.stdout and "pixel reference" in r.stdout
+    # and the loss balance: each term's gradient on each part of the policy, as the run's loss weighs it
+    r = subprocess.run([sys.executable, "-m", "mammoth.training.loss_balance", str(out), "--batches", "1"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    balance = json.loads((out / "loss_balance.json").read_text())
+    assert {"dist", "diff", "plan"} <= set(balance["weighted"]) and balance["weights"]["plan"] == 1.0
+    assert balance["weighted"]["plan"]["fusion"] > 0 and "weighted gradient norm" in r.stdout
     # the retention check puts the trained LiDAR encoder beside the readout it started from, on the run's scans
     r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.lidar_retention", str(out), "--train-rows", "8"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)

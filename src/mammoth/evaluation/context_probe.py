@@ -29,14 +29,12 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import torch
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from mammoth.evaluation.scan_geometry import GeometrySettings, batch_geometry, current_scan_columns
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.metrics import side_agreement
-from mammoth.training.run_dir import run_config_path
+from mammoth.training.run_dir import load_run
 
 log = logging.getLogger(__name__)
 
@@ -154,32 +152,6 @@ def collect(module: Any, policy: Any, loader: Any, max_batches: int | None, seed
     if not rows["ctx"]:
         raise ValueError(f"{desc}: no sample with a valid action in {total} batches")
     return {k: torch.cat(v) for k, v in rows.items() if v}
-
-
-def load_run(run: Path, checkpoint: str | Path | None = None, weights: str = "ema", untrained: bool = False
-             ) -> tuple[Any, Any, Any, Path]:
-    """A finished run's module (from ``checkpoint``, default ``checkpoints/last.ckpt``; with ``untrained`` its
-    architecture at the run's seed), the policy to probe (``weights``: the EMA copy or the live one), its
-    datamodule set up for fitting and the checkpoint path, for the probes to read back."""
-    from mammoth.training.module import MammothModule
-
-    if weights not in ("ema", "live"):
-        raise ValueError(f"weights={weights!r}: expected 'ema' or 'live'")
-    cfg = OmegaConf.load(run_config_path(run))
-    ckpt = Path(checkpoint) if checkpoint else run / "checkpoints" / "last.ckpt"
-    if untrained:
-        torch.manual_seed(int(cfg.get("seed", 0)))
-        module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
-    else:
-        if not ckpt.is_file():
-            raise FileNotFoundError(f"checkpoint {ckpt} does not exist")
-        module = MammothModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-    module.eval()
-    policy = (module.eval_policy if weights == "ema" else module.policy).eval()
-    datamodule = instantiate(cfg.data)
-    datamodule.prepare_data()
-    datamodule.setup("fit")
-    return module, policy, datamodule, ckpt
 
 
 def probe_run(run_dir: str | Path, checkpoint: str | Path | None = None, train_batches: int = 100,

@@ -29,8 +29,9 @@ from typing import Any, Mapping, Sequence
 import torch
 from tqdm import tqdm
 
-from mammoth.evaluation.context_probe import MLPSettings, load_run, pearson, readouts
+from mammoth.evaluation.context_probe import MLPSettings, pearson, readouts
 from mammoth.training.callbacks import atomic_write_text
+from mammoth.training.run_dir import load_run
 
 log = logging.getLogger(__name__)
 

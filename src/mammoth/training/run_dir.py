@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
 def run_config_path(run_dir: str | Path) -> Path:
@@ -15,3 +16,34 @@ def run_config_path(run_dir: str | Path) -> Path:
         if path.is_file():
             return path
     raise FileNotFoundError(f"{run} is not a train.py run directory: neither config.yaml nor .hydra/config.yaml is there")
+
+
+def load_run(run_dir: str | Path, checkpoint: str | Path | None = None, weights: str = "ema", untrained: bool = False
+             ) -> tuple[Any, Any, Any, Path]:
+    """A finished run's module (from ``checkpoint``, default ``checkpoints/last.ckpt``; with ``untrained`` its
+    architecture at the run's seed), the policy to probe (``weights``: the EMA copy or the live one), its
+    datamodule set up for fitting and the checkpoint path, for the probes to read back."""
+    import torch
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from mammoth.training.module import MammothModule
+
+    if weights not in ("ema", "live"):
+        raise ValueError(f"weights={weights!r}: expected 'ema' or 'live'")
+    run = Path(run_dir)
+    cfg = OmegaConf.load(run_config_path(run))
+    ckpt = Path(checkpoint) if checkpoint else run / "checkpoints" / "last.ckpt"
+    if untrained:
+        torch.manual_seed(int(cfg.get("seed", 0)))
+        module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
+    else:
+        if not ckpt.is_file():
+            raise FileNotFoundError(f"checkpoint {ckpt} does not exist")
+        module = MammothModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+    module.eval()
+    policy = (module.eval_policy if weights == "ema" else module.policy).eval()
+    datamodule = instantiate(cfg.data)
+    datamodule.prepare_data()
+    datamodule.setup("fit")
+    return module, policy, datamodule, ckpt
