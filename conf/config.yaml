@@ -108,6 +108,15 @@ lidar_warm_start:            # fit the PointPillars encoder on single scans befo
   dataset: null              # null: every dataset the run trains on (e.g. the expert's + a DAgger round's); a path: that one
   cache_dir: null            # null: <first dataset>/../readouts, keyed by the datasets, the encoder and these settings
 
+goal_warm_start:             # fit the goal encoder on the temporal distance alone before training (mammoth.training.goal_warm_start)
+  enabled: false             # the paper trains every encoder end to end from the start
+  steps: 1000                # a fresh goal encoder reached held-out r 0.56-0.58 after 900-1,000 such steps (2 seeds)
+  lr: 1.0e-3
+  weight_decay: 1.0e-2
+  eval_every: 250
+  eval_batches: 30           # held-out batches scored (the run's validation loader)
+  cache_dir: null            # null: <first dataset>/../readouts, keyed by the datasets, data settings, encoder and these
+
 hydra:
   run:
     dir: ${paths.root_dir}/outputs/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}

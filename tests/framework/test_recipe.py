@@ -43,7 +43,8 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     out = tmp_path / "run"
     args = ["scale=cpu", *TINY_DATA, "trainer.max_steps=3", "trainer.val_check_interval=3",
             "trainer.limit_val_batches=2", "logger=csv", f"hydra.run.dir={out}", "callbacks.head_stage.enabled=true", "callbacks.head_stage.steps=5",
-            "lidar_warm_start.steps=3", "lidar_warm_start.batch_size=4"]
+            "lidar_warm_start.steps=3", "lidar_warm_start.batch_size=4", "goal_warm_start.enabled=true",
+            "goal_warm_start.steps=2", "goal_warm_start.eval_every=2", "goal_warm_start.eval_batches=1"]
     r = subprocess.run([sys.executable, str(REPO / "train.py"), *args], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -103,6 +104,11 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     # the LiDAR encoder started from a readout fitted on this data, which the run's config names
     readout = OmegaConf.load(out / "config.yaml").model.encoders.lidar.pretrained_path
     assert readout and Path(readout).is_file() and Path(readout).parent.parent == data[0].parent
+    # and its goal encoder from one fitted on the distance, which the config names and the checkpoint does not
+    goal = OmegaConf.load(out / "config.yaml").model.goal.pretrained_path
+    assert goal and Path(goal).is_file() and Path(goal).name.startswith("goal-")
+    assert json.loads(Path(goal + ".json").read_text())["final"]["step"] == 2
+    assert ckpt["hyper_parameters"]["model"]["goal"]["pretrained_path"] is None
     split = list((tmp_path / ".cache" / "mammoth").glob("sim-*/dataset/splits/*_shard.json"))
     assert split, "validation did not hold out whole worlds"
 

@@ -125,7 +125,7 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
 
 
 def without_pretrained_weights(model_cfg: Mapping[str, Any] | DictConfig) -> dict:
-    """``model_cfg`` as a plain dict with every encoder's ``pretrained_path`` cleared.
+    """``model_cfg`` as a plain dict with every encoder's ``pretrained_path`` cleared (the goal encoder's too).
 
     A weights file is read once, when a policy is first built for training; afterwards the weights live in the
     policy's state dict. So a checkpoint's config must not name the file (a checkpoint copied to a robot, or a
@@ -134,6 +134,9 @@ def without_pretrained_weights(model_cfg: Mapping[str, Any] | DictConfig) -> dic
     cfg = _as_dict(model_cfg)
     cfg["encoders"] = {m: ({**enc, "pretrained_path": None} if isinstance(enc, Mapping) and enc.get("pretrained_path")
                            else enc) for m, enc in (cfg.get("encoders") or {}).items()}
+    goal = cfg.get("goal")
+    if isinstance(goal, Mapping) and goal.get("pretrained_path"):  # the goal warm start's file, likewise
+        cfg["goal"] = {**goal, "pretrained_path": None}
     return cfg
 
 

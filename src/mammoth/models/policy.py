@@ -44,6 +44,14 @@ class Prediction:
     expert_counts: torch.Tensor | None  # [layers, routers, experts]
 
 
+def distance_mlp(embed_dim: int) -> nn.Sequential:
+    """The temporal-distance head: an MLP ``[.., D] -> [.., 1]`` narrowing by 4 and 4 again (NoMaD's)."""
+    return nn.Sequential(
+        nn.Linear(embed_dim, embed_dim // 4), nn.ReLU(), nn.Linear(embed_dim // 4, embed_dim // 16), nn.ReLU(),
+        nn.Linear(embed_dim // 16, 1),
+    )
+
+
 def distinct_frames(frame_key: torch.Tensor | None, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Which of the kept context slots ``idx`` (flat ``b * K + k``) to encode, and how to copy their tokens
     back: ``(src, copy)`` with ``tokens[idx] = encoded[src][copy]``, ``src`` the first slot of each distinct
@@ -98,10 +106,7 @@ class MammothPolicy(nn.Module):
         self.type_embed = nn.Parameter(torch.randn(n_types, embed_dim) * 0.02) if token_embed else None
         self.time_embed = nn.Parameter(torch.randn(context, embed_dim) * 0.02) if token_embed else None
         self.readout = nn.Parameter(torch.randn(embed_dim) * 0.02) if readout else None
-        self.distance_head = nn.Sequential(
-            nn.Linear(embed_dim, embed_dim // 4), nn.ReLU(), nn.Linear(embed_dim // 4, embed_dim // 16), nn.ReLU(),
-            nn.Linear(embed_dim // 16, 1),
-        )
+        self.distance_head = distance_mlp(embed_dim)
         self.register_buffer("router_ids", router_ids[: self.num_tokens], persistent=False)
 
     def _ref(self) -> torch.Tensor:

@@ -20,6 +20,7 @@ from mammoth.models.builder import ConfigError
 from mammoth.resources import config_dir
 from mammoth.training.callbacks import atomic_write_text
 from mammoth.training.config_checks import validate_config
+from mammoth.training.goal_warm_start import resolve_goal_warm_start
 from mammoth.training.module import MammothModule
 from mammoth.training.wandb_run import WandbRunId, saved_run_id, wandb_logger_kwargs
 from mammoth.training.warm_start import resolve_lidar_warm_start
@@ -164,6 +165,7 @@ def run(cfg: DictConfig) -> dict:
     datamodule = instantiate(cfg.data)
     resolve_action_normalisation(cfg, datamodule)
     resolve_lidar_warm_start(cfg, datamodule)  # before the policy is built: its LiDAR encoder loads the readout
+    resolve_goal_warm_start(cfg, datamodule)  # and its goal encoder the encoder fitted on the distance
     atomic_write_text(output_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
     module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema, cfg.get("validation"))
     if cfg.get("init_from"):

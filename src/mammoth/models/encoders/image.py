@@ -13,6 +13,10 @@ _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+#: format tag of a goal encoder fitted by ``mammoth.training.goal_warm_start`` (the whole encoder's state)
+GOAL_WARM_START_FORMAT = "mammoth-goal-warm-start-1"
+
+
 class PretrainedWeightsError(FileNotFoundError):
     """The local pretrained-weights file is missing or does not fit EfficientNet-B0."""
 
@@ -42,13 +46,23 @@ def _load_local_weights(net: nn.Module, path: str | Path) -> None:
         raise PretrainedWeightsError(f"{path} does not fit EfficientNet-B0: missing {missing[:3]}, unexpected {unexpected[:3]}")
 
 
+def _fitted_encoder_state(path: str | Path) -> dict | None:
+    """The blob of a goal encoder fitted by the goal warm start, or None for any other weights file."""
+    path = Path(path).expanduser()
+    if not path.is_file():
+        return None  # _load_local_weights names the missing file
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    return blob if isinstance(blob, dict) and blob.get("format") == GOAL_WARM_START_FORMAT else None
+
+
 class EfficientNetEncoder(nn.Module):
     """EfficientNet-B0 features -> global average pool -> linear projection to one ``embed_dim`` token.
 
     Args:
         in_channels: 3 for RGB, 1 for thermal/depth, 6 for the goal encoder (current frame stacked with goal).
         embed_dim: token size (256 in the paper).
-        pretrained_path: optional local torchvision EfficientNet-B0 state dict (the "Pretrained" ablation).
+        pretrained_path: optional local torchvision EfficientNet-B0 state dict (the "Pretrained" ablation), or
+            a whole encoder fitted by ``mammoth.training.goal_warm_start`` (its own format, loaded as is).
         image_size: the side images are resized to when they arrive at another size (96 in the paper).
     """
 
@@ -66,7 +80,8 @@ class EfficientNetEncoder(nn.Module):
             net.features[0][0] = nn.Conv2d(
                 in_channels, stem.out_channels, stem.kernel_size, stem.stride, stem.padding, bias=False
             )
-        if pretrained_path:
+        fitted = _fitted_encoder_state(pretrained_path) if pretrained_path else None
+        if pretrained_path and fitted is None:
             _load_local_weights(net, pretrained_path)
         self.features = net.features
         self.pool = nn.AdaptiveAvgPool2d(1)
@@ -78,6 +93,16 @@ class EfficientNetEncoder(nn.Module):
         std = torch.tensor(_IMAGENET_STD * reps)[:in_channels] if in_channels != 1 else torch.tensor([0.25])
         self.register_buffer("mean", mean.view(1, -1, 1, 1), persistent=False)
         self.register_buffer("std", std.view(1, -1, 1, 1), persistent=False)
+        if fitted is not None:
+            self._load_fitted(pretrained_path, fitted)
+
+    def _load_fitted(self, path: str | Path, blob: dict) -> None:
+        """Load a whole fitted encoder (stem, features, projection); one of another shape is refused by name."""
+        theirs = (int(blob.get("in_channels", -1)), int(blob.get("embed_dim", -1)))
+        if theirs != (self.in_channels, self.proj.out_features):
+            raise PretrainedWeightsError(f"{path}: a fitted encoder of {theirs[0]} channels and {theirs[1]}-d tokens, "
+                                         f"not {self.in_channels} and {self.proj.out_features}")
+        self.load_state_dict(blob["state_dict"])
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """Encode ``[N, C, H, W]`` uint8 (or float in [0, 1]) images into ``[N, embed_dim]`` tokens."""
