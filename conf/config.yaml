@@ -111,7 +111,7 @@ lidar_warm_start:            # fit the PointPillars encoder on single scans befo
 goal_warm_start:             # fit the goal encoder on the temporal distance alone before training (mammoth.training.goal_warm_start)
   enabled: false             # the paper trains every encoder end to end from the start
   steps: 1000                # a fresh goal encoder reached held-out r 0.56-0.58 after 900-1,000 such steps (2 seeds)
-  lr: 1.0e-3
+  lr: 1.0e-3                 # peak: cosine decay to 0 over the steps
   weight_decay: 1.0e-2
   eval_every: 250
   eval_batches: 30           # held-out batches scored (the run's validation loader)

@@ -41,7 +41,7 @@ from mammoth.models.policy import distance_mlp
 log = logging.getLogger(__name__)
 
 #: bump when the fit changes in a way that should refit cached goal encoders
-GOAL_WARM_START_VERSION = 1
+GOAL_WARM_START_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -127,6 +127,10 @@ def fit_goal_encoder(encoder_cfg: Mapping[str, Any], embed_dim: int, train_loade
             raise ConfigError("goal_warm_start: no held-out sample has a goal image")
         opt = torch.optim.AdamW([*encoder.parameters(), *head.parameters()], lr=settings.lr,
                                 weight_decay=settings.weight_decay)
+        # cosine decay to 0: the last steps settle the weights and BatchNorm's running statistics, which the
+        # held-out score (eval mode) and the policy's inference use
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, settings.steps)
+                                                                                   / settings.steps)))
         batches = _batches(train_loader)
         curve, losses = [], []
         bar = tqdm(range(1, settings.steps + 1), desc="goal warm start", disable=not progress, leave=False)
@@ -135,6 +139,9 @@ def fit_goal_encoder(encoder_cfg: Mapping[str, Any], embed_dim: int, train_loade
             while inputs is None:
                 inputs = goal_inputs(next(batches))
             x, y = inputs
+            if step == 1:  # start at the labels' mean: a first error of ~10 frames would jolt the fresh encoder
+                with torch.no_grad():
+                    head[-1].bias.fill_(float(y.mean()))
             loss = torch.nn.functional.mse_loss(head(encoder(x)).squeeze(-1), y)
             value = loss.item()
             if not math.isfinite(value):
@@ -142,6 +149,7 @@ def fit_goal_encoder(encoder_cfg: Mapping[str, Any], embed_dim: int, train_loade
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            sched.step()
             losses.append(value)
             bar.set_postfix(loss=f"{value:.1f}", refresh=False)
             if step % settings.eval_every == 0 or step == settings.steps:
