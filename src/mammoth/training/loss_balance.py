@@ -87,9 +87,11 @@ def balance_table(result: Mapping[str, Any]) -> str:
     """The weighted norms as a text table, a row per term and a column per part."""
     weighted = result["weighted"]
     parts = list(next(iter(weighted.values())))
-    lines = ["term (weight)".ljust(22) + "".join(p.rjust(16) for p in parts)]
+    width = {p: max(12, len(p) + 2) for p in parts}
+    lines = ["term (weight)".ljust(22) + "".join(p.rjust(width[p]) for p in parts)]
     for term, norms in weighted.items():
-        lines.append(f"{term} ({result['weights'][term]:.3g})".ljust(22) + "".join(f"{norms[p]:16.3g}" for p in parts))
+        lines.append(f"{term} ({result['weights'][term]:.3g})".ljust(22)
+                     + "".join(f"{norms[p]:.3g}".rjust(width[p]) for p in parts))
     return "\n".join(lines)
 
 
