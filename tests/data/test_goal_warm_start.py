@@ -124,3 +124,11 @@ def test_a_fitted_encoder_of_another_shape_is_refused_by_name(tmp_path):
     assert EfficientNetEncoder(6, 32, str(out), image_size=32).proj.out_features == 32
     with pytest.raises(PretrainedWeightsError, match="goal.pt: a fitted encoder of 6 channels and 32-d tokens"):
         EfficientNetEncoder(6, 48, str(out), image_size=32)
+
+
+@pytest.mark.parametrize("bad", [{"steps": 0}, {"eval_batches": 0}, {"lr": 0.0}])
+def test_bad_settings_are_refused_by_name(bad):
+    from mammoth.models.builder import ConfigError
+
+    with pytest.raises(ConfigError, match=f"goal_warm_start.{next(iter(bad))}="):
+        gws.GoalWarmStart(**bad)

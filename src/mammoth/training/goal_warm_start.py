@@ -37,6 +37,7 @@ from mammoth.evaluation.context_probe import pearson
 from mammoth.models.builder import ConfigError
 from mammoth.models.encoders.image import GOAL_WARM_START_FORMAT
 from mammoth.models.policy import distance_mlp
+from mammoth.training.warm_start import check_fit_settings
 
 log = logging.getLogger(__name__)
 
@@ -57,11 +58,7 @@ class GoalWarmStart:
     cache_dir: str | None = None   # null: beside the first dataset, in readouts/
 
     def __post_init__(self) -> None:
-        for name in ("steps", "eval_every", "eval_batches"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"goal_warm_start.{name}={getattr(self, name)} must be >= 1")
-        if float(self.lr) <= 0:
-            raise ConfigError(f"goal_warm_start.lr={self.lr} must be > 0")
+        check_fit_settings(self, "goal_warm_start", ("steps", "eval_every", "eval_batches"))
 
 
 def goal_key(datasets: list[Path], data_cfg: Mapping[str, Any], encoder: Mapping[str, Any],

@@ -56,11 +56,17 @@ class LidarWarmStart:
     cache_dir: str | None = None   # where fitted readouts are kept (null: beside the first dataset, in readouts/)
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "eval_every"):
-            if int(getattr(self, name)) < 1:
-                raise ConfigError(f"lidar_warm_start.{name}={getattr(self, name)} must be >= 1")
-        if float(self.lr) <= 0:
-            raise ConfigError(f"lidar_warm_start.lr={self.lr} must be > 0")
+        check_fit_settings(self, "lidar_warm_start", ("steps", "batch_size", "eval_every"))
+
+
+def check_fit_settings(settings: Any, node: str, counts: Sequence[str]) -> None:
+    """A warm start's settings: each of ``counts`` at least 1 and a positive ``lr``, else a ConfigError naming
+    ``node.<key>``."""
+    for name in counts:
+        if int(getattr(settings, name)) < 1:
+            raise ConfigError(f"{node}.{name}={getattr(settings, name)} must be >= 1")
+    if float(settings.lr) <= 0:
+        raise ConfigError(f"{node}.lr={settings.lr} must be > 0")
 
 
 def readout_key(datasets: Sequence[Path], encoder: dict[str, Any], settings: LidarWarmStart,
