@@ -15,6 +15,10 @@ it), caches the result by datasets, data settings, encoder and fit, and sets ``m
 features and projection). The run's ``config.yaml`` names the file; checkpoints do not (the state dict
 carries the weights). The paper trains every encoder end to end from the start: ``goal_warm_start.enabled=false``
 (the root config's default) is that.
+
+Measured (same REPRODUCE section): the policy's own training erases the fit. 150 steps of the cpu recipe's loss
+took the goal token's held-out r from 0.67 to 0.08 and the fused context's from 0.50 to 0.09, with
+``loss.alpha`` 0.01 or 0.1; so it stays off until the goal encoder keeps what it learnt.
 """
 
 from __future__ import annotations

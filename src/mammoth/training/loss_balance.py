@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from mammoth.training.callbacks import atomic_write_text
+from mammoth.training.module import loss_term_weights
 from mammoth.training.run_dir import load_run
 
 log = logging.getLogger(__name__)
@@ -31,9 +32,7 @@ log = logging.getLogger(__name__)
 
 def term_weights(loss_cfg: Mapping[str, Any], terms: Iterable[str]) -> dict[str, float]:
     """The weight each of ``terms`` (keys of ``MammothModule.losses``) carries in the total loss."""
-    alpha, beta = float(loss_cfg["alpha"]), float(loss_cfg["beta"])
-    weights = {"dist": alpha, "diff": (1 - alpha) * beta, "moe": 1 - beta,
-               "plan": float(loss_cfg.get("lambda_plan", 0.0)), "geometry": float(loss_cfg.get("lambda_geometry", 0.0))}
+    weights = loss_term_weights(loss_cfg)
     return {t: weights[t] for t in terms if t in weights}
 
 

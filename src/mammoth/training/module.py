@@ -69,6 +69,15 @@ def scale_gradient(x: torch.Tensor, factor: float) -> torch.Tensor:
     return detached if factor == 0.0 else detached + factor * (x - detached)
 
 
+def loss_term_weights(loss: Mapping[str, Any]) -> dict[str, float]:
+    """The weight of each term of :meth:`MammothModule.losses` in the total (module docstring): ``alpha`` on the
+    distance, ``(1 - alpha) * beta`` on the denoising loss, ``1 - beta`` on the MoE balance, ``lambda_plan`` and
+    ``lambda_geometry`` on the training-only plan and geometry regressions."""
+    alpha, beta = float(loss["alpha"]), float(loss["beta"])
+    return {"dist": alpha, "diff": (1 - alpha) * beta, "moe": 1 - beta,
+            "plan": float(loss.get("lambda_plan") or 0.0), "geometry": float(loss.get("lambda_geometry") or 0.0)}
+
+
 def goal_distance_loss(pred: torch.Tensor, target: torch.Tensor, goal_keep: torch.Tensor) -> torch.Tensor:
     """Squared temporal-distance error averaged over the goal-conditioned samples only (see module docstring)."""
     w = goal_keep.to(pred.dtype)
@@ -246,13 +255,13 @@ class MammothModule(L.LightningModule):
         l_dist = goal_distance_loss(p.distance_head(fused.context).squeeze(-1), batch["distance"], goal_keep)
         cfg = self.hparams.loss
         l_moe = float(cfg["lambda_aux"]) * fused.aux_loss
-        alpha, beta = float(cfg["alpha"]), float(cfg["beta"])
-        total = alpha * l_dist + (1 - alpha) * beta * l_diff + (1 - beta) * l_moe
+        w = loss_term_weights(cfg)
+        total = w["dist"] * l_dist + w["diff"] * l_diff + w["moe"] * l_moe
         terms = {"dist": l_dist, "diff": l_diff, "moe": l_moe}
         if self.plan_head is not None:
             plan = self.plan_head(fused.context).view_as(x0)
             terms["plan"] = masked_mse(plan, x0, weights)
-            total = total + float(cfg["lambda_plan"]) * terms["plan"]
+            total = total + w["plan"] * terms["plan"]
         if self.geometry_head is not None:
             lidar = p.modalities.index("lidar")
             kept = keep[:, lidar]
@@ -263,7 +272,7 @@ class MammothModule(L.LightningModule):
                 terms["geometry"] = nn.functional.mse_loss(pred, target[kept])
             else:  # LiDAR dropped for the whole batch: a zero that keeps the head in the graph
                 terms["geometry"] = sum(q.sum() for q in self.geometry_head.parameters()) * 0.0
-            total = total + float(cfg["lambda_geometry"]) * terms["geometry"]
+            total = total + w["geometry"] * terms["geometry"]
         return {"loss": total, **terms, "masked_fraction": (~keep).float().mean(), "label_clip_fraction": clipped}
 
     def trainable_parameters(self) -> list[nn.Parameter]:
