@@ -42,6 +42,8 @@ model:
   dedup_frames: true         # encode a frame that several samples' context windows share once (batch frame_key;
                              # data.frame_groups makes batches of such samples). Same tokens and gradients with
                              # eval-mode encoders; in training BatchNorm then counts each distinct frame once
+  frozen: []                 # policy parts kept fixed in training, BatchNorm statistics included (e.g. [goal_encoder]
+                             # after goal_warm_start); [] = the paper's end-to-end training
   action:                    # waypoint normalisation per platform, as NoMaD (mammoth.models.actions)
     from_data: true          # divide each dataset's steps by its own platform's max speed x waypoint period
                              # (stored in its manifest); step_m then becomes the first training dataset's

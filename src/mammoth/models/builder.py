@@ -121,7 +121,8 @@ def build_policy(model_cfg: Mapping[str, Any] | DictConfig) -> MammothPolicy:
         lo, hi = codec.z_bounds
         head.set_sample_range([max(v, -clip) for v in lo[:2]] + lo[2:], [min(v, clip) for v in hi[:2]] + hi[2:])
     return MammothPolicy(mods, encoders, goal, fusion, head, codec, dim, k, int(cfg["horizon"]), cfg["ranking"], router_ids,
-                         readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)))
+                         readout=not nomad, token_embed=not nomad, dedup_frames=bool(cfg.get("dedup_frames", True)),
+                         frozen=list(cfg.get("frozen") or ()))
 
 
 def without_pretrained_weights(model_cfg: Mapping[str, Any] | DictConfig) -> dict:

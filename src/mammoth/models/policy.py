@@ -17,7 +17,7 @@ with encoders in eval mode; in training, BatchNorm's batch statistics then count
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import torch
 from torch import nn
@@ -89,6 +89,7 @@ class MammothPolicy(nn.Module):
         readout: bool = True,
         token_embed: bool = True,
         dedup_frames: bool = True,
+        frozen: Sequence[str] = (),
     ) -> None:
         super().__init__()
         unknown = [m for m in modalities if m not in POLICY_MODALITIES]
@@ -108,6 +109,27 @@ class MammothPolicy(nn.Module):
         self.readout = nn.Parameter(torch.randn(embed_dim) * 0.02) if readout else None
         self.distance_head = distance_mlp(embed_dim)
         self.register_buffer("router_ids", router_ids[: self.num_tokens], persistent=False)
+        self.frozen = self._freeze(frozen)
+
+    def _freeze(self, names: Sequence[str]) -> list[str]:
+        """Fix the named parts (``goal_encoder``, ``encoders.lidar``, ...): no gradient, and BatchNorm
+        statistics kept as they are (:meth:`train` leaves them in eval mode)."""
+        for name in names:
+            try:
+                part = self.get_submodule(name)
+            except AttributeError:
+                part = None
+            if part is None:
+                parts = ["goal_encoder", "fusion", "head", "distance_head", *(f"encoders.{m}" for m in self.modalities)]
+                raise ValueError(f"model.frozen names {name!r}, which this policy does not have; parts: {parts}")
+            part.requires_grad_(False)
+        return list(names)
+
+    def train(self, mode: bool = True) -> "MammothPolicy":
+        super().train(mode)
+        for name in self.frozen:
+            self.get_submodule(name).eval()
+        return self
 
     def _ref(self) -> torch.Tensor:
         """A parameter giving the dtype and device new token tensors take."""
