@@ -22,7 +22,8 @@ def _changed(before: dict[str, torch.Tensor], part: torch.nn.Module) -> list[str
 def test_a_frozen_goal_encoder_keeps_weights_and_batchnorm_statistics_through_optimizer_steps(frozen):
     cfg = compose_config([*small_model_overrides(), "masking=none", f"model.frozen=[{','.join(frozen)}]"])
     torch.manual_seed(0)
-    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema).train()
+    # no .train() call: Lightning's fit loop keeps the modes a module was built with (it never calls train())
+    module = MammothModule(cfg.model, cfg.loss, cfg.optim, cfg.ema)
     goal, rgb = _state(module.policy.goal_encoder), _state(module.policy.encoders["rgb"])
     opt = torch.optim.AdamW(module.trainable_parameters(), lr=1e-2)
     batch = synthetic_batch(4)

@@ -113,7 +113,8 @@ class MammothPolicy(nn.Module):
 
     def _freeze(self, names: Sequence[str]) -> list[str]:
         """Fix the named parts (``goal_encoder``, ``encoders.lidar``, ...): no gradient, and BatchNorm
-        statistics kept as they are (:meth:`train` leaves them in eval mode)."""
+        statistics kept as they are: eval mode from the start, since Lightning's loops keep each module's own
+        mode and never call ``train()`` on the whole model, and :meth:`train` leaves them in it."""
         for name in names:
             try:
                 part = self.get_submodule(name)
@@ -122,7 +123,7 @@ class MammothPolicy(nn.Module):
             if part is None:
                 parts = ["goal_encoder", "fusion", "head", "distance_head", *(f"encoders.{m}" for m in self.modalities)]
                 raise ValueError(f"model.frozen names {name!r}, which this policy does not have; parts: {parts}")
-            part.requires_grad_(False)
+            part.requires_grad_(False).eval()
         return list(names)
 
     def train(self, mode: bool = True) -> "MammothPolicy":
