@@ -50,5 +50,6 @@ def test_an_unknown_frozen_part_is_refused_by_name():
     with pytest.raises(ValueError, match="goal_encodr.*goal_encoder"):
         build_policy(cfg.model)
     cfg = compose_config([*small_model_overrides(), "encoder/goal=none", "model.frozen=[goal_encoder]"])
-    with pytest.raises(ValueError, match="does not have"):
+    with pytest.raises(ValueError, match="does not have") as err:
         build_policy(cfg.model)
+    assert "encoders.rgb" in str(err.value) and "goal_encoder'" not in str(err.value).split("parts:")[1]

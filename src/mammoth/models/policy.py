@@ -121,7 +121,7 @@ class MammothPolicy(nn.Module):
             except AttributeError:
                 part = None
             if part is None:
-                parts = ["goal_encoder", "fusion", "head", "distance_head", *(f"encoders.{m}" for m in self.modalities)]
+                parts = [n for n, _ in self.named_children() if n != "encoders"] + [f"encoders.{m}" for m in self.modalities]
                 raise ValueError(f"model.frozen names {name!r}, which this policy does not have; parts: {parts}")
             part.requires_grad_(False).eval()
         return list(names)
