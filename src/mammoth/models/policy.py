@@ -116,13 +116,11 @@ class MammothPolicy(nn.Module):
         statistics kept as they are: eval mode from the start, since Lightning's loops keep each module's own
         mode and never call ``train()`` on the whole model, and :meth:`train` leaves them in it."""
         for name in names:
-            try:
+            try:  # get_submodule raises AttributeError for a missing name and for an absent (None) part alike
                 part = self.get_submodule(name)
             except AttributeError:
-                part = None
-            if part is None:
                 parts = [n for n, _ in self.named_children() if n != "encoders"] + [f"encoders.{m}" for m in self.modalities]
-                raise ValueError(f"model.frozen names {name!r}, which this policy does not have; parts: {parts}")
+                raise ValueError(f"model.frozen names {name!r}, which this policy does not have; parts: {parts}") from None
             part.requires_grad_(False).eval()
         return list(names)
 
