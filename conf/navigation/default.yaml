@@ -35,6 +35,14 @@ topomap:
   radius: 4                    # nodes either side of the last position searched when localising (NoMaD: 4)
   close_threshold: 3.0         # predicted distance (samples) below which a node counts as reached (NoMaD: 3)
   spacing_s: 1.0               # one node per this many seconds when building a map from a recorded run
+  localiser: argmin            # argmin: NoMaD's node of smallest predicted distance, afresh every step |
+                               # filter: a Bayes filter over the nodes (topomap.NodeFilter, report/cpu/localiser/)
+  filter:                      # localiser=filter; per control step (0.5 s; the expert covers ~0.21 nodes of 2 m)
+    stay: 0.70                 # motion prior: stay on the node / one node forward / one node back (sum 1)
+    forward: 0.25
+    back: 0.05
+    uniform: 0.01              # share of the belief spread over all nodes each step (a relocated robot is found)
+    temperature: 3.0           # likelihood exp(-distance / temperature); 3 = close_threshold, the "reached" scale
 
 # Inference levers (see benchmarks/bench_policy.py for their measured effect).
 inference:

@@ -129,8 +129,7 @@ class PolicyDriver(_RunState):
         if task == "nav":
             if not self.navigator.backend.has_goal_encoder:
                 raise ValueError("visual-goal navigation needs a policy with a goal encoder")
-            tm = self.nav_cfg["topomap"]
-            self.planner = TopoPlanner(TopoMap.from_route(env.route), int(tm["radius"]), float(tm["close_threshold"]))
+            self.planner = TopoPlanner.from_config(TopoMap.from_route(env.route), self.nav_cfg["topomap"])
 
     def act(self, obs: Mapping[str, np.ndarray], now: float, info: Mapping[str, Any]) -> DriverStep:
         _feed(self.navigator, obs, now)
@@ -138,8 +137,8 @@ class PolicyDriver(_RunState):
         if self.planner is not None:
             r, plan = self.navigator.step_topological(now, self.planner)
             if plan is not None:
-                j = plan.window.index(plan.closest)
-                localisation = (int(plan.closest), int(plan.subgoal), float(plan.distances[j]))
+                d = plan.distances[plan.window.index(plan.closest)] if plan.closest in plan.window else np.nan
+                localisation = (int(plan.closest), int(plan.subgoal), float(d))
         else:
             r = self.navigator.step(now)
         return DriverStep(np.asarray(r.chosen), np.asarray(r.trajectories), int(r.chosen_index), r.costs,

@@ -154,7 +154,7 @@ def build_logic(checkpoint: str, cfg: Any, topomap: str | None = None) -> NodeLo
         from mammoth.navigation.topomap import TopoMap, TopoPlanner
 
         tc = as_plain(cfg)["topomap"]
-        planner = TopoPlanner(TopoMap.load(topomap), int(tc["radius"]), float(tc["close_threshold"]))
+        planner = TopoPlanner.from_config(TopoMap.load(topomap), tc)
     return NodeLogic(Navigator(policy, cfg), cfg, planner)
 
 

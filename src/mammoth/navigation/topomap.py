@@ -5,9 +5,13 @@ A :class:`TopoMap` holds node images (and poses where known) in driving order; t
 
 1. offers the window ``[last - radius, last + radius]`` of candidate nodes (:meth:`TopoPlanner.candidates`);
 2. takes the predicted temporal distance to each (one batched forward: ``Navigator.goal_distances``);
-3. localises at the closest node and picks the subgoal: that node, or the next one once the closest is
-   within ``close_threshold`` (:meth:`TopoPlanner.update`);
-4. reports the goal reached when the closest node is the last one and within the threshold.
+3. localises and picks the subgoal: the localised node, or the next one once it is within
+   ``close_threshold`` (:meth:`TopoPlanner.update`);
+4. reports the goal reached when the localised node is the last one and within the threshold.
+
+Localisation is NoMaD's by default (``localiser: argmin``: the node of smallest predicted distance, afresh every
+step). ``localiser: filter`` keeps a belief over the nodes instead (:class:`NodeFilter`, a discrete Bayes
+filter): one noisy prediction can no longer throw the robot ten nodes back and forth between steps.
 
 Maps can be built from a bag (:meth:`TopoMap.from_bag`: one RGB frame every ``spacing_s``, pose from the
 odometry when the bag has it), from a simulator route (:meth:`TopoMap.from_route`) and saved as ``.npz``.
@@ -15,7 +19,7 @@ odometry when the bag has it), from a simulator route (:meth:`TopoMap.from_route
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,6 +103,56 @@ class TopoMap:
         return cls(np.stack(images), poses, np.asarray(stamps))
 
 
+class NodeFilter:
+    """A discrete Bayes filter over the map's nodes, fed with predicted temporal distances.
+
+    Each step the belief moves by the motion prior (``stay`` / one node ``forward`` / one node ``back``, then a
+    ``uniform`` share spread over all nodes, so a relocated robot is found again), then is weighted by the
+    likelihood ``exp(-d / temperature)`` of each node of the window; nodes outside the window get the window's
+    worst likelihood (it carries no evidence about them). The localised node is the belief's mode.
+    """
+
+    def __init__(self, n_nodes: int, start: int = 0, stay: float = 0.70, forward: float = 0.25, back: float = 0.05,
+                 uniform: float = 0.01, temperature: float = 3.0) -> None:
+        probs = {"stay": stay, "forward": forward, "back": back}
+        if any(v < 0 for v in probs.values()) or not np.isclose(sum(probs.values()), 1.0):
+            raise ValueError(f"topomap.filter stay/forward/back must be >= 0 and sum to 1, got {probs}")
+        if not 0.0 <= uniform < 1.0:
+            raise ValueError(f"topomap.filter.uniform must be in [0, 1), got {uniform}")
+        if temperature <= 0:
+            raise ValueError(f"topomap.filter.temperature must be > 0, got {temperature}")
+        if not 0 <= start < n_nodes:
+            raise ValueError(f"start node {start} outside a map of {n_nodes} nodes")
+        self.stay, self.forward, self.back = float(stay), float(forward), float(back)
+        self.uniform, self.temperature = float(uniform), float(temperature)
+        self.belief = np.zeros(n_nodes)
+        self.belief[start] = 1.0
+
+    def predict(self) -> None:
+        """Apply the motion prior (mass pushed past either end of the map stays on the end node)."""
+        b = self.belief
+        moved = self.stay * b
+        moved[1:] += self.forward * b[:-1]
+        moved[-1] += self.forward * b[-1]
+        moved[:-1] += self.back * b[1:]
+        moved[0] += self.back * b[0]
+        self.belief = (1.0 - self.uniform) * moved + self.uniform / len(b)
+
+    def update(self, window: Sequence[int], distances: np.ndarray) -> int:
+        """Weigh the predicted belief by the window's ``distances`` (inf = no evidence) and return the mode."""
+        self.predict()
+        d = np.asarray(distances, dtype=np.float64)
+        finite = np.isfinite(d)
+        if finite.any():
+            worst = d[finite].max()
+            log_lik = np.full(len(self.belief), -worst / self.temperature)
+            idx = np.asarray(window)[finite]
+            log_lik[idx] = -d[finite] / self.temperature
+            post = self.belief * np.exp(log_lik - log_lik.max())
+            self.belief = post / post.sum()
+        return int(np.argmax(self.belief))
+
+
 @dataclass
 class PlanStep:
     """One localisation + subgoal decision."""
@@ -118,10 +172,11 @@ class TopoPlanner:
         radius: nodes either side of the last localisation that are compared.
         close_threshold: predicted distance under which a node counts as reached.
         start: node where the robot starts (0: the start of the recorded run).
+        node_filter: localise with this :class:`NodeFilter` instead of NoMaD's per-step argmin.
     """
 
     def __init__(self, topomap: TopoMap, radius: int = 4, close_threshold: float = 3.0, start: int = 0,
-                 id_offset: int = 1_000_000) -> None:
+                 id_offset: int = 1_000_000, node_filter: NodeFilter | None = None) -> None:
         if radius < 0:
             raise ValueError(f"topomap.radius must be >= 0, got {radius}")
         self.topomap = topomap
@@ -129,6 +184,18 @@ class TopoPlanner:
         self.closest = int(start)
         self.reached = False
         self.id_offset = id_offset  # goal ids for the Navigator's goal-token cache, disjoint from its own ids
+        self.node_filter = node_filter
+
+    @classmethod
+    def from_config(cls, topomap: TopoMap, cfg: Mapping[str, Any], start: int = 0) -> TopoPlanner:
+        """From the navigation config's ``topomap`` section (radius, close_threshold, localiser, filter)."""
+        localiser = str(cfg.get("localiser", "argmin"))
+        if localiser not in ("argmin", "filter"):
+            raise ValueError(f"topomap.localiser={localiser!r}: expected argmin (NoMaD) or filter")
+        node_filter = None
+        if localiser == "filter":
+            node_filter = NodeFilter(len(topomap), start, **{k: float(v) for k, v in cfg["filter"].items()})
+        return cls(topomap, int(cfg["radius"]), float(cfg["close_threshold"]), start, node_filter=node_filter)
 
     def node_id(self, index: int) -> int:
         return self.id_offset + int(index)
@@ -146,12 +213,18 @@ class TopoPlanner:
         if d.shape != (len(window),):
             raise ValueError(f"expected {len(window)} distances for window {window}, got shape {d.shape}")
         d = np.where(np.isfinite(d), d, np.inf)  # a non-finite prediction never wins the localisation
-        j = int(np.argmin(d))
-        self.closest = window[j]
-        close = bool(d[j] < self.close_threshold)
-        sub = min(j + 1, len(window) - 1) if close else j
+        if self.node_filter is None:
+            self.closest = window[int(np.argmin(d))]
+        else:
+            self.closest = self.node_filter.update(window, d)
+        if self.closest in window:
+            j = window.index(self.closest)
+            close = bool(d[j] < self.close_threshold)
+            sub = window[min(j + 1, len(window) - 1)] if close else self.closest
+        else:  # the filter's mode left the window (no prediction for it): head for it, the window follows
+            close, sub = False, self.closest
         self.reached = self.reached or (close and self.closest == self.topomap.goal_index)
-        return PlanStep(self.closest, window[sub], self.reached, window, d)
+        return PlanStep(self.closest, sub, self.reached, window, d)
 
     def step(self, distance_fn) -> PlanStep:
         """``distance_fn(window) -> distances``; convenience for callers without a Navigator."""
