@@ -17,7 +17,8 @@ FAST = {"world.half_extent": 10.0, "sensors.rgb.width": 64, "sensors.rgb.height"
         "env.imu_window": 50, "env.route_max_seconds": 25.0}
 
 
-def test_follow_recorded_route_in_sim(policy, nav_cfg):
+@pytest.mark.parametrize("localiser", ["argmin", "filter"])
+def test_follow_recorded_route_in_sim(policy, nav_cfg, localiser):
     from mammoth.sim.env import OffRoadEnv
 
     env = OffRoadEnv(biome="clear_trail", world_seed=3, task="nav", overrides=FAST)
@@ -25,7 +26,8 @@ def test_follow_recorded_route_in_sim(policy, nav_cfg):
         obs, info = env.reset(seed=0)
         topo = TopoMap.from_route(env.route)
         assert len(topo) >= 3
-        planner = TopoPlanner(topo, radius=4, close_threshold=3.0)
+        planner = TopoPlanner.from_config(topo, {**dict(nav_cfg["topomap"]), "localiser": localiser})
+        assert (planner.node_filter is not None) == (localiser == "filter")
         spacing = float(np.median(np.linalg.norm(np.diff(topo.poses[:, :2], axis=0), axis=1)))
         nav = Navigator(policy, nav_cfg)
         plan = None
@@ -68,6 +70,7 @@ def test_localisation_figures_of_a_known_trace():
     assert (s["off_route_m_median"], s["off_route_m_max"]) == (0.75, 4.0)
     both = pooled([{"localisation": s}, {"localisation": summarise(trace[:1], 10)}, {"success": True}])
     assert both["runs"] == 2 and both["steps"] == 5 and both["on_map_share"] == pytest.approx(3 / 5)
+    assert both["true_progress_mean"] == pytest.approx((0.4 + 0.2) / 2)  # a mean over runs, not steps
     assert pooled([{"success": False}]) is None
     node, metres = nearest_node(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 1.0, 0.0]]), [3.4, 0.9])
     assert node == 2 and metres == pytest.approx(np.hypot(0.6, 0.1))
