@@ -31,6 +31,14 @@
 #           draw with 900 steps on a step clock (2.59 [1.75, 3.70] / 2.15 [1.39, 3.18]): the draw, not the step count,
 #           separates the runs (REPRODUCE.md, "Steps or data?"). Rows without a PointPillars encoder
 #           (NoMaD) skip it; *_ft rows take their weights from init_from.
+#   goal    goal_warm_start: before training, the goal encoder is fitted alone on the temporal distance (1,000
+#           steps, 9.2 min on the 2-core AMD EPYC host, cached), then kept fixed (model.frozen=[goal_encoder],
+#           weights and BatchNorm statistics) with loss.alpha=0.01 (NoMaD: 1e-4). Trained end to end, the goal
+#           encoder lost the distance within 150 steps (the final head's held-out r: 0.05); frozen, 0.54, and on
+#           the validation worlds CR 1.03 [0.53, 1.80] exploring by day against the plain recipe's 1.62 [0.98,
+#           2.54] (p 0.28), SR 6/12 against 5/12 and straight's 6/12 (pre-registered: report/cpu/alpha_run/
+#           PREREG.md, amendment 6; REPRODUCE.md, "A frozen goal encoder keeps the distance"). That run trained
+#           900 steps on a step clock; this recipe's shorter clock (max_time 47 min) is not yet measured with it.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
@@ -47,8 +55,8 @@
 #           ~3.5 min), which last.ckpt then holds. On the readout-started run it took the chosen sample's
 #           held-out r from 0.14 to 0.33 and the day CR from 2.67 to 0.86; on a random-start run it gained
 #           nothing (REPRODUCE.md, "Head stage").
-#   budget  warm start + training + head stage <= 60 min on the host max_steps was sized on: trainer.max_time
-#           51 min, max_steps 800. On a slower host max_time stops training first and the schedule follows the
+#   budget  warm starts + training + head stage <= 60 min on the host max_steps was sized on: trainer.max_time
+#           47 min (51 before the goal warm start, ~4 min there: its 9.2 min here / the 2.5x below), max_steps 800. On a slower host max_time stops training first and the schedule follows the
 #           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
 #           2-core AMD EPYC host the 250-step readout took 13.9 min, 2.5x its time on the host above).
 #   ranking model.ranking=consensus (the sample nearest the samples' mean) for every row at this scale, chosen on
@@ -92,12 +100,16 @@ data:
     thermal_height: 120
 model:
   ranking: consensus        # paper (and scale=paper): cost; see "ranking" above
+  frozen: [goal_encoder]    # the warm-started goal encoder stays as fitted; see "goal" above
   action:
     standardise: true       # per-axis displacement statistics of the training data (the checkpoint carries them)
+goal_warm_start:
+  enabled: true             # see "goal" above
 lidar_warm_start:
   enabled: true
   steps: 250                # the 500-step readout's held-out r peaked at step 250 (0.528; 0.501 at 500)
 loss:
+  alpha: 0.01               # NoMaD 1e-4: the distance loss's gradient then reaches the fusion (see "goal" above)
   lambda_plan: 1.0
   # The paper's loss gradient (1.0), as in report/cpu (a48d455). The 8a1b884 run trained with 0.0, the diffusion head on a
   # detached context, because the 06dbed1 run's context carried no turn (its plan head's lateral end: std
@@ -115,7 +127,7 @@ trainer:
   max_epochs: -1
   max_steps: 800            # 51 min at the 0.27 it/s of the last cpu runs (900 steps took 55.8 min); fp32 (bf16-mixed is slower on these CPUs: make bench). 0.32 it/s at batch 16 (5.1 samples/s) on one idle 2-core
                             # machine, 0.20-0.25 it/s (3.2-4.0 samples/s) on another (2026-12-15: stopped at 853); 0.23-0.28 it/s on a third (2026-12-17, report/cpu: stopped at 750 with val every 150 steps)
-  max_time: "00:00:51:00"   # + the warm start (~6 min) and the head stage (~3.5 min): 60 min in all
+  max_time: "00:00:47:00"   # + the warm starts (~6 + ~4 min) and the head stage (~3.5 min): 60 min in all
   val_check_interval: 150   # six held-out checks, each a goal pass and a goal-masked pass (val/explore_*), so the
   check_val_every_n_epoch: null   # curve shows whether a turn is learnt and then lost
   limit_val_batches: 1.0    # all of data.val_samples

@@ -5,8 +5,9 @@
 defaults:
   - cpu
 # It keeps the recipe's earlier driver and LiDAR start (ahead driver, odometry labels, random LiDAR start, no
-# head stage), which its 30-minute budget was measured with: the reactive_left data, the LiDAR warm start (~6 min)
-# and the head stage (~3.5 min) of scale=cpu are not yet timed inside it.
+# head stage, a goal encoder trained end to end with NoMaD's alpha), which its 30-minute budget was measured
+# with: the reactive_left data, the LiDAR warm start (~6 min), the goal warm start and freeze (~4-9 min) and the
+# head stage (~3.5 min) of scale=cpu are not yet timed inside it.
 data:
   prepare:
     minutes: 12.0
@@ -16,6 +17,11 @@ data:
 model:
   action:
     standardise: false
+  frozen: []
+loss:
+  alpha: 1.0e-4
+goal_warm_start:
+  enabled: false
 lidar_warm_start:
   enabled: false
 trainer:

@@ -33,8 +33,11 @@ def test_recipe_config_is_the_recipe(scale):
         assert cfg.data.prepare.expert_goals == "reactive_left" and cfg.data.prepare.labels == "plan"
         assert cfg.model.action.standardise and cfg.lidar_warm_start.enabled and cfg.callbacks.head_stage.enabled
         assert cfg.optim.schedule_clock == "steps_or_time"  # a slower host still finishes its schedule
+        # the goal encoder fitted to the distance first, then kept as fitted (report/cpu/alpha_run/PREREG.md)
+        assert cfg.goal_warm_start.enabled and list(cfg.model.frozen) == ["goal_encoder"] and cfg.loss.alpha == 0.01
     else:  # the demo keeps the settings its 30-minute budget was measured with
         assert cfg.data.prepare.expert_goals == "ahead" and not cfg.lidar_warm_start.enabled
+        assert not cfg.goal_warm_start.enabled and list(cfg.model.frozen) == [] and cfg.loss.alpha == 1e-4
 
 
 @pytest.mark.slow
