@@ -41,7 +41,7 @@ topomap:
     stay: 0.70                 # motion prior: stay on the node / one node forward / one node back (sum 1)
     forward: 0.25
     back: 0.05
-    uniform: 0.01              # share of the belief spread over all nodes each step (a relocated robot is found)
+    uniform: 0.01              # share of the belief spread over all nodes each step (lets evidence move the mode)
     temperature: 3.0           # likelihood exp(-distance / temperature); 3 = close_threshold, the "reached" scale
 
 # Inference levers (see benchmarks/bench_policy.py for their measured effect).

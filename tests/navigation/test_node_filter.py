@@ -54,7 +54,9 @@ def test_one_wrong_prediction_moves_argmin_not_the_filter():
 
 
 def test_filter_finds_a_relocated_robot():
-    """Consistent evidence for a node 6 ahead (an operator relocation) moves the filter there in a few steps."""
+    """Consistent evidence for a node 6 ahead (an operator relocation) moves the filter there in a few steps: the
+    motion prior drifts the mode forward until the node enters the window. (A robot more than ``radius`` nodes
+    behind the mode is not found: report/cpu/localiser/world011_filter.png.)"""
     filt = _planner("filter", start=5)
     for _ in range(5):
         filt.update(_distances(filt.candidates(), 5), filt.candidates())

@@ -11,7 +11,9 @@ A :class:`TopoMap` holds node images (and poses where known) in driving order; t
 
 Localisation is NoMaD's by default (``localiser: argmin``: the node of smallest predicted distance, afresh every
 step). ``localiser: filter`` keeps a belief over the nodes instead (:class:`NodeFilter`, a discrete Bayes
-filter): one noisy prediction can no longer throw the robot ten nodes back and forth between steps.
+filter): one noisy prediction can no longer throw the robot ten nodes back and forth between steps, but a
+robot more than ``radius`` nodes from the belief's mode is not found again (the window follows the mode), so on
+12 validation routes it reached fewer goals than argmin (report/cpu/localiser/) and is not the default.
 
 Maps can be built from a bag (:meth:`TopoMap.from_bag`: one RGB frame every ``spacing_s``, pose from the
 odometry when the bag has it), from a simulator route (:meth:`TopoMap.from_route`) and saved as ``.npz``.
@@ -107,9 +109,10 @@ class NodeFilter:
     """A discrete Bayes filter over the map's nodes, fed with predicted temporal distances.
 
     Each step the belief moves by the motion prior (``stay`` / one node ``forward`` / one node ``back``, then a
-    ``uniform`` share spread over all nodes, so a relocated robot is found again), then is weighted by the
-    likelihood ``exp(-d / temperature)`` of each node of the window; nodes outside the window get the window's
-    worst likelihood (it carries no evidence about them). The localised node is the belief's mode.
+    ``uniform`` share spread over all nodes, so that a node the evidence favours can win from near-zero belief),
+    then is weighted by the likelihood ``exp(-d / temperature)`` of each node of the window; nodes outside the
+    window get the window's worst likelihood (it carries no evidence about them), so only a robot inside the
+    window is found again. The localised node is the belief's mode.
     """
 
     def __init__(self, n_nodes: int, start: int = 0, stay: float = 0.70, forward: float = 0.25, back: float = 0.05,
