@@ -41,6 +41,9 @@ def test_aggregate_pools_minutes():
              "success": True}]
     a = aggregate(recs)
     assert a["CR"] == 0.5 and a["UB"] == 0.5 and a["SR"] == 1.0
+    assert "goal_approach_m_mean" not in a  # runs before the measure existed carry none
+    nav = [{**recs[1], "success": ok, "goal_approach_m": m} for ok, m in ((True, 0.8), (False, 5.2))]
+    assert aggregate(nav)["goal_approach_m_mean"] == pytest.approx(3.0)  # a mean over the nav runs
 
 
 #: a two-step training of the small model and one short world per condition: the tables' code path in minutes

@@ -70,7 +70,6 @@ def test_localisation_figures_of_a_known_trace():
     assert (s["off_route_m_median"], s["off_route_m_max"]) == (0.75, 4.0)
     both = pooled([{"localisation": s}, {"localisation": summarise(trace[:1], 10)}, {"success": True}])
     assert both["runs"] == 2 and both["steps"] == 5 and both["on_map_share"] == pytest.approx(3 / 5)
-    assert both["true_progress_mean"] == pytest.approx((0.4 + 0.2) / 2)  # a mean over runs, not steps
     assert pooled([{"success": False}]) is None
     node, metres = nearest_node(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 1.0, 0.0]]), [3.4, 0.9])
     assert node == 2 and metres == pytest.approx(np.hypot(0.6, 0.1))
@@ -92,4 +91,7 @@ def test_navigation_run_records_where_the_planner_localised_it(policy, nav_cfg, 
     assert trace[0, 3] == 0 and trace[0, 5] < 0.5  # the run starts on the route's first node
     assert np.isfinite(trace[:, 4]).all() and 0.0 <= rec["localisation"]["on_map_share"] <= 1.0
     assert json.loads((tmp_path / "run.json").read_text())["localisation"] == rec["localisation"]
+    # the closest approach to the goal, from the whole path (no closer than any sampled point of it)
+    path = np.asarray(rec["path"])
+    assert 0.0 <= rec["goal_approach_m"] <= np.linalg.norm(path - np.asarray(rec["goal"][:2]), axis=1).min() + 1e-9
     assert (tmp_path / "localisation.png").stat().st_size > 5000

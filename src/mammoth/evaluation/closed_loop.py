@@ -236,6 +236,10 @@ def drive(
         if condition.task == "nav":
             record["success"] = reached
             record["goal"] = [float(v) for v in env.goal]
+            # how close it came (m), from the whole path: a route-following measure for every driver, which a
+            # robot crossing the route's end by chance after a relocation scores no better on than it drove
+            xy = np.asarray([(x, y) for _, x, y in sim.tracker.path], dtype=np.float64).reshape(-1, 2)
+            record["goal_approach_m"] = float(np.linalg.norm(xy - np.asarray(env.goal[:2]), axis=1).min()) if len(xy) else None
             if trace:
                 goal_index = len(env.route.poses) - 1
                 record["localisation"] = localisation.summarise(trace, goal_index)
@@ -312,6 +316,9 @@ def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         wins = sum(bool(r["success"]) for r in nav)
         out.update({"SR": wins / len(nav), "SR_ci": list(wilson_interval(wins, len(nav))), "nav_runs": len(nav),
                     "nav_successes": wins})
+        approach = [r["goal_approach_m"] for r in nav if r.get("goal_approach_m") is not None]
+        if approach:
+            out["goal_approach_m_mean"] = float(np.mean(approach))
         loc = localisation.pooled(nav)
         if loc is not None:
             out["localisation"] = loc

@@ -44,16 +44,13 @@ def summarise(trace: Sequence[Sequence[float]], goal_index: int) -> dict[str, An
 
 
 def pooled(records: Sequence[Mapping[str, Any]]) -> dict[str, float] | None:
-    """Step-weighted figures over the runs that carry a ``localisation`` summary (None: no such run), and
-    ``true_progress_mean``: how far along its route the robot truly got, averaged over the runs (a measure a
-    localiser that lags at the start cannot score well on, unlike the on-map share)."""
+    """Step-weighted figures over the runs that carry a ``localisation`` summary (None: no such run)."""
     runs = [r["localisation"] for r in records if (r.get("localisation") or {}).get("steps")]
     if not runs:
         return None
     steps = sum(r["steps"] for r in runs)
     keys = ("error_nodes_mean", "on_map_share", "behind_share", "ahead_share")
-    return {"runs": len(runs), "steps": steps, **{k: sum(r[k] * r["steps"] for r in runs) / steps for k in keys},
-            "true_progress_mean": float(np.mean([r["true_progress"] for r in runs]))}
+    return {"runs": len(runs), "steps": steps, **{k: sum(r[k] * r["steps"] for r in runs) / steps for k in keys}}
 
 
 def plot(trace: Sequence[Sequence[float]], goal_index: int, out_png: str | Path, title: str = "") -> Path:
