@@ -36,9 +36,11 @@
 #           weights and BatchNorm statistics) with loss.alpha=0.01 (NoMaD: 1e-4). Trained end to end, the goal
 #           encoder lost the distance within 150 steps (the final head's held-out r: 0.05); frozen, 0.54, and on
 #           the validation worlds CR 1.03 [0.53, 1.80] exploring by day against the plain recipe's 1.62 [0.98,
-#           2.54] (p 0.28), SR 6/12 against 5/12 and straight's 6/12 (pre-registered: report/cpu/alpha_run/
-#           PREREG.md, amendment 6; REPRODUCE.md, "A frozen goal encoder keeps the distance"). That run trained
-#           900 steps on a step clock; this recipe's shorter clock (max_time 47 min) is not yet measured with it.
+#           2.54] (p 0.28), straight's 2.24 [1.46, 3.28] and the expert's 0.00 [0.00, 0.31]; nav SR 6/12 against
+#           5/12, straight's 6/12 and the expert's 12/12 (pre-registered: report/cpu/alpha_run/
+#           PREREG.md, amendment 6; REPRODUCE.md, "A frozen goal encoder keeps the distance", "The frozen goal
+#           encoder joins the recipe"). That run trained 900 steps on a step clock; this recipe's shorter clock
+#           (max_time 47 min) is not yet measured with it.
 #   split   whole worlds held out for validation (data.split_unit=shard), so val/* measures unseen worlds.
 #   loss    + a training-only plan regression from the fused context (loss.lambda_plan, see
 #           mammoth.training.module.plan_head): without it the denoising loss alone collapsed the context
@@ -56,7 +58,8 @@
 #           held-out r from 0.14 to 0.33 and the day CR from 2.67 to 0.86; on a random-start run it gained
 #           nothing (REPRODUCE.md, "Head stage").
 #   budget  warm starts + training + head stage <= 60 min on the host max_steps was sized on: trainer.max_time
-#           47 min (51 before the goal warm start, ~4 min there: its 9.2 min here / the 2.5x below), max_steps 800. On a slower host max_time stops training first and the schedule follows the
+#           47 min (51 before the goal warm start, ~4 min there: its 9.2 min here / the 2.5x below), max_steps
+#           800. On a slower host max_time stops training first and the schedule follows the
 #           clock (optim.schedule_clock=steps_or_time); the warm start and head stage then take longer too (on a
 #           2-core AMD EPYC host the 250-step readout took 13.9 min, 2.5x its time on the host above).
 #   ranking model.ranking=consensus (the sample nearest the samples' mean) for every row at this scale, chosen on
