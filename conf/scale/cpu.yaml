@@ -36,8 +36,8 @@
 #           weights and BatchNorm statistics) with loss.alpha=0.01 (NoMaD: 1e-4). Trained end to end, the goal
 #           encoder lost the distance within 150 steps (the final head's held-out r: 0.05); frozen, 0.54, and on
 #           the validation worlds CR 1.03 [0.53, 1.80] exploring by day against the plain recipe's 1.62 [0.98,
-#           2.54] (p 0.28), straight's 2.24 [1.46, 3.28] and the expert's 0.00 [0.00, 0.31]; nav SR 6/12 against
-#           5/12, straight's 6/12 and the expert's 12/12 (pre-registered: report/cpu/alpha_run/
+#           2.54] (p 0.28), untrained 4.19 [3.09, 5.55], straight 2.24 [1.46, 3.28], expert 0.00 [0.00, 0.31];
+#           nav SR 6/12 against 5/12, untrained 2/12, straight 6/12, expert 12/12 (pre-registered: report/cpu/alpha_run/
 #           PREREG.md, amendment 6; REPRODUCE.md, "A frozen goal encoder keeps the distance", "The frozen goal
 #           encoder joins the recipe"). That run trained 900 steps on a step clock; this recipe's shorter clock
 #           (max_time 47 min) is not yet measured with it.
