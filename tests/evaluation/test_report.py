@@ -105,6 +105,8 @@ def test_report_shows_references_intervals_distance_sites_and_rows_not_run(tmp_p
     assert "| ablation_pretrained | not run: no local pretrained EfficientNet-B0 weights at /x.pth |" in t4
     assert "*expert (privileged map, reference)*" in t4
     assert "## The paper's claims" in text and "**holds**" in text
+    drive = text.split("## Does it drive?")[1].split("## ")[0]  # issue 12's bar, from the same cells
+    assert "**mammoth**: the bar holds." in drive and "| SR >= 50% | nav-day-all | 3/6 |" in drive
     claims = json.loads((index.parent / "claims.json").read_text())
     assert {c["claim"] for c in claims} == {"a", "b", "c", "d"}
     assert (index.parent / "table1_bars.png").stat().st_size > 0

@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mammoth.evaluation import paper_values
+from mammoth.evaluation.bar import bar_section
 from mammoth.evaluation.tables import table_specs
 from mammoth.training.callbacks import atomic_write_text
 
@@ -372,6 +373,7 @@ def write_report(results_root: Path, runs_root: Path, out_dir: Path, scale: str 
         parts += [f"## {TITLES[name]}", "", markdown_table(header, rows), ""]
         if name == "table1":
             parts += standin_lines(Path(runs_root))
+            parts += bar_section(summaries, name)
         if plot:
             png = plot_bars(plot, TITLES[name], out_dir / f"{name}_bars.png")
             parts += [f"![{name} bars]({png.name})", ""]
