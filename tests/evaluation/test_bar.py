@@ -13,6 +13,7 @@ from mammoth.evaluation.bar import (
     NOT_EVALUATED,
     BarSettings,
     check_bar,
+    comparable,
     cr_check,
     main,
     overall,
@@ -127,3 +128,12 @@ def test_cli_reads_a_results_tree_and_writes_json(tmp_path, capsys):
         main([str(tmp_path / "nowhere"), "--references", str(tmp_path / "refs")])
     with pytest.raises(SystemExit, match="no-refs: no such references folder"):
         main([str(tmp_path / "row"), "--references", str(tmp_path / "no-refs")])
+
+
+def test_comparable_names_what_differs_and_takes_unknown_run_lengths_as_equal():
+    a, b = _cell(10), _cell(10)
+    assert comparable(a, b) == ""
+    assert comparable(a, {**b, "split": "val"}) == "split test vs val"
+    nan = float("nan")
+    assert comparable({**a, "minutes_per_world": nan}, {**b, "minutes_per_world": nan}) == ""
+    assert "minutes_per_world" in comparable({**a, "minutes_per_world": nan}, b)

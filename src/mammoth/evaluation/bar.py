@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from fractions import Fraction
@@ -79,9 +80,15 @@ def _cr(s: Mapping[str, Any]) -> str:
     return f"{s['CR']:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def _same(x: Any, y: Any) -> bool:
+    # a run length the summary could not record is NaN in both cells: the same unknown, not a difference
+    both_nan = isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y)
+    return both_nan or x == y
+
+
 def comparable(a: Mapping[str, Any], b: Mapping[str, Any]) -> str:
     """Empty if the two cells drove the same worlds, split and run length, else what differs."""
-    diffs = [f"{k} {a.get(k)} vs {b.get(k)}" for k in SAME_FIELDS if k in a and k in b and a[k] != b[k]]
+    diffs = [f"{k} {a.get(k)} vs {b.get(k)}" for k in SAME_FIELDS if k in a and k in b and not _same(a[k], b[k])]
     return "; ".join(diffs)
 
 
@@ -188,7 +195,8 @@ def bar_section(summaries: Mapping[tuple[str, str, str], Mapping[str, Any]], tab
                 settings: BarSettings | None = None) -> list[str]:
     """Markdown "does it drive?" section for every row of ``table`` in the report's summaries
     (``(table, experiment, condition) -> summary``), against the references; empty without any."""
-    from mammoth.evaluation.tables import REFERENCE_DIR
+    from mammoth.evaluation.tables import REFERENCE_DIR  # here: tables imports the simulator and torch
+
 
     refs: dict[str, dict[str, Any]] = {}
     rows: dict[str, dict[str, Any]] = {}
