@@ -142,3 +142,15 @@ def test_untrained_references_of_two_architectures_never_share_runs(tmp_path):
         else:
             with pytest.raises(ValueError, match="holds runs of architecture"):
                 tables.run_references(tmp_path, "smoke", [Condition()], ev, nav, names=("untrained",))
+
+
+def test_untrained_reference_without_a_saved_run_decodes_with_the_datas_normalisation(tmp_path, monkeypatch):
+    """Before MAMMOTH's run exists, the untrained reference's config is composed; it must carry the waypoint
+    normalisation train.py resolves from the data, else a standardised policy decodes with center 0 / spread 1
+    and crawls (the cpu recipe's: 10 m/min against 52), which then passes as a safe "knows nothing"."""
+    from mammoth.evaluation import tables
+
+    monkeypatch.setitem(tables.SCALES, "tiny", {"train": ["data=synthetic", *small_model_overrides()], "eval": {}})
+    assert not (tables.run_dir(tmp_path, "tiny", "mammoth") / "config.yaml").exists()
+    action = tables.reference_model_config(tmp_path, "tiny", []).action
+    assert dict(action.platforms) == {"synthetic": pytest.approx(float(action.step_m))}  # resolved, as train.py

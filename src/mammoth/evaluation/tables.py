@@ -182,15 +182,23 @@ def reference_conditions(spec: TableSpec) -> list[Condition]:
 
 
 def reference_model_config(root: Path, scale: str, train_overrides: list[str]) -> Any:
-    """The model config of this scale's MAMMOTH run (its saved config.yaml), else the composed one: the
-    architecture the untrained reference is built with."""
+    """The model config of this scale's MAMMOTH run (its saved config.yaml), else the composed one with the
+    waypoint normalisation resolved from the scale's data as train.py resolves it: the architecture the
+    untrained reference is built with. Unresolved, a standardised config decodes with center 0 / spread 1,
+    so its untrained policy crawls (10 m/min against 52 on the cpu recipe) and looks safe for that reason."""
     saved = run_dir(root, scale, "mammoth") / "config.yaml"
     if saved.is_file():
         return OmegaConf.load(saved).model
     from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from mammoth.training.train import resolve_action_normalisation
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return compose("config", overrides=["experiment=mammoth", *SCALES[scale]["train"], *train_overrides]).model
+        cfg = compose("config", overrides=["experiment=mammoth", *SCALES[scale]["train"], *train_overrides,
+                                           f"paths.root_dir={root.resolve()}"])  # its data, as ensure_trained's
+    resolve_action_normalisation(cfg, instantiate(cfg.data))
+    return cfg.model
 
 
 def _copy_finished_runs(results: Path, table: str, experiment: str, cond_key: str, out: Path, checkpoint: str,
