@@ -220,7 +220,11 @@ def architecture_digest(model_cfg: Any) -> str:
 
 def untrained_policy(model_cfg: Any, seed: int = 0) -> Any:
     """The experiment's policy architecture with a seeded random initialisation (no checkpoint and no encoder
-    weights file, even where the experiment's config names one), in eval mode: the "knows nothing" reference."""
+    weights file, even where the experiment's config names one), in eval mode: the "knows nothing" reference.
+
+    Its cameras contribute nothing: at initialisation, with BatchNorm's running statistics at 0/1, EfficientNet-B0
+    shrinks activations about 30x per stage, so each camera token is exactly its projection's bias and the
+    policy drives from LiDAR and velocity alone (its day and night cells are identical)."""
     from mammoth.models.builder import build_policy, without_pretrained_weights
 
     state = torch.random.get_rng_state()
