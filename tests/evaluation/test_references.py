@@ -154,3 +154,15 @@ def test_untrained_reference_without_a_saved_run_decodes_with_the_datas_normalis
     assert not (tables.run_dir(tmp_path, "tiny", "mammoth") / "config.yaml").exists()
     action = tables.reference_model_config(tmp_path, "tiny", []).action
     assert dict(action.platforms) == {"synthetic": pytest.approx(float(action.step_m))}  # resolved, as train.py
+
+
+def test_a_standardised_reference_on_data_without_displacement_statistics_is_refused_by_name(tmp_path, monkeypatch):
+    """The synthetic datamodule has no displacement moments: standardising on it is a config error that names it,
+    not an AttributeError from deep inside the reference's set-up."""
+    from mammoth.evaluation import tables
+    from mammoth.models.builder import ConfigError
+
+    monkeypatch.setitem(tables.SCALES, "tiny", {"train": ["data=synthetic", "model.action.standardise=true",
+                                                         *small_model_overrides()], "eval": {}})
+    with pytest.raises(ConfigError, match="SyntheticDataModule reports no displacement statistics"):
+        tables.reference_model_config(tmp_path, "tiny", [])

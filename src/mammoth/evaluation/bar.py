@@ -197,7 +197,6 @@ def bar_section(summaries: Mapping[tuple[str, str, str], Mapping[str, Any]], tab
     (``(table, experiment, condition) -> summary``), against the references; empty without any."""
     from mammoth.evaluation.tables import REFERENCE_DIR  # here: tables imports the simulator and torch
 
-
     refs: dict[str, dict[str, Any]] = {}
     rows: dict[str, dict[str, Any]] = {}
     for (t, exp, cond), s in summaries.items():

@@ -125,6 +125,9 @@ def resolve_action_normalisation(cfg: DictConfig, datamodule) -> None:
     log.info("waypoint normalisation: %.3f m per step (%s); checkpoint decodes with it. Per platform: %s",
              cfg.model.action.step_m, stats[0]["name"], dict(cfg.model.action.platforms))
     if action.get("standardise", False):
+        if not hasattr(datamodule, "displacement_statistics"):
+            raise ConfigError(f"model.action.standardise=true: {type(datamodule).__name__} reports no displacement "
+                              "statistics to standardise with; set model.action.standardise=false")
         moments = datamodule.displacement_statistics()
         with open_dict(cfg.model.action):
             cfg.model.action.center = moments["center"]
