@@ -17,7 +17,8 @@
 3. Heuristic on vs off: the cached step of two policies that differ only in ``heuristic``, alternately.
 4. Training step (forward, backward, AdamW, EMA; issue 13) samples/s at ``--train-batch`` for
    ``experiment=mammoth`` at ``--train-points`` (48,000) and ``--train-small-points`` (the CPU recipe's 6,000)
-   and ``experiment=nomad``, each in fp32 (``32-true``) and ``bf16-mixed``, plus the plain path the issue
+   and ``experiment=nomad``, each in fp32 (``32-true``) and ``bf16-mixed``, MAMMOTH fp32 with the convolutions
+   in the contiguous layout (``model.channels_last=false``, ``*_contiguous``: the default is NHWC), plus the plain path the issue
    started from (decorated pillar net, per-parameter AdamW), all interleaved in one run; wall and process-CPU
    time per step, FLOPs per sample against this machine's matmul rate of that precision, and projections:
    the paper's schedule (20 epochs of 9 h of data at 4 Hz) and the CPU recipe (``--recipe-batch`` x
@@ -667,6 +668,8 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
         for pts in (points, small_points):
             name = f"mammoth_{kpts(pts)}_fp32_groups{group}"
             runs[name], groups[name] = ("mammoth", pts, "32-true", []), group
+    for pts in (points, small_points):  # model.channels_last (the default) against the contiguous layout
+        runs[f"mammoth_{kpts(pts)}_fp32_contiguous"] = ("mammoth", pts, "32-true", ["model.channels_last=false"])
     if before:  # the plain path this issue started from: decorated pillar net, per-parameter AdamW loop
         runs[f"mammoth_{kpts(points)}_fp32_before"] = ("mammoth", points, "32-true",
                                                           ["model.encoders.lidar.train_pillars=decorated",
@@ -715,6 +718,10 @@ def bench_training(batch: int, repeats: int, results: dict, points: int = POINTS
                               f"this batch-{batch} rate on this device; CPU recipe: {recipe[0]} x {recipe[1]} "
                               f"samples (conf/scale/cpu.yaml) at {small_points} points")
     b = f"mammoth_{kpts(points)}_fp32_before"
+    out["channels_last_speedup"] = {  # samples/s in NHWC over contiguous, same run, interleaved
+        kpts(pts): round(out[f"mammoth_{kpts(pts)}_fp32"]["samples_per_s"]
+                         / out[f"mammoth_{kpts(pts)}_fp32_contiguous"]["samples_per_s"], 3)
+        for pts in (points, small_points) if f"mammoth_{kpts(pts)}_fp32" in out}
     if b in out:
         out["speedup_vs_before"] = {k: round(v["samples_per_s"] / out[b]["samples_per_s"], 2)
                                     for k, v in out.items() if isinstance(v, dict) and "samples_per_s" in v
@@ -823,6 +830,9 @@ def goals(results: dict) -> list[dict]:
             add(f"training samples/s, MAMMOTH {k} points, batches of {grouped['frame_groups']} neighbouring anchors "
                 f"(data.frame_groups, shared frames encoded once; batch {tr['batch']})", grouped["samples_per_s"],
                 ">= 10", grouped["samples_per_s"] >= 10)
+        for size, ratio in tr.get("channels_last_speedup", {}).items():
+            add(f"training samples/s, MAMMOTH {size} points fp32, channels-last / contiguous (model.channels_last)",
+                ratio, "> 1", ratio > 1)
         nomad = cfgs.get("nomad_fp32")
         if nomad:
             add("training samples/s, NoMaD config fp32", nomad["samples_per_s"],

@@ -42,6 +42,9 @@ model:
   dedup_frames: true         # encode a frame that several samples' context windows share once (batch frame_key;
                              # data.frame_groups makes batches of such samples). Same tokens and gradients with
                              # eval-mode encoders; in training BatchNorm then counts each distinct frame once
+  channels_last: true        # the image encoders and the BEV CNN run in NHWC memory layout: the same function to
+                             # float32 rounding; a cpu-recipe training step took 0.87x the time (make bench:
+                             # training rows *_contiguous are false). Checkpoints load into either layout
   frozen: []                 # policy parts kept fixed in training, BatchNorm statistics included (e.g. [goal_encoder]
                              # after goal_warm_start); [] = the paper's end-to-end training
   action:                    # waypoint normalisation per platform, as NoMaD (mammoth.models.actions)

@@ -171,3 +171,80 @@ def test_sync_batchnorm_keeps_the_decorated_path(monkeypatch):
     pts, frame = _scan(5)
     enc.bev(pts, frame, 3)
     assert called
+
+
+def _layout_pair(make):
+    """The same encoder built contiguous and channels-last (the latter loads the former's weights)."""
+    torch.manual_seed(0)
+    plain = make(False).train()
+    fast = make(True).train()
+    fast.load_state_dict(plain.state_dict())
+    return plain, fast
+
+
+def _assert_same_function(plain, fast, run) -> None:
+    outs = []
+    for enc in (plain, fast):
+        torch.manual_seed(5)  # the same stochastic-depth draws (torchvision's MBConv blocks, train mode)
+        y = run(enc)
+        (y * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+        outs.append(y.detach())
+    assert _rel(outs[1], outs[0]) < 1e-4
+    # all gradients as one vector: at init some deep layers get gradients ~1e-6 of the largest, which float32
+    # rounding alone moves by their own size, so each is measured against the largest gradient
+    grads = [torch.cat([p.grad.flatten() for p in enc.parameters() if p.grad is not None]) for enc in (fast, plain)]
+    assert grads[1].abs().max() > 0
+    assert _rel(grads[0], grads[1]) < 1e-4
+    assert float((grads[0] - grads[1]).norm() / grads[1].norm()) < 1e-4
+    for (name, a), b in zip(fast.named_buffers(), plain.buffers()):  # BatchNorm running statistics
+        assert torch.allclose(a.float(), b.float(), rtol=1e-4, atol=1e-6), name
+
+
+def test_channels_last_image_encoder_is_the_same_function():
+    """model.channels_last: the EfficientNet-B0 token, every gradient and BatchNorm's statistics are those of
+    the contiguous layout to float32 rounding; the weights it trains are NHWC."""
+    from mammoth.models.encoders.image import EfficientNetEncoder
+
+    plain, fast = _layout_pair(lambda cl: EfficientNetEncoder(in_channels=3, embed_dim=16, channels_last=cl))
+    assert fast.features[0][0].weight.is_contiguous(memory_format=torch.channels_last)  # [32, 3, 3, 3]
+    assert not plain.features[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    images = torch.randint(0, 255, (6, 3, 96, 96), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    _assert_same_function(plain, fast, lambda enc: enc(images))
+
+
+def test_channels_last_bev_cnn_is_the_same_function():
+    plain, fast = _layout_pair(lambda cl: PointPillarsEncoder(embed_dim=16, pillar_channels=8,
+                                                              backbone_channels=(8, 16), channels_last=cl))
+    assert fast.backbone[0].weight.is_contiguous(memory_format=torch.channels_last)
+    pts, frame = _scan(4)
+    _assert_same_function(plain, fast, lambda enc: enc(pts, frame, 3))
+
+
+def test_checkpoints_load_across_layouts():
+    """A state dict saved in one layout loads into the other and gives the same token (eval mode)."""
+    from mammoth.models.encoders.image import EfficientNetEncoder
+
+    torch.manual_seed(0)
+    fast = EfficientNetEncoder(in_channels=3, embed_dim=8, channels_last=True).eval()
+    plain = EfficientNetEncoder(in_channels=3, embed_dim=8, channels_last=False).eval()
+    plain.load_state_dict(fast.state_dict())
+    assert not plain.features[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    images = torch.rand(2, 3, 96, 96, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        assert _rel(plain(images), fast(images)) < 1e-4
+
+
+def test_the_layout_does_not_change_the_warm_start_cache_keys(tmp_path):
+    """Readouts and goal encoders fitted in either layout are shared: the key ignores model.channels_last."""
+    from mammoth.training.goal_warm_start import GoalWarmStart, goal_key
+    from mammoth.training.warm_start import LidarWarmStart, readout_key
+
+    (tmp_path / "manifest.json").write_text("{}")
+    enc = {"embed_dim": 16, "pool": "spatial"}
+    split = {"seed": 0, "val_fraction": 0.15, "unit": "shard"}
+    keys = {cl: (readout_key([tmp_path], {**enc, "channels_last": cl}, LidarWarmStart(), split, 8, 0),
+                 goal_key([tmp_path], {"batch_size": 16}, {**enc, "channels_last": cl}, GoalWarmStart(), 16, 0))
+            for cl in (True, False)}
+    assert keys[True] == keys[False]
+    assert keys[True][0] == readout_key([tmp_path], enc, LidarWarmStart(), split, 8, 0)  # earlier caches keep theirs
+    assert readout_key([tmp_path], {**enc, "pool": "global"}, LidarWarmStart(), split, 8, 0) != keys[True][0]

@@ -19,6 +19,7 @@ train_pillars: folded
 # token unless the pillar net encodes the side itself.
 pool: spatial
 pool_channels: 32
+channels_last: ${model.channels_last}   # NHWC BEV CNN: same maths, faster on CPU
 # Optional warm start of this encoder: a scan readout of it (`mammoth-scan-ceiling DATASET --net pointpillars
 # --save-model FILE.pt`, the encoder trained on single scans to the same labels) or a state dict of it.
 pretrained_path: null

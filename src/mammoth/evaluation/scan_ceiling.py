@@ -224,7 +224,9 @@ def lidar_encoder_config() -> dict[str, Any]:
     from mammoth.resources import config_dir
 
     node = OmegaConf.load(Path(config_dir()) / "encoder" / "lidar" / "pointpillars.yaml")
-    node.embed_dim = 256  # the yaml interpolates ${model.embed_dim}, which a bare file cannot resolve
+    # the yaml interpolates ${model.embed_dim} and ${model.channels_last}, which a bare file cannot resolve
+    node.embed_dim = 256
+    node.channels_last = bool(OmegaConf.load(Path(config_dir()) / "config.yaml").model.channels_last)
     return pillar_encoder_settings(node)
 
 

@@ -68,11 +68,12 @@ class GoalWarmStart:
 def goal_key(datasets: list[Path], data_cfg: Mapping[str, Any], encoder: Mapping[str, Any],
              settings: GoalWarmStart, embed_dim: int, seed: int) -> str:
     """Hash of everything that decides the fitted encoder: the datasets' manifests, the data settings (goal
-    sampling, split, batches), the encoder, the fit and the seed."""
+    sampling, split, batches), the encoder (not its memory layout, which changes only float32 rounding), the fit
+    and the seed."""
     blob = {"version": GOAL_WARM_START_VERSION,
             "manifests": [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in datasets],
             "data": {k: v for k, v in data_cfg.items() if k not in ("num_workers", "persistent_workers", "pin_memory")},
-            "encoder": {k: v for k, v in encoder.items() if k != "pretrained_path"},
+            "encoder": {k: v for k, v in encoder.items() if k not in ("pretrained_path", "channels_last")},
             "fit": {k: v for k, v in asdict(settings).items() if k not in ("enabled", "cache_dir")},
             "embed_dim": int(embed_dim), "seed": int(seed)}
     return hashlib.sha1(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:12]

@@ -78,7 +78,9 @@ def readout_key(datasets: Sequence[Path], encoder: dict[str, Any], settings: Lid
     hashes = [hashlib.sha1((d / "manifest.json").read_bytes()).hexdigest() for d in datasets]
     manifest: str | list[str] = hashes[0] if len(hashes) == 1 else hashes
     fit = {k: v for k, v in asdict(settings).items() if k not in ("enabled", "dataset", "cache_dir")}
-    blob = {"version": WARM_START_VERSION, "manifest": manifest, "encoder": encoder, "fit": fit, "split": split,
+    # the memory layout does not decide the fit (same maths to float32 rounding): readouts fitted either way are shared
+    layout_free = {k: v for k, v in encoder.items() if k != "channels_last"}
+    blob = {"version": WARM_START_VERSION, "manifest": manifest, "encoder": layout_free, "fit": fit, "split": split,
             "horizon": int(horizon), "seed": int(seed)}
     return hashlib.sha1(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:12]
 

@@ -64,6 +64,8 @@ class EfficientNetEncoder(nn.Module):
         pretrained_path: optional local torchvision EfficientNet-B0 state dict (the "Pretrained" ablation), or
             a whole encoder fitted by ``mammoth.training.goal_warm_start`` (its own format, loaded as is).
         image_size: the side images are resized to when they arrive at another size (96 in the paper).
+        channels_last: run the convolutions in NHWC memory layout (``model.channels_last``): the same function
+            to float32 rounding, faster on CPU (``make bench``: the training rows' ``_contiguous`` variants).
     """
 
     def __init__(
@@ -72,6 +74,7 @@ class EfficientNetEncoder(nn.Module):
         embed_dim: int = 256,
         pretrained_path: str | None = None,
         image_size: int = 96,
+        channels_last: bool = False,
     ) -> None:
         super().__init__()
         net = efficientnet_b0(weights=None)
@@ -95,6 +98,9 @@ class EfficientNetEncoder(nn.Module):
         self.register_buffer("std", std.view(1, -1, 1, 1), persistent=False)
         if fitted is not None:
             self._load_fitted(pretrained_path, fitted)
+        self.channels_last = bool(channels_last)
+        if self.channels_last:  # loading weights later copies into these strides, so the layout stays
+            self.features.to(memory_format=torch.channels_last)
 
     def _load_fitted(self, path: str | Path, blob: dict) -> None:
         """Load a whole fitted encoder (stem, features, projection); one of another shape is refused by name."""
@@ -112,4 +118,6 @@ class EfficientNetEncoder(nn.Module):
         if x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
             x = nn.functional.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
         x = (x - self.mean) / self.std
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         return self.proj(self.pool(self.features(x)).flatten(1))

@@ -82,6 +82,7 @@ class PointPillarsEncoder(nn.Module):
         pool: str = "spatial",
         pool_channels: int = 32,
         pretrained_path: str | None = None,
+        channels_last: bool = False,
     ) -> None:
         super().__init__()
         if train_pillars not in TRAIN_PILLAR_PATHS:
@@ -124,6 +125,13 @@ class PointPillarsEncoder(nn.Module):
                              z_range=[float(v) for v in z_range], pillar_channels=int(pillar_channels),
                              backbone_channels=[int(c) for c in backbone_channels], pool=pool,
                              pool_channels=int(pool_channels))
+        # NHWC layout of the BEV CNN (model.channels_last): the same function to float32 rounding, faster on CPU;
+        # a layout, not a shape, so it is not among the settings a readout must match
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            self.backbone.to(memory_format=torch.channels_last)
+            if self.reduce is not None:
+                self.reduce.to(memory_format=torch.channels_last)
         if pretrained_path:
             self.load_pretrained(pretrained_path)
 
@@ -286,7 +294,10 @@ class PointPillarsEncoder(nn.Module):
         """``points [P,4]``, ``frame [P]`` in ``[0, num_frames)`` -> ``[num_frames, embed_dim]``."""
         if num_frames == 0:
             return points.new_zeros((0, self.proj.out_features))
-        return self.pool(self.backbone(self.bev(points, frame, num_frames)))
+        canvas = self.bev(points, frame, num_frames)
+        if self.channels_last:
+            canvas = canvas.contiguous(memory_format=torch.channels_last)
+        return self.pool(self.backbone(canvas))
 
     def pool(self, features: torch.Tensor) -> torch.Tensor:
         """Backbone features ``[F, C, h, w]`` -> tokens ``[F, embed_dim]`` (see :data:`POOLS`)."""
