@@ -1,5 +1,7 @@
 """Validation metrics: the exploration pass's turn agreement and lateral correlation."""
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
@@ -90,6 +92,48 @@ def test_exploration_pass_masks_the_goal(monkeypatch):
         module.validation_step(batch, 0)
     assert len(seen) == 2 and len(encoded) == 1  # both passes share one encoding of the frames
     assert seen[0].tolist() == [True, True, False, True] and not seen[1].any()
+
+
+def _samples(lateral_end: torch.Tensor, spread: float = 0.1) -> SimpleNamespace:
+    """A prediction whose 4 samples end at ``lateral_end`` +- ``spread`` (mean: ``lateral_end``)."""
+    offsets = torch.tensor([-spread, spread, -2 * spread, 2 * spread])
+    return SimpleNamespace(trajectories=torch.stack([_straight((lateral_end + o).tolist()) for o in offsets], 1))
+
+
+@pytest.mark.parametrize("towards", [1.0, -1.0])
+def test_goal_effect_measures_whether_the_goal_moves_the_prediction_to_the_label(towards):
+    """val/goal_shift_r: +1 when the goal pass moves the samples' mean towards the label by any share of what the
+    masked pass misses, -1 when away; goal_shift_m is the size of the move; rows without a goal are left out."""
+    module = _module({"explore": True})
+    label = torch.tensor([0.4, -0.3, 0.0, 0.2, -0.5, 0.9])
+    masked = torch.tensor([0.1, 0.1, 0.1, -0.1, 0.0, 0.3])
+    goal = masked + towards * 0.5 * (label - masked)
+    batch = {"waypoints": _straight(label.tolist())}
+    rows = torch.tensor([True, True, True, True, True, False])
+    goal_pred = _samples(goal.clone())
+    goal_pred.trajectories[5] += 10.0  # the row without a goal would ruin both figures
+    module._validate_goal_effect(goal_pred, _samples(masked), batch, rows)
+    m = module.val_metrics
+    assert float(m["goal_shift_r"].compute()) == pytest.approx(towards, abs=1e-5)
+    assert float(m["goal_shift_m"].compute()) == pytest.approx(float((0.5 * (label - masked)).abs()[:5].mean()), abs=1e-5)
+    expected = torch.corrcoef(torch.stack([goal[:5], label[:5]]))[0, 1]
+    assert float(m["goal_mean_lateral_r"].compute()) == pytest.approx(float(expected), abs=1e-5)
+
+
+def test_validation_step_measures_the_goal_effect_on_goal_rows_only():
+    module = _module({"explore": True})
+    batch = synthetic_batch(6)
+    batch["goal_available"] = torch.tensor([True, False, True, True, False, True])
+    with torch.no_grad():
+        module.validation_step(batch, 0)
+    m = module.val_metrics
+    assert m["goal_shift_m"].update_count == 1 and m["goal_shift_r"].update_count == 1
+    assert int(m["goal_shift_m"].weight) == int((batch["goal_available"] & batch["action_valid"]).sum())
+    batch["goal_available"][:] = False  # no goal anywhere: nothing to measure
+    fresh = _module({"explore": True})
+    with torch.no_grad():
+        fresh.validation_step(batch, 0)
+    assert fresh.val_metrics["goal_shift_m"].update_count == 0
 
 
 def test_bad_turn_threshold_is_refused():

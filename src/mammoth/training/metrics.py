@@ -49,12 +49,21 @@ def make_metrics(prefix: str, subsets: list[list[str]] | tuple = ()) -> MetricCo
     agreement and correlation of the last waypoint's lateral offset with the label's, for the chosen
     trajectory, for the mean of the samples (less sampling noise: whether the context carries the turn at all)
     and for the sample nearest that mean (what ``model.ranking=consensus`` would drive). Each modality subset
-    in ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``)."""
+    in ``subsets`` adds its own goal-masked turn agreement and correlations (``explore_*_<subset>``).
+
+    Whether the goal image steers (samples with a goal and a valid action, mean of the samples' lateral end):
+    ``goal_mean_lateral_r`` (the goal pass's correlation with the label, beside ``explore_mean_lateral_r``),
+    ``goal_shift_m`` (how far the goal moves it from the goal-masked pass, m) and ``goal_shift_r`` (the
+    correlation of that move with what the masked pass misses, label minus masked: ~0 when the goal is
+    ignored or moves the prediction at random)."""
     names = ["ade", "fde", "best_of_n_ade", "cos_sim", "dist_mse", "cost_mae", "explore_ade"]
     metrics: dict = {n: MeanMetric() for n in names}
     # dist_mse alone cannot tell a head that ranks goals from one that predicts the labels' mean (its MSE is
     # the labels' variance, ~37 for goals 0-20 frames ahead); the topological memory needs the ranking
     metrics["dist_r"] = PearsonCorrCoef()
+    metrics["goal_shift_m"] = MeanMetric()
+    metrics["goal_mean_lateral_r"] = PearsonCorrCoef()
+    metrics["goal_shift_r"] = PearsonCorrCoef()
     for suffix in ["", *(f"_{subset_name(s)}" for s in subsets)]:
         metrics[f"explore_turn_agreement{suffix}"] = MeanMetric()
         metrics[f"explore_lateral_r{suffix}"] = PearsonCorrCoef()

@@ -380,6 +380,8 @@ class MammothModule(L.LightningModule):
                                                   generator=torch.Generator().manual_seed(batch_idx),
                                                   action_scale=scale)
                 self._validate_exploration(explored, batch, valid, suffix)
+                if not suffix:
+                    self._validate_goal_effect(pred, explored, batch, valid & goal_keep)
         if pred.expert_counts is not None:
             counts = pred.expert_counts.sum(0)  # [routers, experts]
             self._val_counts = counts if self._val_counts is None else self._val_counts + counts
@@ -401,6 +403,20 @@ class MammothModule(L.LightningModule):
         self.val_metrics[f"explore_mean_lateral_r{suffix}"].update(mean_lateral, lateral)
         consensus = pick("consensus", pred.trajectories[valid], None)
         self.val_metrics[f"explore_consensus_lateral_r{suffix}"].update(consensus[:, -1, 1].float(), lateral)
+
+    def _validate_goal_effect(self, with_goal: Prediction, masked: Prediction, batch: Mapping[str, torch.Tensor],
+                              rows: torch.Tensor) -> None:
+        """Does the goal image steer? The same samples with the goal and goal-masked (same sensors, same noise
+        seed): the move of the samples' mean lateral end, and whether it goes where the masked pass falls short
+        of the label (:func:`~mammoth.training.metrics.make_metrics`)."""
+        if int(rows.sum()) < 2:  # a correlation needs two samples
+            return
+        label = batch["waypoints"][rows][:, -1, 1].float()
+        goal = with_goal.trajectories[rows][:, :, -1, 1].float().mean(1)
+        free = masked.trajectories[rows][:, :, -1, 1].float().mean(1)
+        self.val_metrics["goal_shift_m"].update((goal - free).abs())
+        self.val_metrics["goal_mean_lateral_r"].update(goal, label)
+        self.val_metrics["goal_shift_r"].update(goal - free, label - free)
 
     def on_validation_epoch_end(self) -> None:
         values = {}
