@@ -55,6 +55,7 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     assert "val/ade" in metrics and "val/cos_sim" in metrics  # validated on the held-out world
     assert "val/explore_ade" in metrics and "val/explore_lateral_r" in metrics  # and with the goal masked
     assert "val/explore_lateral_r_lidar_velocity" in metrics  # and with only the recipe's sensor subsets
+    assert {"val/goal_shift_r", "val/goal_shift_m", "val/goal_mean_lateral_r"} <= set(metrics)  # does the goal steer
     assert list((out / "checkpoints").glob("best-explore-*.ckpt"))
     assert (out / "checkpoints" / "last.ckpt").is_file()
     # the recipe's last stage trained the heads on the frozen encoders' contexts and rewrote last.ckpt with it
@@ -84,6 +85,13 @@ def test_cpu_recipe_trains_a_few_steps_through_the_cli(tmp_path):
     dist = json.loads((out / "distance_probe.json").read_text())
     assert {"head", "context", "goal_token", "pixels"} <= set(dist) and dist["samples"]["val"] > 0
     assert "held-out distance r" in r.stdout and "pixel reference" in r.stdout
+    # the goal probe reads it back on its own held-out samples and on another run's (here: the same run's)
+    r = subprocess.run([sys.executable, "-m", "mammoth.evaluation.goal_probe", str(out), "--data-from", str(out),
+                        "--batches", "2"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    goal = json.loads((out / "goal_probe_on_run.json").read_text())
+    assert {"goal_shift_r", "goal_shift_m", "explore_mean_lateral_r"} <= set(goal) and goal["batches"] == 2
+    assert "goal_shift_r" in r.stdout
     # and the loss balance: each term's gradient on each part of the policy, as the run's loss weighs it
     r = subprocess.run([sys.executable, "-m", "mammoth.training.loss_balance", str(out), "--batches", "1"],
                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)

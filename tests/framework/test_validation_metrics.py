@@ -166,3 +166,23 @@ def test_subset_passes_fuse_only_the_subset_without_encoding_again(monkeypatch):
 def test_unknown_subset_modality_is_refused():
     with pytest.raises(ValueError, match=r"explore_subsets entry \[.sonar.\]: unknown modality"):
         _module({"explore_subsets": [["sonar"]]})
+
+
+def test_goal_probe_reports_what_validation_measures():
+    """mammoth-goal-probe's figures are the validation step's own metrics over the batches it is given."""
+    from mammoth.evaluation.goal_probe import goal_effect
+
+    batches = [synthetic_batch(6, seed=s) for s in range(2)]
+    for b in batches:
+        b["goal_available"][:] = True
+    probe = goal_effect(_module({"explore": True}), batches)
+    direct = _module({"explore": True})
+    with torch.no_grad():
+        for i, b in enumerate(batches):
+            direct.validation_step(b, i)
+    for name in ("goal_shift_r", "goal_shift_m", "goal_mean_lateral_r", "explore_mean_lateral_r", "ade"):
+        assert probe[name] == pytest.approx(float(direct.val_metrics[name].compute()), abs=1e-6), name
+    assert probe["batches"] == 2
+    assert goal_effect(_module({"explore": True}), batches, max_batches=1)["batches"] == 1
+    with pytest.raises(ValueError, match="goal-masked validation pass"):
+        goal_effect(_module({"explore": False}), batches)
