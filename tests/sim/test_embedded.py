@@ -52,3 +52,30 @@ def test_expert_goals_option_is_part_of_the_cache_key():
     assert embedded_key(1.0, 2, 0, expert_goals="random") == embedded_key(1.0, 2, 0)
     with pytest.raises(ValueError, match="expert_goals"):
         embedded_key(1.0, 2, 0, expert_goals="anywhere")
+
+
+def test_a_child_of_the_lock_holder_is_refused_instead_of_waiting_forever(tmp_path, monkeypatch):
+    """A spawned worker that re-imports a guard-less script calls the generator again while its parent holds the
+    lock: it gets an error that says so (it used to wait forever). Any other waiter still waits its turn."""
+    import os
+    import threading
+
+    from mammoth.sim import embedded
+
+    final = tmp_path / "sim-x"
+    with embedded.generation_lock(final) as finished:
+        assert not finished
+        assert (final / ".lock").read_text() == str(os.getpid())  # the holder's pid is on file
+        monkeypatch.setattr(embedded.os, "getppid", lambda: os.getpid())  # "my parent holds it"
+        with pytest.raises(RuntimeError, match="__main__"):
+            with embedded.generation_lock(final):
+                pass
+        monkeypatch.setattr(embedded.os, "getppid", lambda: 1)  # an unrelated process: it waits
+        got = []
+        waiter = threading.Thread(target=lambda: got.append(embedded.generation_lock(final).__enter__()))
+        waiter.start()
+        waiter.join(0.3)
+        assert waiter.is_alive() and not got  # still waiting while the lock is held
+        (final / "DONE").write_text("{}")
+    waiter.join(5)
+    assert got == [True]  # it got the lock once released, and saw the finished dataset

@@ -191,12 +191,30 @@ def ensure_embedded_dataset(cache_dir: str | Path, minutes: float | None = None,
 @contextmanager
 def generation_lock(final: Path) -> Iterator[bool]:
     """Hold ``final``'s lock file for the generation; yields True when another process finished it while
-    this one waited (its ``DONE`` exists), so a second process never generates the same set twice."""
+    this one waited (its ``DONE`` exists), so a second process never generates the same set twice.
+
+    The holder writes its pid into the lock file. A process whose parent holds the lock would wait for it
+    forever: the recorder's workers are spawned and re-import the calling script, so a script that calls
+    :func:`ensure_embedded_dataset` without a ``__main__`` guard does exactly that; it gets a RuntimeError."""
     import fcntl
 
     final.mkdir(parents=True, exist_ok=True)
-    with open(final / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    with open(final / ".lock", "a+") as lock:  # not "w": that would erase the holder's pid
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip()
+            if holder and holder == str(os.getppid()):
+                raise RuntimeError(
+                    f"{final}: this process was started by the one generating this dataset (pid {holder}) and "
+                    "would wait for it forever; call ensure_embedded_dataset under `if __name__ == \"__main__\":` "
+                    "(the recorder's workers are spawned and re-import the calling script)") from None
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
         yield (final / "DONE").exists()
 
 
