@@ -618,8 +618,13 @@ def training_step_fn(experiment: str, batch: int, points: int, precision: str, s
 
     full = {k: v.to(DEVICE) for k, v in collate(items(batch)).items()}
     current = {"data": full}
+    calls = [0]
 
     def step() -> torch.Tensor:
+        # the i-th call of every configuration draws the same modality-dropout masks (and stochastic depth, and
+        # diffusion noise): the masks decide how many frames are encoded, so unpaired draws swamp a 10% effect
+        torch.manual_seed(seed + calls[0])
+        calls[0] += 1
         with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
             loss = module.losses(current["data"])["loss"]
         opt.zero_grad(set_to_none=True)
