@@ -21,9 +21,7 @@ import torch
 from tqdm import tqdm
 
 from mammoth.training.callbacks import atomic_write_text
-from mammoth.training.run_dir import load_run, run_config_path
-
-log = logging.getLogger(__name__)
+from mammoth.training.run_dir import load_run, run_datamodule
 
 #: the validation figures the probe reports (``val/`` names without the prefix)
 REPORTED = ("goal_shift_r", "goal_shift_m", "goal_mean_lateral_r", "explore_mean_lateral_r", "ade", "explore_ade",
@@ -55,24 +53,13 @@ def goal_effect(module: Any, batches: Iterable[Mapping[str, torch.Tensor]], max_
     return out
 
 
-def _datamodule(run_dir: Path) -> Any:
-    """Another run's datamodule, set up for fitting (its held-out split)."""
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
-    dm = instantiate(OmegaConf.load(run_config_path(run_dir)).data)
-    dm.prepare_data()
-    dm.setup("fit")
-    return dm
-
-
 def probe_goal(run_dir: str | Path, checkpoint: str | Path | None = None, data_from: str | Path | None = None,
                max_batches: int | None = None, weights: str = "ema") -> dict[str, Any]:
     """:func:`goal_effect` of a run's checkpoint (default ``checkpoints/last.ckpt``) on its own held-out samples
     or on those of ``data_from`` (another run directory)."""
     module, _, datamodule, ckpt = load_run(Path(run_dir), checkpoint, weights)
     if data_from is not None:
-        datamodule = _datamodule(Path(data_from))
+        datamodule = run_datamodule(data_from)
     figures = goal_effect(module, datamodule.val_dataloader(), max_batches)
     return {"run": str(run_dir), "checkpoint": str(ckpt), "weights": weights,
             "held_out_samples_of": str(data_from or run_dir), **figures}

@@ -24,7 +24,6 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None, weights:
     architecture at the run's seed), the policy to probe (``weights``: the EMA copy or the live one), its
     datamodule set up for fitting and the checkpoint path, for the probes to read back."""
     import torch
-    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     from mammoth.training.module import MammothModule
@@ -43,7 +42,15 @@ def load_run(run_dir: str | Path, checkpoint: str | Path | None = None, weights:
         module = MammothModule.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
     module.eval()
     policy = (module.eval_policy if weights == "ema" else module.policy).eval()
-    datamodule = instantiate(cfg.data)
+    return module, policy, run_datamodule(run), ckpt
+
+
+def run_datamodule(run_dir: str | Path) -> Any:
+    """A run's datamodule (from its config), prepared and set up for fitting: its training and held-out splits."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    datamodule = instantiate(OmegaConf.load(run_config_path(Path(run_dir))).data)
     datamodule.prepare_data()
     datamodule.setup("fit")
-    return module, policy, datamodule, ckpt
+    return datamodule
